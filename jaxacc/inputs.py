@@ -1,0 +1,88 @@
+"""Input signals of the accumulator: a flow into the port or a line pressure before the orifice,
+and the ambient temperature (paper section 3.5, SPEC section 1).
+
+A signal's `quantity` ("flow" [m^3/s] or "pressure" [Pa]) is static: it decides whether the
+orifice is in the loop. Steps are right-continuous and report their instant as a jump time so
+that the solver stops and restarts there.
+"""
+
+import abc
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+QUANTITIES = ("flow", "pressure")
+
+
+class Ambient(eqx.Module):
+    """`[ambient]`: ambient temperature [K] (overridden by a `T_amb` column of a CSV input)."""
+
+    temperature: jax.Array
+
+
+class AbstractInput(eqx.Module):
+    """u(t): flow or line pressure, and the ambient temperature T_amb(t)."""
+
+    quantity: eqx.AbstractVar[str]
+
+    @abc.abstractmethod
+    def __call__(self, t):
+        """The input value at time t [s]."""
+
+    def jump_times(self):
+        """Instants where the input jumps (the solver restarts there), or None."""
+        return None
+
+    def ambient_temperature(self, t, ambient: Ambient):
+        """T_amb(t) [K]: the `[ambient]` value unless the input carries its own."""
+        return ambient.temperature
+
+    def __check_init__(self):
+        if self.quantity not in QUANTITIES:
+            raise ValueError(f"quantity must be one of {QUANTITIES}")
+
+
+class Sine(AbstractInput):
+    """u(t) = offset + amplitude sin(2 pi frequency t) (`flow_sine`, `pressure_sine`)."""
+
+    amplitude: jax.Array
+    frequency: jax.Array
+    offset: jax.Array
+    quantity: str = eqx.field(static=True)
+
+    def __call__(self, t):
+        return self.offset + self.amplitude * jnp.sin(2.0 * jnp.pi * self.frequency * t)
+
+
+class Step(AbstractInput):
+    """u(t) = initial for t < time, final from t = time on (`flow_step`, `pressure_step`)."""
+
+    initial: jax.Array
+    final: jax.Array
+    time: jax.Array
+    quantity: str = eqx.field(static=True)
+
+    def __call__(self, t):
+        return jnp.where(t >= self.time, self.final, self.initial)
+
+    def jump_times(self):
+        return jnp.reshape(self.time, (1,))
+
+
+class Table(AbstractInput):
+    """A tabulated signal (`csv`), linear between samples, held constant outside them; an
+    optional `T_amb` column gives the ambient temperature the same way."""
+
+    t: jax.Array
+    value: jax.Array
+    ambient: jax.Array | None
+    quantity: str = eqx.field(static=True)
+
+    def __call__(self, t):
+        return jnp.interp(t, self.t, self.value)
+
+    def ambient_temperature(self, t, ambient: Ambient):
+        if self.ambient is None:
+            return ambient.temperature
+        return jnp.interp(t, self.t, self.ambient)
