@@ -7,7 +7,13 @@ when jaxacc is imported.
 
 import os
 
-import jax
+# diffrax checks its save times with `eqx.error_if`, which by default lowers to a host callback,
+# and JAX never writes an executable with host callbacks to the persistent cache: the solve would
+# recompile in every process. "nan" turns those checks into NaN poisoning (no callback). Set
+# before equinox is imported; a value the user chose wins.
+os.environ.setdefault("EQX_ON_ERROR", "nan")
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 # JAX's persistent compilation cache, on by default in a user cache folder (JAXACC_CACHE_DIR to

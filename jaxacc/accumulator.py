@@ -10,6 +10,7 @@ State vector (physical units), in this order:
     gas_mass [kg]                                   with [leakage]
     E_in, Q_out, W_friction, W_orifice, W_stops, W_leak, U_gas, E_fluid [J]
                                                     energy bookkeeping (integrals), if `energy`
+    Q_ambient [J]                                   heat wall -> ambient, if `energy` and [wall]
 """
 
 import equinox as eqx
@@ -31,6 +32,7 @@ ENERGY_STATES = (
     "U_gas",  # change of internal energy of the gas in the accumulator
     "E_fluid",  # elastic energy taken up by compressing the fluid
 )
+WALL_ENERGY_STATES = ("Q_ambient",)  # heat from the wall to the ambient (with [wall])
 
 
 class Derived(eqx.Module):
@@ -60,7 +62,15 @@ class Accumulator(eqx.Module):
             names += ("gas_mass",)
         if self.energy:
             names += ENERGY_STATES
+            if self.wall:
+                names += WALL_ENERGY_STATES
         return names
+
+    @property
+    def n_quadratures(self):
+        """How many trailing states are pure integrals (the energy bookkeeping): no rate
+        depends on them, so the implicit solver may treat them as quadratures."""
+        return sum(n in ENERGY_STATES + WALL_ENERGY_STATES for n in self.state_names)
 
     def index(self, name):
         return self.state_names.index(name)
@@ -163,6 +173,8 @@ class Accumulator(eqx.Module):
                 U_gas=m * (self.eos.cv(T, nu) * dT + (T * self.eos.dp_dT(T, nu) - p_gas) * dnu),
                 E_fluid=p_hyd * V_hyd / p.fluid.bulk_modulus * dp,
             )
+            if self.wall:
+                rates["Q_ambient"] = p.wall.ambient_conductance * (T_wall - t_amb)
         outputs = dict(
             p_gas=p_gas, q=q, p_line=p_line, F_friction=f_mu, V_gas=V_gas, F_stop=f_stop,
             T_amb=t_amb,

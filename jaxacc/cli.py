@@ -13,17 +13,15 @@ from .errors import JaxaccError
 
 
 def _simulate(args):
-    import equinox as eqx
-
     from . import report
+    from .compiled import simulate_cached
     from .config import load
-    from .solve import simulate
 
     cfg = load(args.config)
     out = Path(args.out or Path("runs") / Path(args.config).stem)
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    sol = eqx.filter_jit(simulate)(cfg.model, cfg.params, cfg.settings)
+    sol = simulate_cached(cfg.model, cfg.params, cfg.settings)
     sol.ts.block_until_ready()
     wall = time.perf_counter() - start
     summary = report.summary(cfg.model, cfg.params, sol, wall_time=wall)
@@ -43,6 +41,47 @@ def _simulate(args):
     return 0
 
 
+def _fit(args):
+    from fitting.report import run_fit
+
+    rep, paths = run_fit(args.config, args.data, args.free, out=args.out, resume=args.resume,
+                         iterations=args.iterations, adam_steps=args.adam)
+    for p in paths:
+        print(f"wrote {p}")
+    for k, v in rep["parameters"].items():
+        print(f"{k} = {v['value']:.6g} +- {v['std']:.3g} (initial {v['initial']:.6g})")
+    print(f"loss {rep['loss']:.6g} after {rep['iterations']} iterations")
+    return 0
+
+
+def _sweep(args):
+    from . import sweep
+    from .config import load
+
+    cfg = load(args.config)
+    values = sweep.parse_sets(args.set, cfg.params)
+    out = Path(args.out or Path("runs") / f"sweep_{Path(args.config).stem}")
+    res = sweep.run(cfg, values, out)
+    for p in res["written"]:
+        print(f"wrote {p}")
+    print(f"{res['n_ok']} cases ok, {res['n_failed']} failed (see status/cause in sweep.csv)")
+    return 0 if res["n_ok"] else 1
+
+
+def _montecarlo(args):
+    from . import montecarlo
+    from .config import load
+
+    cfg = load(args.config)
+    out = Path(args.out or Path("runs") / f"montecarlo_{Path(args.config).stem}")
+    res = montecarlo.run(cfg, args.samples, seed=args.seed, out=out, chunk=args.chunk,
+                         resume=args.resume)
+    for p in res["written"]:
+        print(f"wrote {p}")
+    print(f"{res['n_ok']} samples ok, {res['n_failed']} failed (see status/cause in samples.csv)")
+    return 0 if res["n_ok"] else 1
+
+
 def parser():
     ap = argparse.ArgumentParser(prog="jaxacc", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -50,6 +89,29 @@ def parser():
     s.add_argument("config")
     s.add_argument("--out", help="output folder (default runs/<config name>)")
     s.set_defaults(func=_simulate)
+    f = sub.add_parser("fit", help="fit free parameters to measurement CSVs")
+    f.add_argument("config")
+    f.add_argument("--data", action="append", required=True, help="measurement CSV (repeat)")
+    f.add_argument("--free", action="append", required=True, help="dotted keys, comma-separated")
+    f.add_argument("--out", help="output folder (default runs/fit_<config name>)")
+    f.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.json")
+    f.add_argument("--iterations", type=int, default=30, help="Levenberg-Marquardt iterations")
+    f.add_argument("--adam", type=int, default=0, help="Adam steps before Levenberg-Marquardt")
+    f.set_defaults(func=_fit)
+    w = sub.add_parser("sweep", help="design metrics over a cartesian product of values")
+    w.add_argument("config")
+    w.add_argument("--set", action="append", required=True, metavar="KEY=V1,V2,...",
+                   help="dotted key and its values (repeat for a cartesian product)")
+    w.add_argument("--out", help="output folder (default runs/sweep_<config name>)")
+    w.set_defaults(func=_sweep)
+    m = sub.add_parser("montecarlo", help="sample [uncertainty]: metrics, bands, sensitivities")
+    m.add_argument("config")
+    m.add_argument("--samples", type=int, required=True)
+    m.add_argument("--seed", type=int, default=0)
+    m.add_argument("--chunk", type=int, default=256, help="samples per compiled call")
+    m.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint/")
+    m.add_argument("--out", help="output folder (default runs/montecarlo_<config name>)")
+    m.set_defaults(func=_montecarlo)
     return ap
 
 

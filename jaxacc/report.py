@@ -30,7 +30,8 @@ def summary(model, params, sol, wall_time=None):
         out[f"{name}_min"] = float(np.min(cols[name]))
     if model.energy:
         out.update({k: float(v) for k, v in energy_balance(model, params, sol).items()})
-    if model.wall:
+    if model.wall and "wall_heat_out" not in out:
+        # Without the energy integrals: trapezoid of G_a (T_wall - T_amb) over the samples.
         out["wall_heat_out"] = float(np.sum(
             params.wall.ambient_conductance
             * np.diff(sol.ts) * 0.5 * _pair_sum(cols["T_wall"] - np.asarray(sol.outputs["T_amb"]))

@@ -7,8 +7,11 @@ code instead (`STATUS`), so one bad member of a batch does not hide the others.
 
 import diffrax
 import equinox as eqx
+import equinox.internal as eqxi
 import jax
 import jax.numpy as jnp
+import jax.scipy as jsp
+import lineax as lx
 import optimistix as optx
 
 from .accumulator import Accumulator
@@ -57,7 +60,56 @@ class Solution(eqx.Module):
     rejected_steps: jax.Array
 
 
-def implicit_solver(name, rtol=1e-6):
+class QuadratureLU(lx.AbstractLinearSolver):
+    """LU solve of a Newton system whose trailing `n_quadratures` unknowns are pure integrals.
+
+    The stage equation of diffrax's implicit Runge-Kutta solvers is r(f) = f - F(y + c f) with
+    Jacobian I - c dF/dy. When no rate depends on the last m states (the energy bookkeeping
+    integrals, `Accumulator.n_quadratures`), the last m columns of that Jacobian are those of
+    the identity, so with b the first n = N - m unknowns and e the rest
+
+        [[A_bb, 0], [A_eb, I]] [x_b; x_e] = [r_b; r_e]:  x_b = A_bb^-1 r_b, x_e = r_e - A_eb x_b.
+
+    Only n Jacobian columns are formed (n JVPs instead of N) and only an n x n matrix is factored;
+    the solution equals the full LU's up to round-off. The transpose (used by reverse-mode
+    differentiation through the Newton iterations) is the block upper-triangular system.
+    """
+
+    n_quadratures: int = eqx.field(static=True)
+
+    def init(self, operator, options):
+        del options
+        n_all = operator.in_size()
+        n = n_all - self.n_quadratures
+        basis = jnp.eye(n_all, dtype=operator.in_structure().dtype)[:n]
+        cols = jax.vmap(operator.mv)(basis).T  # first n columns, shape (N, n)
+        return jsp.linalg.lu_factor(cols[:n]), cols[n:], eqxi.Static(False)
+
+    def compute(self, state, vector, options):
+        del options
+        lu, a_eb, transpose = state
+        n = a_eb.shape[1]
+        r_b, r_e = vector[:n], vector[n:]
+        if transpose.value:
+            x_b = jsp.linalg.lu_solve(lu, r_b - a_eb.T @ r_e, trans=1)
+            x = jnp.concatenate([x_b, r_e])
+        else:
+            x_b = jsp.linalg.lu_solve(lu, r_b)
+            x = jnp.concatenate([x_b, r_e - a_eb @ x_b])
+        return x, lx.RESULTS.successful, {}
+
+    def transpose(self, state, options):
+        lu, a_eb, transpose = state
+        return (lu, a_eb, eqxi.Static(not transpose.value)), {}
+
+    def conj(self, state, options):
+        return state, {}  # real systems only
+
+    def assume_full_rank(self):
+        return True
+
+
+def implicit_solver(name, rtol=1e-6, n_quadratures=0):
     """The diffrax implicit solver `name`, with an exact Newton root finder.
 
     A full Newton (Jacobian each iteration) converges where diffrax's default VeryChord stalls on
@@ -66,12 +118,14 @@ def implicit_solver(name, rtol=1e-6):
     error left after the last iterate is far below the step's error tolerance, whereas a Newton
     tolerance as tight as the controller's (diffrax's default) cannot be met in floating point
     here and turns every step into a rejection (measured: 20 000 steps instead of 750).
+    The trailing `n_quadratures` states are solved as quadratures (`QuadratureLU`).
     """
     cls = getattr(diffrax, name, None)
     if not (isinstance(cls, type) and issubclass(cls, diffrax.AbstractImplicitSolver)):
         raise ValueError(f"{name!r} is not an implicit diffrax solver")
     tol = 0.1 * rtol**0.5
-    return cls(root_finder=optx.Newton(rtol=tol, atol=tol))
+    linear = QuadratureLU(n_quadratures) if n_quadratures else lx.AutoLinearSolver(well_posed=None)
+    return cls(root_finder=optx.Newton(rtol=tol, atol=tol, linear_solver=linear))
 
 
 def _status(model, result, states):
@@ -108,7 +162,7 @@ def simulate(model: Accumulator, params: Parameters, settings: Settings,
         controller = diffrax.ClipStepSizeController(controller, jump_ts=jumps)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(model),
-        implicit_solver(settings.solver, settings.rtol),
+        implicit_solver(settings.solver, settings.rtol, model.n_quadratures),
         t0=0.0,
         t1=ts[-1],
         dt0=None,
@@ -140,6 +194,9 @@ def energy_balance(model: Accumulator, params: Parameters, sol: Solution):
     Residual = E_in - (heat out + friction + orifice + stop damping + leak work)
                - (change of gas internal energy + fluid elastic energy + piston kinetic and
                   potential energy + stop spring energy).
+    With [wall], "heat out" is the heat from the wall to the ambient plus the heat stored in
+    the wall, C_w ΔT_wall, so the balance spans gas, wall and ambient (`heat_out` stays the heat
+    from the gas to the wall).
     Zero for an exact solution; its size measures the integration error.
     """
     if not model.energy:
@@ -149,11 +206,22 @@ def energy_balance(model: Accumulator, params: Parameters, sol: Solution):
     mech = model.stored_energy(ys[-1], params) - model.stored_energy(ys[0], params)
     out = {k: s[k][-1] for k in ("E_in", "Q_out", "W_friction", "W_orifice", "W_stops",
                                   "W_leak", "U_gas", "E_fluid")}
-    losses = out["Q_out"] + out["W_friction"] + out["W_orifice"] + out["W_stops"] + out["W_leak"]
+    heat = out["Q_out"]
+    wall = {}
+    if model.wall:
+        # [wall]: the balance spans gas, wall and ambient; Q_out (gas -> wall) is replaced by the
+        # heat the wall gives to the ambient plus the heat it stores, C_w (T_wall - T_wall(0)).
+        wall = dict(
+            wall_heat_out=s["Q_ambient"][-1],
+            wall_energy_change=params.wall.heat_capacity * (s["T_wall"][-1] - s["T_wall"][0]),
+        )
+        heat = wall["wall_heat_out"] + wall["wall_energy_change"]
+    losses = heat + out["W_friction"] + out["W_orifice"] + out["W_stops"] + out["W_leak"]
     stored = out["U_gas"] + out["E_fluid"] + mech
     residual = out["E_in"] - losses - stored
     moved = jnp.sum(jnp.abs(jnp.diff(s["E_in"])))
     return dict(
+        **wall,
         energy_in=out["E_in"],
         heat_out=out["Q_out"],
         friction_work=out["W_friction"],

@@ -40,3 +40,54 @@ def short(cfg, duration, sample_rate=None, **settings):
               rtol=s.rtol, atol=s.atol, max_steps=s.max_steps)
     kw.update(settings)
     return jaxacc.Settings(**kw)
+
+
+def config_with(path, **tables):
+    """The config at `path` with some of its tables changed, validated by `jaxacc.config`.
+
+    `config_with(p, gas={"thermal_time_constant": 1e-3}, input={...})`: each keyword is a table
+    whose keys are merged into the file's (a value of None deletes the key); the `input` table is
+    replaced whole (its keys depend on its kind).
+    """
+    import tomllib
+
+    from jaxacc.config import from_dict
+
+    path = Path(path)
+    raw = tomllib.loads(path.read_text())
+    for name, table in tables.items():
+        merged = {} if name == "input" else dict(raw.get(name, {}))
+        merged.update(table)
+        raw[name] = {k: v for k, v in merged.items() if v is not None}
+    return from_dict(raw, path.parent, path)
+
+
+@pytest.fixture(scope="session")
+def cycle_100mm(simulate_jit, config_100mm):
+    """configs/piston_100mm.toml over one period of its input (31.25 s) at its shipped
+    tolerance: `(config, settings, solution)`."""
+    settings = short(config_100mm, 31.25)
+    return config_100mm, settings, simulate_jit(config_100mm.model, config_100mm.params, settings)
+
+
+@pytest.fixture(scope="session")
+def reference_case(simulate_jit):
+    """`reference_case(name) -> (config, solution, reference columns)` for the cases in
+    shared/reference/cases, each solved once per session at the case's own settings."""
+    import numpy as np
+
+    solved = {}
+
+    def solve(name):
+        if name not in solved:
+            cfg = jaxacc.load_config(REFERENCE_CASES / f"{name}.toml")
+            sol = simulate_jit(cfg.model, cfg.params, cfg.settings)
+            csv = REFERENCE_CASES / f"{name}.csv"
+            with csv.open() as f:
+                header = f.readline().strip().split(",")
+            data = np.genfromtxt(csv, delimiter=",", skip_header=1)  # p_line is 'nan' for flow
+            ref = {c: data[:, i] for i, c in enumerate(header)}
+            solved[name] = (cfg, sol, ref)
+        return solved[name]
+
+    return solve

@@ -1,0 +1,158 @@
+"""Measurement data (SPEC section 3) and experiments: one measurement CSV plus its config.
+
+A measurement CSV has a time column `t` [s] (strictly increasing), one input column (`q`
+[m^3/s] or `p_line` [Pa]), optionally `T_amb` [K], and one or more measured outputs among `p_gas`,
+`p_hyd` [Pa] and `x` [m]. Reading goes through `jaxacc.tables.read_table`, so every error names
+the file, the row and the column.
+
+An `Experiment` is such a measurement turned into a simulation that can be compared with it:
+
+- the input column becomes a tabulated input (`jaxacc.inputs.Table`), linear between samples;
+  a step in the data is therefore a ramp over one sample interval;
+- time is shifted so that the experiment starts at its first sample (t = 0 there);
+- the accumulator starts at rest at the first measured state: the piston position is the first
+  measured `x` when `x` is measured (`initial.position`, with the model's `position_given` flag
+  set), otherwise whatever the config says;
+- the horizon is the last sample. With uniformly spaced samples the solver saves exactly at
+  them (`Settings(duration, sample_rate)`); with non-uniform spacing it saves on a uniform grid
+  twice as dense as the mean spacing and the outputs are interpolated linearly onto the measured
+  times (an interpolation error of order (dt^2/8) |y''|, far below sensor noise at rig rates).
+"""
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from jaxacc import parameters as P
+from jaxacc.errors import DataError
+from jaxacc.inputs import Table
+from jaxacc.solve import Settings
+from jaxacc.tables import read_table
+
+INPUTS = ("q", "p_line")
+CHANNELS = ("p_gas", "p_hyd", "x")
+COLUMNS = ("t", *INPUTS, "T_amb", *CHANNELS)
+UNIFORM_RTOL = 1e-6  # relative spread of the sample spacing below which it counts as uniform
+
+
+@dataclass
+class Measurement:
+    """One measurement CSV: times [s], the input, optional ambient temperature, the channels."""
+
+    path: Path
+    t: np.ndarray
+    quantity: str  # "flow" (column q) or "pressure" (column p_line)
+    input: np.ndarray
+    ambient: np.ndarray | None
+    channels: dict  # {name: values} for the measured outputs, in CHANNELS order
+
+
+def read_measurement(path) -> Measurement:
+    """Read and validate a measurement CSV (SPEC section 3)."""
+    path = Path(path)
+    table = read_table(path, allowed=COLUMNS, need_one_of=INPUTS)
+    if all(n in table for n in INPUTS):
+        raise DataError(f"{path}: row 1: give either column 'q' or 'p_line', not both")
+    channels = {n: table[n] for n in CHANNELS if n in table}
+    if not channels:
+        raise DataError(f"{path}: row 1: no measured output (needs one of {', '.join(CHANNELS)})")
+    for name in ("p_gas", "p_hyd", "T_amb"):
+        if name in table:
+            bad = np.nonzero(table[name] <= 0)[0]
+            if bad.size:
+                unit = "kelvin" if name == "T_amb" else "pascal (absolute)"
+                raise DataError(
+                    f"{path}: row {int(bad[0]) + 2}, column {name!r}: {table[name][bad[0]]:g} is "
+                    f"not a positive {unit} value (SI units expected)"
+                )
+    quantity = "flow" if "q" in table else "pressure"
+    return Measurement(
+        path=path,
+        t=table["t"],
+        quantity=quantity,
+        input=table["q"] if quantity == "flow" else table["p_line"],
+        ambient=table.get("T_amb"),
+        channels=channels,
+    )
+
+
+@dataclass
+class Experiment:
+    """A measurement and the simulation that reproduces it (see the module docstring).
+
+    `sigma` holds the noise standard deviation of each channel (same units as the channel);
+    `fitting.loss.estimate_noise` fills it in from the data unless given.
+    """
+
+    name: str
+    model: object  # jaxacc.Accumulator (static)
+    params: P.Parameters
+    settings: Settings
+    t: np.ndarray  # measured times, shifted to start at 0 [s]
+    data: dict  # {channel: measured values}
+    uniform: bool
+    sigma: dict = field(default_factory=dict)
+    config: object = None  # the jaxacc.Config it belongs to
+
+    @property
+    def channels(self):
+        return tuple(self.data)
+
+    @property
+    def n_residuals(self):
+        return len(self.t) * len(self.data)
+
+
+def experiment(cfg, measurement: Measurement, sigma=None) -> Experiment:
+    """The `Experiment` of `measurement` under the config `cfg` (a `jaxacc.Config`)."""
+    m = measurement
+    t = m.t - m.t[0]
+    inp = Table(
+        jnp.asarray(t),
+        jnp.asarray(m.input),
+        None if m.ambient is None else jnp.asarray(m.ambient),
+        quantity=m.quantity,
+    )
+    params = eqx.tree_at(lambda p: p.input, cfg.params, inp)
+    model = cfg.model
+    if "x" in m.channels:
+        x0 = float(m.channels["x"][0])
+        stroke = float(params.geometry.stroke)
+        if not 0.0 <= x0 <= stroke:
+            raise DataError(
+                f"{m.path}: row 2, column 'x': {x0:g} m is outside the stroke [0, {stroke:g}] m "
+                "of the config"
+            )
+        params = P.set(params, "initial.position", x0)
+        model = dataclasses.replace(model, position_given=True)
+    dt = np.diff(t)
+    uniform = bool(np.ptp(dt) <= UNIFORM_RTOL * np.mean(dt))
+    duration = float(t[-1])
+    rate = 1.0 / float(np.mean(dt)) if uniform else 2.0 / float(np.mean(dt))
+    s = cfg.settings
+    settings = Settings(duration=duration, sample_rate=rate, solver=s.solver, rtol=s.rtol,
+                        atol=s.atol, max_steps=s.max_steps)
+    if uniform and settings.n_samples != len(t):
+        uniform, settings = False, Settings(duration=duration, sample_rate=2 * rate,
+                                            solver=s.solver, rtol=s.rtol, atol=s.atol,
+                                            max_steps=s.max_steps)
+    return Experiment(
+        name=str(m.path),
+        model=model,
+        params=params,
+        settings=settings,
+        t=t,
+        data=dict(m.channels),
+        uniform=uniform,
+        sigma=dict(sigma or {}),
+        config=cfg,
+    )
+
+
+def load_experiment(cfg, path, sigma=None) -> Experiment:
+    """`experiment(cfg, read_measurement(path))`."""
+    return experiment(cfg, read_measurement(path), sigma)

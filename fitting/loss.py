@@ -1,0 +1,182 @@
+"""The fit's objective: noise-scaled residuals of every measured channel of every experiment.
+
+    r_k = (y_sim(t_i) - y_meas(t_i)) / sigma_c          for each experiment, channel c, sample i
+    loss = sum_k r_k^2                                   (chi-square)
+
+With Gaussian white sensor noise of standard deviation sigma_c, the loss is -2 log-likelihood
+up to a constant, so its Gauss-Newton curvature J^T J is the Fisher information and
+(J^T J)^-1 the covariance of the estimate (`fitting.uncertainty`).
+
+Experiments of the same shape (same model flags, solver settings, sample count, channels and
+parameter layout) are stacked and solved in one `jax.vmap`ped call, each member with its own
+`Parameters` (its own input table, initial position and, when they come from different configs,
+its own accumulator); the free values are shared by all members.
+
+Gradients: `loss_and_grad(..., mode="reverse")` differentiates through diffrax with
+`RecursiveCheckpointAdjoint` (the default of `jaxacc.simulate`); `mode="forward"` uses
+`diffrax.ForwardMode()` and `jax.jacfwd`, one tangent per free parameter, which is cheaper for a
+handful of parameters (see `experiments/bench_fit.py`). The residual Jacobian used by the
+Levenberg-Marquardt step and the covariance is always forward mode.
+"""
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxacc import parameters as P
+from jaxacc.solve import simulate
+
+from .transforms import FreeParameters
+
+_COMPILED = {}
+SIGMA_FLOOR = 1e-12  # relative to the channel's magnitude: keeps noise-free data finite
+
+
+def estimate_noise(y):
+    """Standard deviation of white noise on the sampled signal `y` [its units].
+
+    Uses second differences d_i = y_{i+1} - 2 y_i + y_{i-1}: for white noise Var d = 6 sigma^2,
+    while a smooth signal sampled at a rig's rate contributes only dt^2 y'' (tiny). The median
+    absolute deviation (scaled by 1.4826) makes it robust against the few large differences at
+    steps and friction breakaway. Quantisation with a step q adds its q/sqrt(12) as noise.
+    """
+    y = np.asarray(y, float)
+    d = y[2:] - 2.0 * y[1:-1] + y[:-2]
+    mad = 1.4826 * np.median(np.abs(d - np.median(d)))
+    sigma = mad / np.sqrt(6.0)
+    return float(max(sigma, SIGMA_FLOOR * max(np.max(np.abs(y)), 1e-300)))
+
+
+def _group_key(e):
+    leaves, treedef = jax.tree.flatten(e.params)
+    shapes = tuple(jnp.shape(leaf) for leaf in leaves)
+    return (e.model, e.settings, e.channels, e.uniform, len(e.t), treedef, shapes)
+
+
+def _stack(trees):
+    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+
+
+class Problem:
+    """Experiments + free parameters -> residuals, loss, gradient and Jacobian in u-space."""
+
+    def __init__(self, experiments, free_keys, sigma=None):
+        if not experiments:
+            raise ValueError("no experiments")
+        self.experiments = list(experiments)
+        self.free = FreeParameters(self.experiments[0].params, free_keys)
+        for e in self.experiments[1:]:
+            FreeParameters(e.params, free_keys)  # the same keys must exist everywhere
+        for e in self.experiments:
+            for c in e.channels:
+                if c not in e.sigma:
+                    e.sigma[c] = (sigma or {}).get(c) or estimate_noise(e.data[c])
+        groups = {}
+        for i, e in enumerate(self.experiments):
+            groups.setdefault(_group_key(e), []).append(i)
+        self.groups = list(groups.values())
+        self._static = []
+        self._batches = []
+        for idx in self.groups:
+            es = [self.experiments[i] for i in idx]
+            e0 = es[0]
+            self._static.append((e0.model, e0.settings, e0.channels, e0.uniform))
+            self._batches.append(dict(
+                params=_stack([e.params for e in es]),
+                data=jnp.stack([jnp.stack([jnp.asarray(e.data[c]) for c in e0.channels])
+                                for e in es]),
+                inv_sigma=jnp.asarray([[1.0 / e.sigma[c] for c in e0.channels] for e in es]),
+                t=jnp.stack([jnp.asarray(e.t) for e in es]),
+            ))
+        self.n_residuals = sum(e.n_residuals for e in self.experiments)
+
+    # --- the traced pieces ------------------------------------------------------------------
+    def _simulated(self, u, batches, adjoint):
+        """Per group: simulated channels at the measured times, shape (members, channels, n),
+        and the worst status code."""
+        values = self.free.natural(u)
+        out, status = [], jnp.zeros((), int)
+        for (model, settings, channels, uniform), b in zip(self._static, batches, strict=True):
+            def one(params, t, model=model, settings=settings, channels=channels,
+                    uniform=uniform):
+                sol = simulate(model, P.set_many(params, values), settings, adjoint=adjoint)
+                series = {**sol.states, **sol.outputs}
+                ys = [series[c] for c in channels]
+                if not uniform:
+                    ys = [jnp.interp(t, sol.ts, y) for y in ys]
+                return jnp.stack(ys), sol.status
+
+            ys, st = jax.vmap(one)(b["params"], b["t"])
+            out.append(ys)
+            status = jnp.maximum(status, jnp.max(st))
+        return out, status
+
+    def _residuals(self, u, batches, adjoint):
+        sims, status = self._simulated(u, batches, adjoint)
+        r = [((y - b["data"]) * b["inv_sigma"][:, :, None]).ravel()
+             for y, b in zip(sims, batches, strict=True)]
+        return jnp.concatenate(r), status
+
+    def _compiled(self, name):
+        # Shared by every Problem of the same structure (static parts, free keys and their
+        # transforms): data, noise and the experiments' parameters are arguments, so a new
+        # noise draw or data set reuses the compiled function.
+        key = (name, tuple(self._static), tuple(self.free.keys), tuple(self.free.transforms))
+        if key not in _COMPILED:
+            fwd = diffrax.ForwardMode()
+            rev = diffrax.RecursiveCheckpointAdjoint()
+
+            def loss_fn(u, b, adjoint):
+                r, status = self._residuals(u, b, adjoint)
+                return jnp.sum(r**2), status
+
+            fns = dict(
+                residuals=lambda u, b: self._residuals(u, b, rev),
+                simulated=lambda u, b: self._simulated(u, b, rev),
+                loss=lambda u, b: loss_fn(u, b, rev),
+                grad_reverse=lambda u, b: jax.value_and_grad(
+                    lambda u: loss_fn(u, b, rev), has_aux=True)(u),
+                grad_forward=lambda u, b: _value_and_jacfwd(lambda u: loss_fn(u, b, fwd), u),
+                jacobian=lambda u, b: _value_and_jacfwd(lambda u: self._residuals(u, b, fwd), u),
+            )
+            _COMPILED[key] = jax.jit(fns[name])
+        return _COMPILED[key]
+
+    # --- public -----------------------------------------------------------------------------
+    def residuals(self, u):
+        """(r, status): the scaled residual vector at u and the worst solver status."""
+        return self._compiled("residuals")(jnp.asarray(u, float), self._batches)
+
+    def loss(self, u):
+        """(loss, status) at u (forward solve only)."""
+        return self._compiled("loss")(jnp.asarray(u, float), self._batches)
+
+    def loss_and_grad(self, u, mode="forward"):
+        """((loss, status), dloss/du), `mode` "forward" (ForwardMode + jacfwd) or "reverse"
+        (RecursiveCheckpointAdjoint + grad)."""
+        return self._compiled(f"grad_{mode}")(jnp.asarray(u, float), self._batches)
+
+    def jacobian(self, u):
+        """((r, status), dr/du) by forward-mode differentiation through the solver."""
+        return self._compiled("jacobian")(jnp.asarray(u, float), self._batches)
+
+    def simulated(self, u):
+        """`[{channel: array at the measured times}]`, one dict per experiment (for plots)."""
+        sims, _ = self._compiled("simulated")(jnp.asarray(u, float), self._batches)
+        out = [None] * len(self.experiments)
+        for idx, ys, (_, _, channels, _) in zip(self.groups, sims, self._static, strict=True):
+            for m, i in enumerate(idx):
+                out[i] = {c: np.asarray(ys[m, j]) for j, c in enumerate(channels)}
+        return out
+
+
+def _value_and_jacfwd(f, u):
+    """((f(u), aux), df/du) in one forward-mode pass; f returns (value, aux)."""
+    def g(u):
+        value, aux = f(u)
+        return value, (value, aux)
+
+    jac, (value, aux) = jax.jacfwd(g, has_aux=True)(u)
+    return (value, aux), jac
+

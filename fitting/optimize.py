@@ -1,0 +1,158 @@
+"""The fit loop: optax Adam to approach (optional), Levenberg-Marquardt to converge.
+
+Both work in the unconstrained variables u of `fitting.transforms` on the noise-scaled residual
+vector of `fitting.loss.Problem`, and both use one compiled function: the residuals and their
+Jacobian by forward-mode differentiation through diffrax (`diffrax.ForwardMode`, one tangent
+per free parameter, cheaper than reverse mode for a handful of parameters: see
+`experiments/bench_fit.py`).
+
+- Adam (`optax.adam`, `adam_steps` iterations, learning rate `adam_lr` in u, i.e. relative
+  steps for log-transformed parameters) on the gradient 2 J^T r: robust far from the optimum.
+- Levenberg-Marquardt: solve (J^T J + lambda diag J^T J) du = -J^T r, accept the step if the
+  loss falls (lambda / 3), else lambda * 4 and retry from the same point. Near the optimum this
+  is Gauss-Newton and converges in a few iterations on a least-squares problem, where L-BFGS
+  needs many more loss-and-gradient evaluations. An iteration is one accepted step.
+
+Checkpoints: every `checkpoint_every` iterations (and at the end) the whole loop state (u,
+lambda, Adam state, iteration, loss history) goes to `DIR/checkpoint.json` (floats written
+exactly, `repr` round-trips); `resume=True` continues from it, and because the loop is
+deterministic the result equals that of an uninterrupted fit.
+"""
+
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from jaxacc.errors import DataError
+
+LAMBDA0 = 1e-2  # initial damping: a cautious first step (a failed trial costs a solve)
+MAX_TRIES = 12
+PREDICTED_TOL = 1e-10  # relative loss decrease below which LM has converged
+
+
+def _evaluate(problem, u):
+    """Residuals and Jacobian at u; a failed simulation gives loss = inf (a rejected step).
+
+    Non-finite values inside the implicit solver's linear solve raise at run time (lineax)
+    rather than returning a status, so a raised runtime error also counts as a failure.
+    """
+    try:
+        (r, status), J = problem.jacobian(u)
+        r, J = np.asarray(r), np.asarray(J)
+    except Exception as e:  # noqa: BLE001 - XlaRuntimeError or ValueError from eqx checks
+        if isinstance(e, KeyboardInterrupt):
+            raise
+        return dict(r=None, J=None, loss=np.inf, status=5)
+    ok = int(status) == 0 and np.all(np.isfinite(r)) and np.all(np.isfinite(J))
+    return dict(r=r, J=J, loss=float(r @ r) if ok else np.inf, status=int(status))
+
+
+def _save(path, state):
+    tmp = Path(path).with_suffix(".tmp")
+    tmp.write_text(json.dumps(state))
+    tmp.replace(path)
+
+
+def fit(problem, iterations=30, adam_steps=0, adam_lr=0.05, out_dir=None, resume=False,
+        checkpoint_every=2, ftol=1e-10, xtol=1e-8, progress=True, stop_after=None):
+    """Minimise `problem`'s loss; returns a dict with u, values, loss, iterations, history, and
+    the final residuals r and Jacobian J (for `fitting.uncertainty`).
+
+    `stop_after` (iterations) interrupts the loop as if killed after a checkpoint (for tests
+    of `resume`).
+    """
+    ckpt = Path(out_dir) / "checkpoint.json" if out_dir is not None else None
+    if ckpt is not None:
+        ckpt.parent.mkdir(parents=True, exist_ok=True)
+    opt = optax.adam(adam_lr)
+    u0 = problem.free.unconstrained(None)
+    adam_state = opt.init(jnp.asarray(u0))
+    treedef = jax.tree.structure(adam_state)
+    state = dict(u=[float(x) for x in u0], lam=LAMBDA0, iteration=0, history=[],
+                 adam=[np.asarray(x).tolist() for x in jax.tree.leaves(adam_state)],
+                 done=False, keys=problem.free.keys)
+    if resume:
+        if ckpt is None or not ckpt.exists():
+            raise DataError(f"--resume: no checkpoint at {ckpt}")
+        state = json.loads(ckpt.read_text())
+        if state.get("keys") != problem.free.keys:
+            raise DataError(f"{ckpt}: checkpoint is for the free keys {state.get('keys')}, "
+                            f"not {problem.free.keys}")
+    adam_state = jax.tree.unflatten(treedef, [jnp.asarray(x) for x in state["adam"]])
+    u = np.asarray(state["u"], float)
+    cur = _evaluate(problem, u)
+    if not np.isfinite(cur["loss"]):
+        raise DataError(f"the simulation fails at the starting point (status {cur['status']})")
+    total = adam_steps + iterations
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, initial=state["iteration"], desc="fit", unit="it")
+    stopped = 0
+    while not state["done"] and state["iteration"] < total:
+        if state["iteration"] < adam_steps:
+            grad = 2.0 * cur["J"].T @ cur["r"]
+            upd, adam_state = opt.update(jnp.asarray(grad), adam_state)
+            u_new = u + np.asarray(upd)
+            new = _evaluate(problem, u_new)
+            if np.isfinite(new["loss"]):
+                u, cur = u_new, new
+        else:
+            new, step = _lm_step(problem, u, cur, state)
+            if new is None:
+                state["done"] = True
+            else:
+                rel = (cur["loss"] - new["loss"]) / max(cur["loss"], 1e-300)
+                u, cur = u + step, new
+                if rel < ftol or np.max(np.abs(step)) < xtol:
+                    state["done"] = True
+        state["iteration"] += 1
+        state["history"].append(cur["loss"])
+        state["u"] = [float(x) for x in u]
+        state["adam"] = [np.asarray(x).tolist() for x in jax.tree.leaves(adam_state)]
+        if bar is not None:
+            bar.set_postfix(loss=f"{cur['loss']:.6g}")
+            bar.update(1)
+        stopped += 1
+        last = state["done"] or state["iteration"] >= total
+        if ckpt is not None and (state["iteration"] % checkpoint_every == 0 or last):
+            _save(ckpt, state)
+        if stop_after is not None and stopped >= stop_after:
+            break
+    if bar is not None:
+        bar.close()
+    return dict(
+        u=u,
+        values=dict(zip(problem.free.keys, problem.free.natural_array(u), strict=True)),
+        loss=cur["loss"],
+        iterations=state["iteration"],
+        history=list(state["history"]),
+        converged=bool(state["done"]),
+        r=cur["r"],
+        J=cur["J"],
+    )
+
+
+def _lm_step(problem, u, cur, state):
+    """One accepted Levenberg-Marquardt step from u: (evaluation at the new point, step), or
+    (None, None) when no step lowers the loss (converged or stuck)."""
+    J, r = cur["J"], cur["r"]
+    H = J.T @ J
+    g = J.T @ r
+    diag = np.maximum(np.diag(H), 1e-12 * max(np.max(np.diag(H)), 1e-300))
+    for _ in range(MAX_TRIES):
+        step = np.linalg.solve(H + state["lam"] * np.diag(diag), -g)
+        predicted = -(2.0 * g @ step + step @ H @ step)  # Gauss-Newton model of the decrease
+        if predicted < max(PREDICTED_TOL * cur["loss"], 1e-300):
+            return None, None  # converged: nothing left to gain at this noise level
+        new = _evaluate(problem, u + step)
+        if new["loss"] < cur["loss"]:
+            state["lam"] = max(state["lam"] / 3.0, 1e-12)
+            return new, step
+        state["lam"] *= 4.0
+    return None, None

@@ -1,0 +1,209 @@
+"""Batched simulation: many parameter sets in one compiled call, in chunks, over all devices.
+
+A batch is a matrix `rows[n, K]` of values for `K` dotted keys (`friction.coulomb`,
+`geometry.piston_diameter`, `input.amplitude`, ... any key of `parameters.keys`); member `i`
+simulates `parameters.set_many(params, dict(zip(keys, rows[i])))`. Derived quantities (area,
+stroke, gas mass) are computed from the leaves inside the traced function, so a diameter sweep
+needs no special case, and inputs are swept the same way through their leaves.
+
+Layout of the computation (why it looks the way it does):
+
+- Members are grouped in fixed *blocks* of `block` consecutive rows, and one block is one
+  `jax.vmap`. Under vmap, diffrax's and optimistix's loops run until every member of the vmap is
+  done, so a member's last bits depend on which other members share its vmap (measured: ~3e-6
+  relative in `p_hyd`, one step more or less, at rtol 1e-6). Fixing the blocks by row index makes
+  every result a function of (row values, row index, block) only: the chunk size and the number
+  of devices do not change a single bit.
+- One compiled call simulates one block on one device. A *chunk* is a group of blocks
+  dispatched together, round-robin over the local devices (`jax.device_put` of each block to
+  its device; JAX's asynchronous dispatch keeps all devices busy at once), then gathered. The
+  compiled program is the same whatever the chunk size or device count, so neither changes the
+  results, and each shape compiles once. Each row carries every scalar leaf
+  (`parameters.keys`; the keys not varied keep their config values), so which keys a sweep or
+  a study varies does not change the program either. Memory is bounded by the chunk, not by
+  `n`. The last block is padded with copies of the last row; padding is dropped from the
+  results.
+  (`jax.shard_map` over a `("batch",)` mesh was the first design: with the installed
+  jax/equinox, equinox's closure conversion inside optimistix's root find rejects the
+  manual-axis shardings that shard_map gives its tracers. For this embarrassingly parallel work
+  one program per block and device is equivalent and needs no collective.)
+- Only scalars (design metrics, status, step counts) leave the device unless trajectories are
+  asked for (`trajectories=("p_gas", ...)`, each `[n, n_t]`), which the Monte Carlo bands need
+  chunk by chunk and `simulate_batch` returns whole for small batches.
+
+The same code runs on CPU, GPU or several of either: it uses `jax.local_devices()` (force
+several CPU devices for testing with `XLA_FLAGS=--xla_force_host_platform_device_count=2`).
+
+Past one host: start one process per host with `jax.distributed.initialize`; each process then
+sees its own `jax.local_devices()`, every process draws the same rows (draws depend only on
+seed and index), and `Batch.chunks(rows, process_index=jax.process_index(),
+process_count=jax.process_count())` runs chunk `i` only on process `i % process_count`. Each
+process gets its rows' results; combining them (e.g. `multihost_utils.process_allgather`, or
+writing per-process files) is the caller's step: the `sweep` and `montecarlo` commands run in
+one process. Launch example (two hosts; not exercised by the tests)::
+
+    # host 0 (PROC=0) and host 1 (PROC=1):
+    python - <<'PY'
+    import os, jax, numpy as np
+    jax.distributed.initialize(coordinator_address="host0:1234", num_processes=2,
+                               process_id=int(os.environ["PROC"]))
+    import jaxacc
+    from jaxacc import sampling
+    from jaxacc.batch import Batch
+    cfg = jaxacc.load_config("configs/piston_100mm.toml")
+    keys, rows = sampling.sample(cfg.params, cfg.uncertainty, 100_000, seed=0)
+    eng = Batch(cfg.model, cfg.params, cfg.settings, keys, chunk=1024)
+    for lo, hi, res in eng.chunks(rows, process_index=jax.process_index(),
+                                  process_count=jax.process_count()):
+        np.savez(f"out/rows_{lo}_{hi}.npz", status=res["status"], **res["metrics"])
+    PY
+"""
+
+import itertools
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import metrics as M
+from . import parameters
+from .errors import ConfigError
+from .solve import simulate
+
+TRACKED = ("p_gas", "p_hyd", "x", "T_gas")  # trajectories the Monte Carlo bands follow
+
+
+def cartesian(values):
+    """`{key: [v1, v2, ...]}` -> `(keys, rows[n, K])`, the cartesian product in key order (the
+    last key varies fastest)."""
+    keys = tuple(values)
+    rows = np.array(list(itertools.product(*(values[k] for k in keys))), float)
+    return keys, rows.reshape(-1, len(keys))
+
+
+def _trajectory(sol, name):
+    return sol.states[name] if name in sol.states else sol.outputs[name]
+
+
+def member(model, settings, keys, trajectories=()):
+    """`f(params, row) -> {status, steps, metrics: {...}, traj: {...}}` for one row."""
+
+    def f(params, row):
+        p = parameters.set_many(params, {k: row[i] for i, k in enumerate(keys)})
+        sol = simulate(model, p, settings)
+        out = dict(status=sol.status, steps=sol.steps, metrics=M.design_metrics(model, p, sol))
+        if trajectories:
+            out["traj"] = {n: _trajectory(sol, n) for n in trajectories}
+        return out
+
+    return f
+
+
+_CACHE = []
+
+
+def _compiled_block(model, settings, keys, trajectories):
+    """The jitted `f(params, rows[block, K])` for one (model, settings, keys, trajectories),
+    shared by every `Batch` with an equal model (so a process compiles each shape once: the
+    rows always carry every key of `parameters.keys`, whichever keys are swept)."""
+    for m, s, k, t, f in _CACHE:
+        if (s, k, t) == (settings, keys, trajectories) and eqx.tree_equal(m, model) is True:
+            return f
+    f = eqx.filter_jit(jax.vmap(member(model, settings, keys, trajectories), in_axes=(None, 0)))
+    _CACHE.append((model, settings, keys, trajectories, f))
+    return f
+
+
+class Batch:
+    """A compiled batched runner for one (model, settings, keys) and a fixed chunk layout.
+
+    `block`: rows per vmap (results depend on it at the solver-tolerance level, see the module
+    docstring; they never depend on `chunk` or on the number of devices). `chunk`: rows per
+    group of calls, rounded up to a multiple of `block`. `trajectories`: names among
+    `TRACKED` (or any state or output) to return per member, `[n, n_t]`.
+    """
+
+    def __init__(self, model, params, settings, keys, *, block=16, chunk=256, trajectories=(),
+                 devices=None):
+        for k in keys:
+            parameters.get(params, k)  # ConfigError naming a bad key
+        if block < 1 or chunk < 1:
+            raise ConfigError(f"block and chunk must be >= 1 (got {block}, {chunk})")
+        self.model, self.params, self.settings = model, params, settings
+        self.keys = tuple(keys)
+        self.block = int(block)
+        self.devices = list(devices if devices is not None else jax.local_devices())
+        self.chunk = self.block * max(1, math.ceil(chunk / self.block))
+        self.trajectories = tuple(trajectories)
+        # every member sets every scalar leaf from its row: one compiled program per model,
+        # whichever keys a sweep or a study varies
+        self._all = tuple(parameters.keys(params))
+        self._nominal = np.array([float(parameters.get(params, k)) for k in self._all])
+        self._cols = [self._all.index(k) for k in self.keys]
+        self._call = _compiled_block(model, settings, self._all, self.trajectories)
+        self._params = [jax.device_put(params, d) for d in self.devices]
+
+    def padded(self, rows):
+        """`rows` padded to whole blocks with copies of the last row (padding is part of the
+        run's definition, so it is the same whatever the chunk size)."""
+        rows = np.asarray(rows, float).reshape(-1, len(self.keys))
+        extra = -len(rows) % self.block
+        return np.concatenate([rows, np.repeat(rows[-1:], extra, axis=0)]) if extra else rows
+
+    def run_chunk(self, padded_rows, lo):
+        """Simulate padded rows `lo : lo + chunk` (lo a multiple of `block`) -> host dict."""
+        if lo % self.block:
+            raise ValueError("a chunk must start on a block boundary")
+        part = padded_rows[lo:lo + self.chunk]
+        full = np.tile(self._nominal, (len(part), 1))
+        full[:, self._cols] = part
+        blocks = full.reshape(-1, self.block, len(self._all))
+        n_dev = len(self.devices)
+        outs = [self._call(self._params[i % n_dev], jax.device_put(b, self.devices[i % n_dev]))
+                for i, b in enumerate(blocks)]  # dispatched asynchronously
+        return jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a]), *outs)
+
+    def chunks(self, rows, start=0, process_index=0, process_count=1, skip=()):
+        """Yield `(lo, hi, result)` for the chunks of `rows` from row `start` on (a block
+        boundary); `result` covers real rows `lo:hi` only. Chunk `i` (from `start`) is run here
+        when `i % process_count == process_index` and `lo` is not in `skip`."""
+        n = len(rows)
+        padded = self.padded(rows)
+        for i, lo in enumerate(range(start, n, self.chunk)):
+            if i % process_count != process_index or lo in skip:
+                continue
+            res = self.run_chunk(padded, lo)
+            hi = min(lo + self.chunk, n)
+            yield lo, hi, jax.tree.map(lambda a, m=hi - lo: a[:m], res)
+
+    def run(self, rows, progress=False, desc="simulations"):
+        """Simulate every row; returns `{status [n], steps [n], metrics {name: [n]}, traj}`."""
+        from tqdm import tqdm
+
+        parts = []
+        with tqdm(total=len(rows), unit="sim", desc=desc, disable=not progress,
+                  smoothing=0.1) as bar:
+            for lo, hi, res in self.chunks(rows):
+                parts.append(res)
+                bar.update(hi - lo)
+        return jax.tree.map(lambda *a: np.concatenate(a), *parts)
+
+
+def simulate_batch(model, params, settings, values):
+    """Whole batched `Solution` (trajectories included) for `{key: array[n]}`: one vmap, no
+    chunks; for small batches (memory grows with n x n_t)."""
+    keys = tuple(values)
+    for k in keys:
+        parameters.get(params, k)
+    rows = jnp.stack([jnp.asarray(values[k], float) for k in keys], axis=-1)
+
+    @eqx.filter_jit
+    def run(p, r):
+        return jax.vmap(
+            lambda row: simulate(model, parameters.set_many(p, dict(zip(keys, row, strict=True))),
+                                 settings)
+        )(r)
+
+    return run(params, rows)

@@ -1,0 +1,70 @@
+"""Draws from the `[uncertainty]` table (SPEC section 2) for Monte Carlo.
+
+Each entry names a dotted key and a distribution around the config's (nominal) value:
+
+- `normal`, `std` [unit of the key]: value = nominal + std z, z ~ N(0, 1).
+- `lognormal`, `sigma` [-]: value = nominal exp(sigma z), so the nominal value is the median
+  and sigma the standard deviation of the log; stays positive.
+- `uniform`, `low`, `high` [unit of the key]: absolute bounds, value ~ U(low, high).
+
+Sample `i` of seed `s` uses the key `fold_in(PRNGKey(s), i)`, split once per uncertain key in
+table order, so a draw depends only on (seed, sample index): not on the number of samples, the
+chunk size or the device count. Draws are computed in fixed blocks of `BLOCK` indices so that
+even the floating-point evaluation is the same whatever `n` is.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import parameters
+from .config import SCHEMA
+
+BLOCK = 1024
+
+
+def _draw(spec, nominal, key):
+    dist = spec["dist"]
+    if dist == "normal":
+        return nominal + spec["std"] * jax.random.normal(key)
+    if dist == "lognormal":
+        return nominal * jnp.exp(spec["sigma"] * jax.random.normal(key))
+    return jax.random.uniform(key, minval=spec["low"], maxval=spec["high"])
+
+
+def sample(params, uncertainty, n, seed=0):
+    """`(keys, rows[n, K])`: `n` draws of the uncertain keys (order of the table)."""
+    keys = tuple(uncertainty)
+    nominal = [float(parameters.get(params, k)) for k in keys]
+    root = jax.random.PRNGKey(seed)
+
+    def one(i):
+        sub = jax.random.split(jax.random.fold_in(root, i), len(keys))
+        return jnp.stack([_draw(uncertainty[k], nominal[j], sub[j]) for j, k in enumerate(keys)])
+
+    f = jax.jit(jax.vmap(one))
+    n_pad = -(-n // BLOCK) * BLOCK
+    rows = [np.asarray(f(jnp.arange(lo, lo + BLOCK))) for lo in range(0, n_pad, BLOCK)]
+    rows = np.concatenate(rows) if rows else np.zeros((0, len(keys)))
+    return keys, rows[:n].reshape(n, len(keys))
+
+
+def invalid(keys, rows):
+    """Per row, the first reason it breaks a config bound (e.g. a negative friction force drawn
+    from a normal distribution), or "" when it is valid. Uses the config schema's bounds."""
+    out = np.full(len(rows), "", dtype=object)
+    for j, key in enumerate(keys):
+        table, name = key.split(".")
+        spec = SCHEMA.get(table, {}).get(name)
+        if spec is None:
+            continue
+        v = rows[:, j]
+        for bound, bad, op in ((spec.low, lambda v, b: ~(v > b), ">"),
+                               (spec.low_inclusive, lambda v, b: ~(v >= b), ">="),
+                               (spec.high_inclusive, lambda v, b: ~(v <= b), "<=")):
+            if bound is None:
+                continue
+            hit = bad(v, bound) & (out == "")
+            for i in np.nonzero(hit)[0]:
+                out[i] = f"invalid draw: {key} = {v[i]:.6g} (must be {op} {bound:g})"
+    return out

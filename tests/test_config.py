@@ -1,0 +1,95 @@
+"""Config validation (`jaxacc.config`, SPEC section 2): a good file loads to the values it says,
+and each kind of mistake is one `ConfigError`/`DataError` naming the key (or file, row, column).
+"""
+
+import math
+
+import numpy as np
+import pytest
+from conftest import CONFIGS
+
+import jaxacc
+from jaxacc import parameters
+from jaxacc.errors import ConfigError, DataError
+
+BASE_TEXT = (CONFIGS / "piston_100mm.toml").read_text()
+
+# (replace this line of piston_100mm.toml, by this, error must mention these words)
+BAD_CONFIGS = {
+    "unknown_key": ("piston_mass = 2.0", "piston_mass = 2.0\npiston_weight = 3.0",
+                    ("geometry.piston_weight", "unknown key")),
+    "unknown_table": ("[ambient]", "[ambiant]\ntemperature = 1.0\n[ambient]",
+                      ("[ambiant]", "unknown table")),
+    "missing_key": ("piston_mass = 2.0", "", ("geometry.piston_mass", "missing")),
+    "wrong_type": ("coulomb = 150.0", 'coulomb = "150 N"', ("friction.coulomb", "number")),
+    "negative": ("bulk_modulus = 1.5e9", "bulk_modulus = -1.5e9",
+                 ("fluid.bulk_modulus", "must be > 0")),
+    "nan": ("thermal_time_constant = 10.0", "thermal_time_constant = nan",
+            ("gas.thermal_time_constant", "not finite")),
+    "inf": ("density = 870.0", "density = inf", ("fluid.density", "not finite")),
+    "no_stroke": ("gas_dead_volume = 1.0e-4", "gas_dead_volume = 2.0e-3",
+                  ("geometry.gas_dead_volume", "no stroke")),
+    "bad_choice": ('model = "bwr"', 'model = "vdw"', ("gas.model", "'vdw'")),
+    "bad_solver": ('solver = "Kvaerno5"', 'solver = "Tsit5"', ("simulation.solver", "implicit")),
+}
+
+
+def write_config(tmp_path, old, new, name="bad.toml"):
+    assert old in BASE_TEXT
+    path = tmp_path / name
+    path.write_text(BASE_TEXT.replace(old, new, 1))
+    return path
+
+
+def test_shipped_config_loads_its_values():
+    cfg = jaxacc.load_config(CONFIGS / "piston_100mm.toml")
+    p = cfg.params
+    assert float(parameters.get(p, "friction.coulomb")) == 150.0
+    assert float(parameters.get(p, "gas.precharge_pressure")) == 5.0e6
+    assert float(p.geometry.area) == pytest.approx(math.pi * 0.1**2 / 4, rel=1e-15)
+    assert float(p.geometry.stroke) == pytest.approx((2.0e-3 - 1.0e-4) / (math.pi * 0.1**2 / 4))
+    assert cfg.settings.rtol == 1e-6 and cfg.settings.duration == 62.5
+    assert not cfg.model.eos.real_cv
+
+
+@pytest.mark.parametrize("case", sorted(BAD_CONFIGS))
+def test_bad_config_names_the_key(tmp_path, case):
+    old, new, words = BAD_CONFIGS[case]
+    path = write_config(tmp_path, old, new)
+    with pytest.raises(ConfigError) as info:
+        jaxacc.load_config(path)
+    msg = str(info.value)
+    assert "\n" not in msg and str(path) in msg
+    for w in words:
+        assert w in msg, (w, msg)
+
+
+CSV_INPUT = ('kind = "flow_sine"\namplitude = 1.0e-4\nfrequency = 0.032\noffset = 0.0',
+             'kind = "csv"\npath = "input.csv"')
+BAD_CSVS = {
+    "gap": ("t,q\n0.0,0.0\n0.5,\n1.0,1e-4\n", ("row 3", "'q'")),
+    "nan": ("t,q\n0.0,0.0\n0.5,nan\n1.0,1e-4\n", ("row 3", "'q'", "not finite")),
+    "time_not_increasing": ("t,q\n0.0,0.0\n1.0,1e-4\n1.0,2e-4\n2.0,0\n",
+                            ("row 4", "'t'", "increasing")),
+    "unknown_column": ("t,q_lpm\n0.0,0.0\n1.0,1.0\n", ("row 1", "q_lpm")),
+}
+
+
+def test_csv_input_loads(tmp_path):
+    (tmp_path / "input.csv").write_text("t,q\n0.0,0.0\n1.0,1e-4\n2.0,0.0\n")
+    cfg = jaxacc.load_config(write_config(tmp_path, *CSV_INPUT))
+    assert cfg.params.input.quantity == "flow"
+    np.testing.assert_allclose(float(cfg.params.input(0.5)), 5e-5, rtol=1e-14)
+
+
+@pytest.mark.parametrize("case", sorted(BAD_CSVS))
+def test_bad_csv_input_names_file_row_column(tmp_path, case):
+    text, words = BAD_CSVS[case]
+    csv = tmp_path / "input.csv"
+    csv.write_text(text)
+    with pytest.raises(DataError) as info:
+        jaxacc.load_config(write_config(tmp_path, *CSV_INPUT))
+    msg = str(info.value)
+    assert "\n" not in msg and str(csv) in msg
+    for w in words:
+        assert w in msg, (w, msg)

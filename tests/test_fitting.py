@@ -1,0 +1,216 @@
+"""Identification (`fitting/`): recovery of known parameters from the virtual rig, uncertainty,
+gradients against finite differences, bad data, TOML round trip, resume.
+
+Data: the 100 mm config with tau = 2 s as the truth; the rig's 0.5 Hz sinusoidal flow run (2 s)
+and a 1 MPa line-pressure step (4 s), 250 Hz, with the rig's sensor model. The fit starts 3-5 %
+off the truth. Tolerances (measured errors over seeds 0-2: F_C <= 5.4 %, F_S <= 0.6 %,
+F_v <= 8 %, tau <= 0.02 %): F_C, F_S and tau within 6 %, F_v (std ~6 % with 2 s of sliding)
+within 12 %. The Gauss-Newton stds understate the scatter on this stick-slip data (the step run's
+stick phases make the loss far from quadratic): mean (error/std)^2 was 7.5 over 12 values, so
+the check asks only for the std to be right within a factor 4.
+"""
+
+import dataclasses
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import short
+
+import jaxacc
+from fitting import data, loss, optimize, rig, uncertainty
+from fitting.report import dumps_toml, fitted_config
+from jaxacc import parameters as P
+from jaxacc.errors import ConfigError, DataError
+
+FREE = ["friction.coulomb", "friction.static", "friction.viscous", "gas.thermal_time_constant"]
+TRUTH = {"friction.coulomb": 150.0, "friction.static": 200.0, "friction.viscous": 400.0,
+         "gas.thermal_time_constant": 2.0}
+START = {"friction.coulomb": 145.0, "friction.static": 206.0, "friction.viscous": 380.0,
+         "gas.thermal_time_constant": 2.1}
+RUNS = {"sine": 2.0, "step": 4.0}  # run: duration [s]
+
+
+@pytest.fixture(scope="session")
+def truth_cfg(config_100mm):
+    return dataclasses.replace(
+        config_100mm, params=P.set_many(config_100mm.params, TRUTH))
+
+
+@pytest.fixture(scope="session")
+def rig_truth(truth_cfg):
+    """Noise-free rig runs (simulated once)."""
+    return {r: rig.truth(truth_cfg, r, d, frequency=0.5) for r, d in RUNS.items()}
+
+
+def _problem(truth_cfg, rig_truth, seed, start=START):
+    cfg = dataclasses.replace(truth_cfg, params=P.set_many(truth_cfg.params, start))
+    exps = []
+    for run, cols in rig_truth.items():
+        c = rig.add_noise(cols, run, seed)
+        inp = "q" if "q" in c else "p_line"
+        m = data.Measurement(run, c["t"], "flow" if inp == "q" else "pressure", c[inp], None,
+                             {k: c[k] for k in data.CHANNELS})
+        exps.append(data.experiment(cfg, m))
+    return loss.Problem(exps, FREE)
+
+
+@pytest.fixture(scope="session")
+def fits(truth_cfg, rig_truth):
+    """Fits to three noise draws: (problem, result, std) each."""
+    out = []
+    for seed in range(3):
+        pr = _problem(truth_cfg, rig_truth, seed)
+        res = optimize.fit(pr, iterations=6, progress=False)
+        _, std, _, _ = uncertainty.covariance(res["J"], res["r"], pr.free.jacobian_diag(res["u"]))
+        out.append((pr, res, std))
+    return out
+
+
+def test_recovers_known_parameters(fits):
+    pr, res, std = fits[0]
+    assert res["converged"]
+    for k in FREE:
+        err = res["values"][k] - TRUTH[k]
+        tol = 0.12 if k == "friction.viscous" else 0.06
+        assert abs(err) < tol * TRUTH[k], (k, res["values"][k])
+
+
+def test_std_consistent_with_actual_error(fits):
+    """Over the noise draws, the normalised errors (error / reported std) have a mean square of
+    order one (loose: std right within a factor 4, see the module docstring)."""
+    z = np.array([[(res["values"][k] - TRUTH[k]) / s for k, s in zip(FREE, std, strict=True)]
+                  for _, res, std in fits])
+    assert 1 / 16 < np.mean(z**2) < 16.0, z
+
+
+def test_noise_estimate_matches_sensor(fits):
+    pr = fits[0][0]
+    sensors = rig.Sensors()
+    for e in pr.experiments:
+        for c in ("p_gas", "p_hyd"):
+            assert e.sigma[c] == pytest.approx(sensors.pressure_noise, rel=0.15)
+
+
+def test_gradients_against_finite_differences(truth_cfg):
+    """dloss/du by forward mode (2 J^T r, ForwardMode) and by reverse mode
+    (RecursiveCheckpointAdjoint) against central differences of the loss (h = 1e-3 in u).
+
+    At rtol 1e-10 (1 s of the sine run): at the fit's rtol 1e-6 the loss of the discrete,
+    adaptively stepped solution is rough on a 1e-5 relative scale of the parameters (measured:
+    central differences with h = 1e-5 off by factors), so finite differences only check the
+    derivative of the converged solution. Measured agreement: 1e-4 relative (1e-2 for the small
+    F_S component); forward and reverse mode agree to 1e-13.
+    """
+    cfg = dataclasses.replace(truth_cfg, settings=short(truth_cfg, 1.0, rtol=1e-10, atol=1e-13))
+    pr = _problem(cfg, {"sine": rig.truth(cfg, "sine", 1.0, frequency=0.5)}, 0)
+    u = pr.free.unconstrained(None)
+    (r, _), J = pr.jacobian(u)
+    g_fwd = 2.0 * np.asarray(J).T @ np.asarray(r)
+    (_, _), g_rev = pr.loss_and_grad(u, mode="reverse")
+    scale = np.max(np.abs(g_fwd))
+    h = 1e-3
+    for i in range(len(u)):
+        du = np.zeros_like(u)
+        du[i] = h
+        lp = float(np.sum(np.asarray(pr.jacobian(u + du)[0][0]) ** 2))
+        lm = float(np.sum(np.asarray(pr.jacobian(u - du)[0][0]) ** 2))
+        fd = (lp - lm) / (2 * h)
+        assert g_fwd[i] == pytest.approx(fd, rel=1e-3, abs=1e-6 * scale), i
+        assert float(g_rev[i]) == pytest.approx(g_fwd[i], rel=1e-9, abs=1e-12 * scale), i
+
+
+def test_resume_equals_uninterrupted(truth_cfg, rig_truth, tmp_path):
+    pr = _problem(truth_cfg, rig_truth, 1)
+    whole = optimize.fit(pr, iterations=4, out_dir=tmp_path / "a", checkpoint_every=2,
+                         progress=False)
+    (tmp_path / "b").mkdir()
+    optimize.fit(pr, iterations=4, out_dir=tmp_path / "b", checkpoint_every=2, progress=False,
+                 stop_after=3)  # killed after iteration 3: the checkpoint holds iteration 2
+    resumed = optimize.fit(pr, iterations=4, out_dir=tmp_path / "b", checkpoint_every=2,
+                           progress=False, resume=True)
+    np.testing.assert_array_equal(resumed["u"], whole["u"])
+    assert resumed["history"] == whole["history"]
+    assert resumed["iterations"] == whole["iterations"]
+
+
+def test_covariance_warns_on_inseparable_parameters():
+    """Two columns of J nearly proportional: the pair is named and J^T J flagged singular."""
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal(200)
+    J = np.column_stack([a, 2 * a + 1e-9 * rng.standard_normal(200), rng.standard_normal(200)])
+    _, std, corr, problems = uncertainty.covariance(J, rng.standard_normal(200), np.ones(3))
+    with pytest.warns(uncertainty.IdentifiabilityWarning, match="k0 and k1"):
+        msgs = uncertainty.check_correlations(["k0", "k1", "k2"], corr, problems)
+    assert any("near-singular" in m for m in msgs)
+
+
+def test_covariance_of_linear_least_squares():
+    """For a linear model r = J u - y with unit noise the covariance is (J^T J)^-1 exactly."""
+    rng = np.random.default_rng(1)
+    J = rng.standard_normal((50, 3))
+    cov, std, _, _ = uncertainty.covariance(J, np.zeros(50), np.array([1.0, 2.0, 3.0]),
+                                            scale_by_fit=False)
+    expect = np.linalg.inv(J.T @ J) * np.outer([1, 2, 3], [1, 2, 3])
+    np.testing.assert_allclose(cov, expect, rtol=1e-10)
+
+
+@pytest.mark.parametrize("text, match", [
+    ("t,q,p_gas\n0,0,1e6\n0,0,1e6\n", "row 3, column 't'"),
+    ("t,q,p_gas\n0,0,1e6\n1,x,1e6\n", "row 3, column 'q'"),
+    ("t,q,p_gas\n0,0,1e6\n1,0,nan\n", "row 3, column 'p_gas'"),
+    ("t,q,p_gas_bar\n0,0,10\n1,0,10\n", "row 1: unknown column 'p_gas_bar'"),
+    ("t,q,T_amb\n0,0,293\n1,0,293\n", "no measured output"),
+    ("t,q,p_line,x\n0,0,1e6,0\n1,0,1e6,0\n", "either column 'q' or 'p_line'"),
+    ("t,p_gas\n0,1e6\n1,1e6\n", "needs one of the columns q, p_line"),
+    ("t,q,p_gas\n0,0,1e6\n1,0,-50\n", "row 3, column 'p_gas'"),
+])
+def test_bad_data_refused(tmp_path, text, match):
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    with pytest.raises(DataError, match=match) as e:
+        data.read_measurement(path)
+    assert "bad.csv" in str(e.value)
+
+
+def test_position_outside_stroke_refused(tmp_path, config_100mm):
+    path = tmp_path / "x.csv"
+    path.write_text("t,q,x\n0,0,5.0\n1,0,5.0\n")
+    with pytest.raises(DataError, match="row 2, column 'x'"):
+        data.load_experiment(config_100mm, path)
+
+
+def test_experiment_starts_at_measured_position(tmp_path, config_100mm):
+    path = tmp_path / "m.csv"
+    path.write_text("t,q,x\n1.0,0,0.05\n1.5,0,0.05\n2.0,0,0.05\n")
+    e = data.load_experiment(config_100mm, path)
+    assert e.model.position_given and float(e.params.initial.position) == 0.05
+    assert e.uniform and e.settings.n_samples == 3 and e.settings.duration == 1.0
+    np.testing.assert_array_equal(e.t, [0.0, 0.5, 1.0])
+
+
+def test_unknown_free_key_is_a_config_error(config_100mm, tmp_path):
+    path = tmp_path / "m.csv"
+    path.write_text("t,q,x\n0,0,0.05\n1,0,0.05\n")
+    e = data.load_experiment(config_100mm, path)
+    with pytest.raises(ConfigError, match="friction.colomb"):
+        loss.Problem([e], ["friction.colomb"])
+    from jaxacc.cli import main
+
+    cfg = str(Path(__file__).resolve().parents[1] / "configs" / "piston_100mm.toml")
+    assert main(["fit", cfg, "--data", str(path), "--free", "friction.colomb"]) == 2
+
+
+def test_fitted_toml_round_trip(config_100mm, tmp_path):
+    raw = fitted_config(config_100mm, {"friction.coulomb": 151.25, "gas.thermal_time_constant":
+                                       1.0 / 3.0})
+    raw["uncertainty"] = {"friction.coulomb": {"dist": "normal", "std": 15.0}}
+    text = dumps_toml(raw)
+    assert tomllib.loads(text) == raw
+    (tmp_path / "f.toml").write_text(text)
+    cfg = jaxacc.load_config(tmp_path / "f.toml")
+    assert float(cfg.params.friction.coulomb) == 151.25
+    assert float(cfg.params.gas.thermal_time_constant) == 1.0 / 3.0
+    assert json.dumps(cfg.uncertainty)
