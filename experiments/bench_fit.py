@@ -64,7 +64,7 @@ def main():
     pr = loss.Problem(exps, FREE)
     print(f"data: {', '.join(f'{r} {d:g} s' for r, d in RUNS.items())}; "
           f"{pr.n_residuals} residuals")
-    u = pr.free.unconstrained(None)
+    u = pr.u0()
     rows = {
         "forward loss": lambda: pr.loss(u)[0],
         "loss+grad reverse (RecursiveCheckpointAdjoint)": lambda: pr.loss_and_grad(u, "reverse"),
@@ -81,7 +81,8 @@ def main():
     res = optimize.fit(pr, iterations=20, progress=False)
     wall = time.perf_counter() - t0
     _, std, corr, problems = uncertainty.covariance(res["J"], res["r"],
-                                                    pr.free.jacobian_diag(res["u"]))
+                                                    pr.dx_du(res["u"]))
+    std, corr = std[:len(FREE)], corr[:len(FREE), :len(FREE)]  # marginal over nuisances
     print(f"fit: {wall:.1f} s wall (compiled), {res['iterations']} iterations, "
           f"converged {res['converged']}, loss {res['loss']:.2f}")
     print(f"{'parameter':28s} {'truth':>10s} {'start':>10s} {'fitted':>10s} {'error':>8s} "

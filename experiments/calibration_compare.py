@@ -9,8 +9,10 @@ Paper's way:
   from a Savitzky-Golay derivative of the measured position (window 51 samples, cubic), then
   F(v) = sign(v) (F_C + (F_S - F_C) exp(-(v/v_S)^2)) + F_v v fitted by `scipy.optimize.curve_fit`
   to the sliding samples (|v| > 1 mm/s), v_S fixed at the config value (as we fit it below).
-- tau off the step response: p_gas(t) = p_inf + (p_1 - p_inf) exp(-(t - t_1)/tau) fitted to the
-  gas pressure from 0.3 s after the step (when the piston has come to rest) on.
+- tau off the step response: after a line-pressure step the gas pressure is held near the line
+  pressure while the compressed gas cools, so the gas volume (the piston position) creeps on as
+  x(t) = x_inf + (x_1 - x_inf) exp(-(t - t_1)/tau); fitted to the measured position from 0.3 s
+  after the step (once the fast compression is over) on.
 
 Ours: F_C, F_S, F_v, tau fitted together to both runs through the solver (`fitting`).
 
@@ -55,9 +57,9 @@ def stribeck_from_sine(cols, params):
 
 
 def tau_from_step(cols):
-    """tau read off the step response's gas-pressure relaxation (exponential fit)."""
+    """tau read off the step response's creep of the gas volume (exponential fit to x)."""
     sel = cols["t"] >= T_STEP + 0.3
-    t, p = cols["t"][sel] - cols["t"][sel][0], cols["p_gas"][sel]
+    t, p = cols["t"][sel] - cols["t"][sel][0], cols["x"][sel]
 
     def curve(t, p_inf, dp, tau):
         return p_inf + dp * np.exp(-t / tau)
@@ -84,7 +86,8 @@ def main():
     t0 = time.perf_counter()
     res = optimize.fit(pr, iterations=20, progress=False)
     wall = time.perf_counter() - t0
-    _, std, _, _ = uncertainty.covariance(res["J"], res["r"], pr.free.jacobian_diag(res["u"]))
+    _, std, _, _ = uncertainty.covariance(res["J"], res["r"], pr.dx_du(res["u"]))
+    std = std[:len(FREE)]  # marginal over the nuisance initial positions
     print(f"rig: sine {SINE_F} Hz {SINE_T} s, step 1 MPa {STEP_T} s, 250 Hz, seed 0")
     print(f"all-at-once fit: {wall:.1f} s (incl. compile), {res['iterations']} iterations")
     print(f"{'parameter':28s} {'truth':>9s} {'one-group':>10s} {'error':>8s} {'all-at-once':>12s} "

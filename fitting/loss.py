@@ -30,6 +30,7 @@ from jaxacc.solve import simulate
 from .transforms import FreeParameters
 
 _COMPILED = {}
+POSITION_SCALE = 1e-5  # [m] per unit of a nuisance initial-position offset
 SIGMA_FLOOR = 1e-12  # relative to the channel's magnitude: keeps noise-free data finite
 
 
@@ -61,7 +62,7 @@ def _stack(trees):
 class Problem:
     """Experiments + free parameters -> residuals, loss, gradient and Jacobian in u-space."""
 
-    def __init__(self, experiments, free_keys, sigma=None):
+    def __init__(self, experiments, free_keys, sigma=None, fit_initial_position=True):
         if not experiments:
             raise ValueError("no experiments")
         self.experiments = list(experiments)
@@ -72,6 +73,11 @@ class Problem:
             for c in e.channels:
                 if c not in e.sigma:
                     e.sigma[c] = (sigma or {}).get(c) or estimate_noise(e.data[c])
+        # Nuisance parameters: the initial position of each experiment that measures x. Taking
+        # it from the first (noisy) sample alone offsets the whole trajectory by that sample's
+        # noise, a bias the fit would absorb into the physical parameters (measured: F_v +31 %).
+        self.nuisance = [i for i, e in enumerate(self.experiments)
+                         if fit_initial_position and "x" in e.channels]
         groups = {}
         for i, e in enumerate(self.experiments):
             groups.setdefault(_group_key(e), []).append(i)
@@ -88,6 +94,8 @@ class Problem:
                                 for e in es]),
                 inv_sigma=jnp.asarray([[1.0 / e.sigma[c] for c in e0.channels] for e in es]),
                 t=jnp.stack([jnp.asarray(e.t) for e in es]),
+                nuisance=jnp.asarray([len(self.free) + self.nuisance.index(i)
+                                      if i in self.nuisance else -1 for i in idx]),
             ))
         self.n_residuals = sum(e.n_residuals for e in self.experiments)
 
@@ -96,18 +104,23 @@ class Problem:
         """Per group: simulated channels at the measured times, shape (members, channels, n),
         and the worst status code."""
         values = self.free.natural(u)
+        u_ext = jnp.concatenate([u, jnp.zeros(1)])  # index -1: no nuisance offset
         out, status = [], jnp.zeros((), int)
         for (model, settings, channels, uniform), b in zip(self._static, batches, strict=True):
-            def one(params, t, model=model, settings=settings, channels=channels,
+            def one(params, t, k, model=model, settings=settings, channels=channels,
                     uniform=uniform):
-                sol = simulate(model, P.set_many(params, values), settings, adjoint=adjoint)
+                params = P.set_many(params, values)
+                if model.position_given:
+                    x0 = params.initial.position + POSITION_SCALE * u_ext[k]
+                    params = P.set(params, "initial.position", x0)
+                sol = simulate(model, params, settings, adjoint=adjoint)
                 series = {**sol.states, **sol.outputs}
                 ys = [series[c] for c in channels]
                 if not uniform:
                     ys = [jnp.interp(t, sol.ts, y) for y in ys]
                 return jnp.stack(ys), sol.status
 
-            ys, st = jax.vmap(one)(b["params"], b["t"])
+            ys, st = jax.vmap(one)(b["params"], b["t"], b["nuisance"])
             out.append(ys)
             status = jnp.maximum(status, jnp.max(st))
         return out, status
@@ -144,6 +157,27 @@ class Problem:
         return _COMPILED[key]
 
     # --- public -----------------------------------------------------------------------------
+    @property
+    def n_params(self):
+        """Length of u: the free parameters, then one initial-position offset per experiment
+        that measures x (in units of POSITION_SCALE)."""
+        return len(self.free) + len(self.nuisance)
+
+    def u0(self, values=None):
+        """The starting u (free parameters at `values` or their initial values)."""
+        return np.concatenate([self.free.unconstrained(values), np.zeros(len(self.nuisance))])
+
+    def values(self, u):
+        """`{key: natural value}` of the free parameters at u."""
+        n = len(self.free)
+        return dict(zip(self.free.keys, self.free.natural_array(u[:n]), strict=True))
+
+    def dx_du(self, u):
+        """d(natural)/du for every entry of u (nuisance offsets: POSITION_SCALE)."""
+        n = len(self.free)
+        return np.concatenate([self.free.jacobian_diag(u[:n]),
+                               np.full(len(self.nuisance), POSITION_SCALE)])
+
     def residuals(self, u):
         """(r, status): the scaled residual vector at u and the worst solver status."""
         return self._compiled("residuals")(jnp.asarray(u, float), self._batches)

@@ -69,7 +69,7 @@ def fit(problem, iterations=30, adam_steps=0, adam_lr=0.05, out_dir=None, resume
     if ckpt is not None:
         ckpt.parent.mkdir(parents=True, exist_ok=True)
     opt = optax.adam(adam_lr)
-    u0 = problem.free.unconstrained(None)
+    u0 = problem.u0()
     adam_state = opt.init(jnp.asarray(u0))
     treedef = jax.tree.structure(adam_state)
     state = dict(u=[float(x) for x in u0], lam=LAMBDA0, iteration=0, history=[],
@@ -128,7 +128,7 @@ def fit(problem, iterations=30, adam_steps=0, adam_lr=0.05, out_dir=None, resume
         bar.close()
     return dict(
         u=u,
-        values=dict(zip(problem.free.keys, problem.free.natural_array(u), strict=True)),
+        values=problem.values(u),
         loss=cur["loss"],
         iterations=state["iteration"],
         history=list(state["history"]),

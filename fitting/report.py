@@ -131,8 +131,9 @@ def run_fit(config, data, free, out=None, resume=False, iterations=30, adam_step
     out.mkdir(parents=True, exist_ok=True)
     result = fit(problem, iterations=iterations, adam_steps=adam_steps, out_dir=out,
                  resume=resume, progress=progress)
-    dx_du = problem.free.jacobian_diag(result["u"])
-    _, std, corr, problems = covariance(result["J"], result["r"], dx_du)
+    _, std, corr, problems = covariance(result["J"], result["r"], problem.dx_du(result["u"]))
+    n = len(problem.free)  # marginal over the nuisance initial positions
+    std, corr = std[:n], corr[:n, :n]
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", IdentifiabilityWarning)
         msgs = check_correlations(problem.free.keys, corr, problems)

@@ -75,6 +75,28 @@ class Accumulator(eqx.Module):
     def index(self, name):
         return self.state_names.index(name)
 
+    def inactive_keys(self, p: Parameters):
+        """`{dotted key: reason}` for the leaves this model ignores (an extension that is off,
+        the orifice of a flow input, the default that a given value replaces). Sweeping,
+        sampling or fitting one of them would silently change nothing, so callers refuse them."""
+        off = {}
+        tables = {"wall": (self.wall, "[wall] is off"),
+                  "leakage": (self.leakage, "[leakage] is off"),
+                  "orifice": (p.input.quantity == "pressure", "a flow input bypasses the orifice")}
+        for table, (on, why) in tables.items():
+            if not on:
+                for name in getattr(p, table).__dataclass_fields__:
+                    off[f"{table}.{name}"] = why
+        if self.mass_given:
+            off["gas.precharge_pressure"] = off["gas.precharge_temperature"] = "gas.mass is given"
+        else:
+            off["gas.mass"] = "the gas mass follows from the precharge"
+        if not self.position_given:
+            off["initial.position"] = "initial.position is not set in the config"
+        if not self.gas_temperature_given:
+            off["initial.gas_temperature"] = "initial.gas_temperature is not set in the config"
+        return off
+
     # --- set-up -----------------------------------------------------------------------------
     def derived(self, p: Parameters) -> Derived:
         g = p.geometry
@@ -120,7 +142,7 @@ class Accumulator(eqx.Module):
 
         `y` is physical. Returns `(rates, outputs)`, both dicts keyed by name.
         """
-        s = dict(zip(self.state_names, y))
+        s = dict(zip(self.state_names, y, strict=True))
         g = p.geometry
         x, v, z, T, p_hyd = (s[n] for n in BASE_STATES)
         t_amb = p.input.ambient_temperature(t, p.ambient)
@@ -184,7 +206,7 @@ class Accumulator(eqx.Module):
     def stored_energy(self, y, p: Parameters):
         """Mechanical energy stored outside the integrals: piston kinetic and potential energy,
         end-stop springs [J]."""
-        s = dict(zip(self.state_names, y))
+        s = dict(zip(self.state_names, y, strict=True))
         g = p.geometry
         x, v = s["x"], s["v"]
         return (

@@ -33,7 +33,8 @@ def _simulate(args):
     for p in plots:
         print(f"wrote {p}")
     if summary["status"] != "ok":
-        print(f"jaxacc: simulation failed: {summary['status']}", file=sys.stderr)
+        print(f"jaxacc: simulation failed: {summary['status']} at t = "
+              f"{summary['computed_until']:g} s (trajectory.csv ends there)", file=sys.stderr)
         return 1
     print(f"ok: {summary['steps']} steps ({summary['rejected_steps']} rejected), "
           f"p_gas {summary['p_gas_min'] / 1e6:.3f}..{summary['p_gas_max'] / 1e6:.3f} MPa, "
@@ -60,6 +61,8 @@ def _sweep(args):
 
     cfg = load(args.config)
     values = sweep.parse_sets(args.set, cfg.params)
+    for key in values:
+        cfg.require_active(key, "--set")
     out = Path(args.out or Path("runs") / f"sweep_{Path(args.config).stem}")
     res = sweep.run(cfg, values, out)
     for p in res["written"]:

@@ -9,6 +9,8 @@ XLA compile). The file name hashes everything the program depends on: the static
 model, parameters and settings, the shapes of the parameter arrays, the jaxacc sources and the
 versions of JAX and its libraries. Without a cache folder, without `flatbuffers` (needed by
 `jax.export` serialisation) or when exporting fails, it is plain `eqx.filter_jit(simulate)`.
+Exporting fails when the program holds host callbacks, i.e. with `EQX_ON_ERROR=raise`, which
+is what a process gets that imported equinox before jaxacc (see `jaxacc/__init__.py`).
 """
 
 import hashlib

@@ -131,6 +131,20 @@ class Config:
     raw: dict = field(default_factory=dict)
     path: Path | None = None
 
+    def require_active(self, key, origin):
+        """Raise a ConfigError naming `origin` (e.g. "--set") if `key` is not a numeric
+        parameter of this config or has no effect in it (see `Accumulator.inactive_keys`)."""
+        _require_active(self.model, self.params, key, origin)
+
+
+def _require_active(model, params, key, origin):
+    if key not in P.keys(params):
+        raise ConfigError(f"{origin} {key!r}: not a numeric parameter (known: "
+                          f"{', '.join(k for k in P.keys(params))})")
+    why = model.inactive_keys(params).get(key)
+    if why is not None:
+        raise ConfigError(f"{origin} {key!r}: has no effect in this config ({why})")
+
 
 def _value(where, name, spec: Key, table):
     if name not in table:
@@ -204,13 +218,11 @@ def _input(raw, base_dir):
     return Table(jnp.asarray(data["t"]), jnp.asarray(value), amb, quantity=quantity)
 
 
-def _uncertainty(raw, params, where="uncertainty"):
+def _uncertainty(raw, model, params, where="uncertainty"):
     table = raw.get(where, {})
-    known = P.keys(params)
     out = {}
     for key, spec in table.items():
-        if key not in known:
-            raise ConfigError(f"{where}.{key!r}: not a numeric parameter of this config")
+        _require_active(model, params, key, f"[{where}]")
         if not isinstance(spec, dict) or spec.get("dist") not in DISTRIBUTIONS:
             raise ConfigError(
                 f"{where}.{key!r}: needs dist = one of {', '.join(DISTRIBUTIONS)}"
@@ -258,7 +270,7 @@ def from_dict(raw, base_dir=Path("."), path=None) -> Config:
         raise ConfigError(f"{missing}: missing required key (or give gas.mass)")
     if inp.quantity == "pressure" and t["orifice"] is None:
         raise ConfigError("[orifice]: required for a pressure input")
-    stroke = (geo["gas_volume"] - geo["gas_dead_volume"]) / (math.pi * geo["piston_diameter"] ** 2 / 4)
+    stroke = float(Geometry(**geo).stroke)
     initial = t["initial"]
     if initial["position"] is not None and initial["position"] > stroke:
         raise ConfigError(f"initial.position: {initial['position']:g} m is beyond the stroke "
@@ -302,7 +314,7 @@ def from_dict(raw, base_dir=Path("."), path=None) -> Config:
         gas_temperature_given=initial["gas_temperature"] is not None,
     )
     settings = Settings(**sim)
-    return Config(model, params, settings, _uncertainty(raw, params), raw, path)
+    return Config(model, params, settings, _uncertainty(raw, model, params), raw, path)
 
 
 def load(path) -> Config:

@@ -15,30 +15,40 @@ EXTENSION_COLUMNS = ("T_wall", "gas_mass")
 
 
 def columns(model, sol):
-    """The trajectory as `{column: numpy array}` in the order of SPEC section 3."""
+    """The trajectory as `{column: numpy array}` in the order of SPEC section 3.
+
+    Only the samples the solver reached are kept: after a failure (step limit, cavitation, ...)
+    the trajectory ends at the last computed sample instead of carrying non-finite rows.
+    """
     data = {"t": sol.ts, **sol.states, **sol.outputs}
     names = TRAJECTORY_COLUMNS + tuple(c for c in EXTENSION_COLUMNS if c in model.state_names)
-    return {n: np.asarray(data[n], float) for n in names}
+    states = np.stack([np.asarray(v) for v in sol.states.values()], axis=-1)
+    bad = np.nonzero(~np.all(np.isfinite(states), axis=-1))[0]
+    n = int(bad[0]) if bad.size else len(states)
+    return {name: np.asarray(data[name], float)[:n] for name in names}
 
 
 def summary(model, params, sol, wall_time=None):
     """The metrics of `summary.json`: extremes, energy bookkeeping [J], solver statistics."""
     cols = columns(model, sol)
+    code = int(sol.status)
     out = {}
     for name in ("p_gas", "p_hyd", "T_gas", "x"):
-        out[f"{name}_max"] = float(np.max(cols[name]))
-        out[f"{name}_min"] = float(np.min(cols[name]))
-    if model.energy:
+        out[f"{name}_max"] = float(np.max(cols[name])) if len(cols["t"]) else None
+        out[f"{name}_min"] = float(np.min(cols[name])) if len(cols["t"]) else None
+    if code != 0:
+        out["computed_until"] = float(cols["t"][-1]) if len(cols["t"]) else 0.0
+    if model.energy and code == 0:
         out.update({k: float(v) for k, v in energy_balance(model, params, sol).items()})
     if model.wall and "wall_heat_out" not in out:
         # Without the energy integrals: trapezoid of G_a (T_wall - T_amb) over the samples.
+        t_amb = np.asarray(sol.outputs["T_amb"])[: len(cols["t"])]
         out["wall_heat_out"] = float(np.sum(
-            params.wall.ambient_conductance
-            * np.diff(sol.ts) * 0.5 * _pair_sum(cols["T_wall"] - np.asarray(sol.outputs["T_amb"]))
+            params.wall.ambient_conductance * np.diff(cols["t"]) * 0.5
+            * _pair_sum(cols["T_wall"] - t_amb)
         ))
     if model.leakage:
         out["gas_lost"] = float(cols["gas_mass"][0] - cols["gas_mass"][-1])
-    code = int(sol.status)
     out.update(
         steps=int(sol.steps),
         rejected_steps=int(sol.rejected_steps),

@@ -128,26 +128,34 @@ def implicit_solver(name, rtol=1e-6, n_quadratures=0):
     return cls(root_finder=optx.Newton(rtol=tol, atol=tol, linear_solver=linear))
 
 
-def _status(model, result, states):
-    code = jnp.where(
-        result == diffrax.RESULTS.successful,
-        OK,
-        jnp.where(
-            result == diffrax.RESULTS.max_steps_reached,
-            STEP_LIMIT,
-            jnp.where(
-                (result == diffrax.RESULTS.nonlinear_divergence)
-                | (result == diffrax.RESULTS.nonlinear_max_steps_reached),
-                NEWTON,
-                FAILURE,
-            ),
-        ),
-    )
+def _status(result, states):
+    """Map diffrax's result and the saved states to a `STATUS` code."""
+    R = diffrax.RESULTS
     p_hyd = states["p_hyd"]
     finite = jnp.all(jnp.isfinite(p_hyd))
     cavitated = jnp.any(jnp.where(jnp.isfinite(p_hyd), p_hyd, 1.0) < 0.0)
-    code = jnp.where((code == OK) & cavitated, CAVITATION, code)
-    return jnp.where((code == OK) & ~finite, NONFINITE, code)
+    conditions = [
+        result == R.event_occurred,
+        result == R.max_steps_reached,
+        (result == R.nonlinear_divergence) | (result == R.nonlinear_max_steps_reached),
+        result != R.successful,
+        cavitated,
+        ~finite,
+    ]
+    codes = [CAVITATION, STEP_LIMIT, NEWTON, FAILURE, CAVITATION, NONFINITE]
+    return jnp.select(conditions, codes, OK)
+
+
+def _cavitation_event(model):
+    """Stop the solve as soon as p_hyd < 0 at the end of a step (cavitation).
+
+    The fluid model (eq. 11) has no meaning below zero pressure, and past it p_hyd falls at
+    B q / V_hyd (~1e13 Pa/s for a drained port): the solver would grind to the step limit well
+    before the next saved sample. Stopping marks the run as cavitated; the samples after the
+    event are reported as not computed (status 3), never returned as if valid.
+    """
+    i = model.index("p_hyd")
+    return diffrax.Event(lambda t, y, args, **kwargs: y[i] < 0.0)
 
 
 def simulate(model: Accumulator, params: Parameters, settings: Settings,
@@ -171,6 +179,7 @@ def simulate(model: Accumulator, params: Parameters, settings: Settings,
         saveat=diffrax.SaveAt(ts=ts),
         stepsize_controller=controller,
         max_steps=settings.max_steps,
+        event=_cavitation_event(model),
         throw=False,
         adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
     )
@@ -182,7 +191,7 @@ def simulate(model: Accumulator, params: Parameters, settings: Settings,
         ts=ts,
         states=states,
         outputs=outputs,
-        status=_status(model, sol.result, states),
+        status=_status(sol.result, states),
         steps=sol.stats["num_accepted_steps"],
         rejected_steps=sol.stats["num_rejected_steps"],
     )

@@ -8,11 +8,13 @@ from pathlib import Path
 
 os.environ.setdefault("JAXACC_CACHE_DIR", str(Path(__file__).resolve().parents[1] / ".jax-cache"))
 
+# jaxacc first: it switches float64 on and sets EQX_ON_ERROR before equinox is imported, so
+# that compiled solves can enter the persistent compilation cache (see jaxacc/__init__.py).
+import jaxacc  # noqa: E402, I001
+
 import equinox as eqx  # noqa: E402
 import jax  # noqa: E402
 import pytest  # noqa: E402
-
-import jaxacc  # noqa: E402  (switches float64 on)
 
 jax.config.update("jax_enable_x64", True)
 

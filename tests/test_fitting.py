@@ -64,8 +64,8 @@ def fits(truth_cfg, rig_truth):
     for seed in range(3):
         pr = _problem(truth_cfg, rig_truth, seed)
         res = optimize.fit(pr, iterations=6, progress=False)
-        _, std, _, _ = uncertainty.covariance(res["J"], res["r"], pr.free.jacobian_diag(res["u"]))
-        out.append((pr, res, std))
+        _, std, _, _ = uncertainty.covariance(res["J"], res["r"], pr.dx_du(res["u"]))
+        out.append((pr, res, std[:len(FREE)]))
     return out
 
 
@@ -106,7 +106,7 @@ def test_gradients_against_finite_differences(truth_cfg):
     """
     cfg = dataclasses.replace(truth_cfg, settings=short(truth_cfg, 1.0, rtol=1e-10, atol=1e-13))
     pr = _problem(cfg, {"sine": rig.truth(cfg, "sine", 1.0, frequency=0.5)}, 0)
-    u = pr.free.unconstrained(None)
+    u = pr.u0()
     (r, _), J = pr.jacobian(u)
     g_fwd = 2.0 * np.asarray(J).T @ np.asarray(r)
     (_, _), g_rev = pr.loss_and_grad(u, mode="reverse")

@@ -80,7 +80,7 @@ def test_jit_vmap_and_broadcasting_agree_with_scalar_calls(grid):
         return jnp.stack([eos.pressure(t, v), eos.cv(t, v)], axis=-1)
 
     scalar_jit = jax.jit(both)
-    scalar = np.array([np.asarray(scalar_jit(t, v)) for t, v in zip(T, nu)])
+    scalar = np.array([np.asarray(scalar_jit(t, v)) for t, v in zip(T, nu, strict=True)])
     eager = np.asarray(both(T[0], nu[0]))  # no jit at all
     broadcast = np.asarray(jax.jit(both)(T, nu))  # array arguments, elementwise
     vmapped = np.asarray(jax.jit(jax.vmap(both))(T, nu))
