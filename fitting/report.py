@@ -93,7 +93,7 @@ def plot_fit(path, problem, u, history):
     fig, axes = plt.subplots(len(panels) + 1, 1, figsize=(9, 2.2 * (len(panels) + 1)))
     axes = np.atleast_1d(axes)
     unit = {"x": ("mm", 1e3), "p_gas": ("MPa", 1e-6), "p_hyd": ("MPa", 1e-6)}
-    for ax, (e, c) in zip(axes, panels, strict=True):
+    for ax, (e, c) in zip(axes[:-1], panels, strict=True):
         name, f = unit[c]
         i = problem.experiments.index(e)
         ax.plot(e.t, e.data[c] * f, ".", ms=1.5, color="grey", label="measured")
