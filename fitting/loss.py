@@ -66,9 +66,10 @@ class Problem:
         if not experiments:
             raise ValueError("no experiments")
         self.experiments = list(experiments)
-        self.free = FreeParameters(self.experiments[0].params, free_keys)
+        e0 = self.experiments[0]
+        self.free = FreeParameters(e0.params, free_keys, e0.model)
         for e in self.experiments[1:]:
-            FreeParameters(e.params, free_keys)  # the same keys must exist everywhere
+            FreeParameters(e.params, free_keys, e.model)  # the keys must act everywhere
         for e in self.experiments:
             for c in e.channels:
                 if c not in e.sigma:

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxacc import parameters as P
-from jaxacc.config import SCHEMA
+from jaxacc.config import SCHEMA, require_active
 from jaxacc.errors import ConfigError
 
 
@@ -71,17 +71,15 @@ def transform_for(params, key) -> Transform:
 class FreeParameters:
     """The free keys of a fit, their transforms and the map u -> natural values."""
 
-    def __init__(self, params, keys):
+    def __init__(self, params, keys, model=None):
         keys = list(keys)
         if not keys:
             raise ConfigError("--free: give at least one dotted key")
-        known = P.keys(params)
         for k in keys:
-            if k not in known:
-                raise ConfigError(
-                    f"--free: {k!r} is not a numeric parameter of this config (known: "
-                    f"{', '.join(known)})"
-                )
+            if model is None:
+                P.get(params, k)  # names the key if it is not a parameter
+            else:
+                require_active(model, params, k, "--free")
         if len(set(keys)) != len(keys):
             raise ConfigError("--free: a key appears twice")
         self.keys = keys

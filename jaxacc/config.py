@@ -134,10 +134,12 @@ class Config:
     def require_active(self, key, origin):
         """Raise a ConfigError naming `origin` (e.g. "--set") if `key` is not a numeric
         parameter of this config or has no effect in it (see `Accumulator.inactive_keys`)."""
-        _require_active(self.model, self.params, key, origin)
+        require_active(self.model, self.params, key, origin)
 
 
-def _require_active(model, params, key, origin):
+def require_active(model, params, key, origin):
+    """Raise a ConfigError naming `origin` if `key` is not a numeric parameter of `params` or
+    has no effect under `model`."""
     if key not in P.keys(params):
         raise ConfigError(f"{origin} {key!r}: not a numeric parameter (known: "
                           f"{', '.join(k for k in P.keys(params))})")
@@ -222,7 +224,7 @@ def _uncertainty(raw, model, params, where="uncertainty"):
     table = raw.get(where, {})
     out = {}
     for key, spec in table.items():
-        _require_active(model, params, key, f"[{where}]")
+        require_active(model, params, key, f"[{where}]")
         if not isinstance(spec, dict) or spec.get("dist") not in DISTRIBUTIONS:
             raise ConfigError(
                 f"{where}.{key!r}: needs dist = one of {', '.join(DISTRIBUTIONS)}"

@@ -90,7 +90,8 @@ def get(params, key):
 def set(params, key, value):  # noqa: A001 - mirrors `get`
     """A copy of `params` with the leaf named by `key` replaced by `value`."""
     table, name = _split(params, key)
-    return eqx.tree_at(lambda p: getattr(getattr(p, table), name), params, jnp.asarray(value, float))
+    value = jnp.asarray(value, float)
+    return eqx.tree_at(lambda p: getattr(getattr(p, table), name), params, value)
 
 
 def set_many(params, values):

@@ -115,8 +115,7 @@ def test_gradients_against_finite_differences(truth_cfg):
     for i in range(len(u)):
         du = np.zeros_like(u)
         du[i] = h
-        lp = float(np.sum(np.asarray(pr.jacobian(u + du)[0][0]) ** 2))
-        lm = float(np.sum(np.asarray(pr.jacobian(u - du)[0][0]) ** 2))
+        lp, lm = float(pr.loss(u + du)[0]), float(pr.loss(u - du)[0])
         fd = (lp - lm) / (2 * h)
         assert g_fwd[i] == pytest.approx(fd, rel=1e-3, abs=1e-6 * scale), i
         assert float(g_rev[i]) == pytest.approx(g_fwd[i], rel=1e-9, abs=1e-12 * scale), i

@@ -3,7 +3,10 @@ pressure through its orifice (shipped stops: Hunt-Crossley, k = 1e9 N/m, beta = 
 
 - Draining: the line steps from 8 MPa to 1 MPa, well below the 5 MPa precharge; the piston
   is pushed to x = 0 and parks there.
-- Over-filling: precharge 1 MPa, the line steps from 1 MPa to 30 MPa; the gas at the dead volume
+- Over-filling: precharge 1 MPa, the line steps from 2 MPa (piston near mid-stroke) to 30 MPa.
+  (From 1 MPa, with the piston on the x = 0 stop and only the 20 mL port volume of oil, the
+  ideal 29 MPa step rings the oil column below zero pressure: the run is correctly reported as
+  cavitated.) The gas at the dead volume
   (V_g0 / 20) is ~21 MPa once it has cooled (tau shortened to 0.5 s so that this happens within
   the run), below the line pressure, so the piston parks at x = L.
 At rest on a stop the spring carries the pressure difference: penetration = (p_hyd - p_gas) A / k
@@ -51,8 +54,8 @@ def test_draining_parks_piston_at_zero(run):
 
 
 def test_overfilling_parks_piston_at_stroke_end(run):
-    x, L, area, k, sol = run(1.0e6, 1.0e6, 30.0e6, 0.5)
-    assert x[0] < 1e-9
+    x, L, area, k, sol = run(1.0e6, 2.0e6, 30.0e6, 0.5)
+    assert x[0] < 0.6 * L  # starts well inside the stroke
     print(f"\noverfill: max x - L {(x.max() - L) * 1e3:.4f} mm, final {(x[-1] - L) * 1e3:.4f} mm")
     assert x.max() < L + TOL
     assert abs(x[-1] - L) < TOL and abs(float(sol.states["v"][-1])) < 1e-4
