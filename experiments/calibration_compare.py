@@ -6,13 +6,15 @@ seed 0): a sinusoidal servo flow (0.25 Hz, one period) and a 1 MPa line-pressure
 
 Paper's way:
 - Stribeck curve off the sinusoidal run: friction F = (p_hyd - p_gas) A - m_p a, with v and a
-  from a Savitzky-Golay derivative of the measured position (window 51 samples, cubic), then
-  F(v) = sign(v) (F_C + (F_S - F_C) exp(-(v/v_S)^2)) + F_v v fitted by `scipy.optimize.curve_fit`
-  to the sliding samples (|v| > 1 mm/s), v_S fixed at the config value (as we fit it below).
-- tau off the step response: after a line-pressure step the gas pressure is held near the line
-  pressure while the compressed gas cools, so the gas volume (the piston position) creeps on as
-  x(t) = x_inf + (x_1 - x_inf) exp(-(t - t_1)/tau); fitted to the measured position from 0.3 s
-  after the step (once the fast compression is over) on.
+  from a Savitzky-Golay derivative of the measured position (window 51 samples, cubic); the
+  sliding samples (|v| > 1 mm/s) are averaged in velocity bins (the measured Stribeck curve),
+  and F(v) = sign(v) (F_C + (F_S - F_C) exp(-(v/v_S)^2)) + F_v v is fitted to the bin means by
+  `scipy.optimize.curve_fit`, v_S fixed at the config value (as in the fit below).
+- tau off the step response, as the paper does it: "iterated in the simulation model" until the
+  simulated pressure matches, i.e. a one-parameter fit through the solver to the step run, with
+  the friction fixed at the values just read off the Stribeck curve. (A plain exponential fitted
+  to the measured creep of x after the step measures the constant-pressure time constant,
+  about gamma tau, not tau.)
 
 Ours: F_C, F_S, F_v, tau fitted together to both runs through the solver (`fitting`).
 
@@ -49,23 +51,31 @@ def stribeck_from_sine(cols, params):
     v_s = float(params.friction.stribeck_velocity)
     sel = np.abs(v) > 1e-3
 
-    def curve(v, fc, fs, fv):
-        return np.sign(v) * (fc + (fs - fc) * np.exp(-((v / v_s) ** 2))) + fv * v
+    def curve(v, fc, bump, fv):  # bump = F_S - F_C >= 0
+        return np.sign(v) * (fc + bump * np.exp(-((v / v_s) ** 2))) + fv * v
 
-    popt, _ = curve_fit(curve, v[sel], force[sel], p0=[START[k] for k in FREE[:3]])
-    return dict(zip(FREE[:3], popt, strict=True))
+    edges = np.quantile(v[sel], np.linspace(0.0, 1.0, 41))  # 40 bins, equal counts
+    idx = np.clip(np.searchsorted(edges, v[sel]) - 1, 0, 39)
+    vb = np.array([v[sel][idx == i].mean() for i in range(40)])
+    fb = np.array([force[sel][idx == i].mean() for i in range(40)])
+    p0 = [START[FREE[0]], START[FREE[1]] - START[FREE[0]], START[FREE[2]]]
+    (fc, bump, fv), _ = curve_fit(curve, vb, fb, p0=p0, bounds=(0.0, np.inf))
+    return dict(zip(FREE[:3], (fc, fc + bump, fv), strict=True))
 
 
-def tau_from_step(cols):
-    """tau read off the step response's creep of the gas volume (exponential fit to x)."""
-    sel = cols["t"] >= T_STEP + 0.3
-    t, p = cols["t"][sel] - cols["t"][sel][0], cols["x"][sel]
+def experiment(cfg, cols):
+    """A `fitting` experiment of the rig run `cols` under `cfg`."""
+    inp = "q" if "q" in cols else "p_line"
+    m = data.Measurement(inp, cols["t"], "flow" if inp == "q" else "pressure", cols[inp], None,
+                         {k: cols[k] for k in data.CHANNELS})
+    return data.experiment(cfg, m)
 
-    def curve(t, p_inf, dp, tau):
-        return p_inf + dp * np.exp(-t / tau)
 
-    popt, _ = curve_fit(curve, t, p, p0=[p[-1], p[0] - p[-1], START[FREE[3]]])
-    return popt[2]
+def tau_from_step(cfg, cols, friction):
+    """tau iterated in the simulation of the step run, friction fixed (the paper's way)."""
+    cfg = dataclasses.replace(cfg, params=P.set_many(cfg.params, friction))
+    pr = loss.Problem([experiment(cfg, cols)], FREE[3:])
+    return optimize.fit(pr, iterations=20, progress=False)["values"][FREE[3]]
 
 
 def main():
@@ -74,15 +84,12 @@ def main():
     start_cfg = dataclasses.replace(cfg, params=P.set_many(cfg.params, START))
     sine = rig.measure(truth_cfg, "sine", SINE_T, seed=0, frequency=SINE_F)
     step = rig.measure(truth_cfg, "step", STEP_T, seed=0, t_step=T_STEP)
-    one = {**stribeck_from_sine(sine, truth_cfg.params), FREE[3]: tau_from_step(step)}
+    stribeck = stribeck_from_sine(sine, truth_cfg.params)
+    print("Stribeck curve read off the sine run:",
+          {k: round(float(v), 2) for k, v in stribeck.items()})
+    one = {**stribeck, FREE[3]: tau_from_step(start_cfg, step, stribeck)}
 
-    exps = []
-    for c in (sine, step):
-        inp = "q" if "q" in c else "p_line"
-        m = data.Measurement(inp, c["t"], "flow" if inp == "q" else "pressure", c[inp], None,
-                             {k: c[k] for k in data.CHANNELS})
-        exps.append(data.experiment(start_cfg, m))
-    pr = loss.Problem(exps, FREE)
+    pr = loss.Problem([experiment(start_cfg, c) for c in (sine, step)], FREE)
     t0 = time.perf_counter()
     res = optimize.fit(pr, iterations=20, progress=False)
     wall = time.perf_counter() - t0

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxacc import parameters as P
-from jaxacc.errors import DataError
+from jaxacc.errors import ConfigError, DataError
 from jaxacc.inputs import Table
 from jaxacc.solve import Settings
 from jaxacc.tables import read_table
@@ -117,6 +117,9 @@ def experiment(cfg, measurement: Measurement, sigma=None) -> Experiment:
         None if m.ambient is None else jnp.asarray(m.ambient),
         quantity=m.quantity,
     )
+    if m.quantity == "pressure" and "orifice" not in cfg.raw:
+        raise ConfigError(f"{m.path}: a line-pressure input ('p_line') needs an [orifice] table "
+                          "in the config")
     params = eqx.tree_at(lambda p: p.input, cfg.params, inp)
     model = cfg.model
     if "x" in m.channels:
@@ -133,13 +136,10 @@ def experiment(cfg, measurement: Measurement, sigma=None) -> Experiment:
     uniform = bool(np.ptp(dt) <= UNIFORM_RTOL * np.mean(dt))
     duration = float(t[-1])
     rate = 1.0 / float(np.mean(dt)) if uniform else 2.0 / float(np.mean(dt))
-    s = cfg.settings
-    settings = Settings(duration=duration, sample_rate=rate, solver=s.solver, rtol=s.rtol,
-                        atol=s.atol, max_steps=s.max_steps)
+    settings = dataclasses.replace(cfg.settings, duration=duration, sample_rate=rate)
     if uniform and settings.n_samples != len(t):
-        uniform, settings = False, Settings(duration=duration, sample_rate=2 * rate,
-                                            solver=s.solver, rtol=s.rtol, atol=s.atol,
-                                            max_steps=s.max_steps)
+        uniform = False
+        settings = dataclasses.replace(settings, sample_rate=2 * rate)
     return Experiment(
         name=str(m.path),
         model=model,

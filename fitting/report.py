@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxacc.report import write_json
+
 _BARE = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
@@ -142,6 +144,18 @@ def run_fit(config, data, free, out=None, resume=False, iterations=30, adam_step
     rep = report_dict(problem.free, result, std, corr, msgs)
     paths = [out / "fitted.toml", out / "report.json", out / "fit.png"]
     paths[0].write_text(dumps_toml(fitted_config(cfg, result["values"])))
-    paths[1].write_text(json.dumps(rep, indent=2) + "\n")
+    write_json(paths[1], _finite_or_null(rep))
     plot_fit(paths[2], problem, result["u"], result["history"])
     return rep, paths
+
+
+def _finite_or_null(obj):
+    """`obj` with every non-finite float replaced by None (valid JSON: an undetermined
+    parameter's std is written as null)."""
+    if isinstance(obj, dict):
+        return {k: _finite_or_null(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite_or_null(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj

@@ -42,6 +42,12 @@ def covariance(J, r, dx_du, scale_by_fit=True):
     D = np.asarray(dx_du, float)
     cov = cov_u * np.outer(D, D)
     std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    # A parameter the residuals do not depend on at all (a zero column of J) is not determined:
+    # its std is infinite, not the 0 that the pseudo-inverse would give.
+    undetermined = np.sqrt(np.diag(jtj)) == 0.0
+    std = np.where(undetermined, np.inf, std)
+    for i in np.nonzero(undetermined)[0]:
+        problems.append(f"free parameter {i} has no effect on the residuals: not determined")
     with np.errstate(invalid="ignore", divide="ignore"):
         su = np.sqrt(np.maximum(np.diag(cov_u), 0.0))
         corr = cov_u / np.outer(su, su)

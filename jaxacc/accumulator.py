@@ -95,6 +95,8 @@ class Accumulator(eqx.Module):
             off["initial.position"] = "initial.position is not set in the config"
         if not self.gas_temperature_given:
             off["initial.gas_temperature"] = "initial.gas_temperature is not set in the config"
+        if getattr(p.input, "ambient", None) is not None:
+            off["ambient.temperature"] = "the input's T_amb column gives the ambient temperature"
         return off
 
     # --- set-up -----------------------------------------------------------------------------

@@ -125,6 +125,10 @@ def main(argv=None):
     except JaxaccError as e:
         print(f"jaxacc: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # an output folder that cannot be written, a file in the way, ...
+        where = f": {e.filename}" if e.filename else ""
+        print(f"jaxacc: error: {e.strerror or e}{where}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("jaxacc: interrupted", file=sys.stderr)
         return 130

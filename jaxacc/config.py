@@ -222,6 +222,8 @@ def _input(raw, base_dir):
 
 def _uncertainty(raw, model, params, where="uncertainty"):
     table = raw.get(where, {})
+    if not isinstance(table, dict):
+        raise ConfigError(f"[{where}]: expected a table of dotted keys")
     out = {}
     for key, spec in table.items():
         require_active(model, params, key, f"[{where}]")
@@ -326,6 +328,8 @@ def load(path) -> Config:
         raw = tomllib.loads(path.read_text())
     except OSError as e:
         raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text (UTF-8) file") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
     try:

@@ -148,7 +148,9 @@ def specific_volume(eos: AbstractEquationOfState, T, p):
 
     solver = optx.Newton(rtol=1e-13, atol=1e-13)
     sol = optx.root_find(residual, solver, jnp.log(R * T / p), max_steps=64, throw=False)
-    return jnp.exp(sol.value)
+    # A failed solve gives NaN, never a wrong finite volume: the run is then reported as
+    # non-finite instead of silently using it.
+    return jnp.where(sol.result == optx.RESULTS.successful, jnp.exp(sol.value), jnp.nan)
 
 
 def temperature_rate(eos, T, nu, dnu_dt, T_wall, tau):
@@ -160,7 +162,8 @@ def temperature_rate(eos, T, nu, dnu_dt, T_wall, tau):
 
 
 class Gas(eqx.Module):
-    """`[gas]` parameters. `mass` is used only when the config gives it (see `Options`)."""
+    """`[gas]` parameters. `mass` is used only when the config gives it
+    (`Accumulator.mass_given`); otherwise the precharge keys define the gas mass."""
 
     precharge_pressure: jax.Array
     precharge_temperature: jax.Array

@@ -4,6 +4,7 @@ import json
 import math
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -12,6 +13,7 @@ from .solve import STATUS, energy_balance
 TRAJECTORY_COLUMNS = ("t", "x", "v", "z", "T_gas", "p_gas", "p_hyd", "q", "p_line",
                       "F_friction", "V_gas")
 EXTENSION_COLUMNS = ("T_wall", "gas_mass")
+ENERGY_KEYS = ("energy_in", "heat_out", "friction_work", "orifice_work", "energy_balance_residual")
 
 
 def columns(model, sol):
@@ -36,10 +38,15 @@ def summary(model, params, sol, wall_time=None):
     for name in ("p_gas", "p_hyd", "T_gas", "x"):
         out[f"{name}_max"] = float(np.max(cols[name])) if len(cols["t"]) else None
         out[f"{name}_min"] = float(np.min(cols[name])) if len(cols["t"]) else None
+    n = len(cols["t"])
     if code != 0:
-        out["computed_until"] = float(cols["t"][-1]) if len(cols["t"]) else 0.0
-    if model.energy and code == 0:
-        out.update({k: float(v) for k, v in energy_balance(model, params, sol).items()})
+        out["computed_until"] = float(cols["t"][-1]) if n else 0.0
+    if model.energy and n:
+        # Up to the last computed sample (the whole run unless it failed).
+        computed = jax.tree.map(lambda a: a[:n] if jnp.ndim(a) else a, sol)
+        out.update({k: float(v) for k, v in energy_balance(model, params, computed).items()})
+    elif model.energy:
+        out.update(dict.fromkeys(ENERGY_KEYS))
     if model.wall and "wall_heat_out" not in out:
         # Without the energy integrals: trapezoid of G_a (T_wall - T_amb) over the samples.
         t_amb = np.asarray(sol.outputs["T_amb"])[: len(cols["t"])]
@@ -85,6 +92,8 @@ def plot_simulation(out_dir, model, params, sol, title=""):
     c = columns(model, sol)
     out_dir = Path(out_dir)
     written = []
+    if len(c["t"]) < 2:
+        return written  # nothing to draw: the solve failed at its first step
 
     fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     axes[0].plot(c["t"], c["p_gas"] / 1e6, label="p_gas")

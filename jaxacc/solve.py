@@ -5,6 +5,8 @@ differentiate it (see `fitting`). It never raises on a failed solve; the result 
 code instead (`STATUS`), so one bad member of a batch does not hide the others.
 """
 
+import inspect
+
 import diffrax
 import equinox as eqx
 import equinox.internal as eqxi
@@ -121,8 +123,16 @@ def implicit_solver(name, rtol=1e-6, n_quadratures=0):
     The trailing `n_quadratures` states are solved as quadratures (`QuadratureLU`).
     """
     cls = getattr(diffrax, name, None)
-    if not (isinstance(cls, type) and issubclass(cls, diffrax.AbstractImplicitSolver)):
-        raise ValueError(f"{name!r} is not an implicit diffrax solver")
+    usable = (
+        isinstance(cls, type)
+        and issubclass(cls, diffrax.AbstractImplicitSolver)
+        and not inspect.isabstract(cls)
+        and cls.term_structure is diffrax.AbstractTerm  # one ODE term (not IMEX: KenCarp, Sil3)
+    )
+    if not usable:
+        names = sorted(n for n in dir(diffrax) if n.startswith(("Kvaerno", "ImplicitEuler")))
+        raise ValueError(f"{name!r} is not a usable implicit diffrax solver "
+                         f"(e.g. {', '.join(names)})")
     tol = 0.1 * rtol**0.5
     linear = QuadratureLU(n_quadratures) if n_quadratures else lx.AutoLinearSolver(well_posed=None)
     return cls(root_finder=optx.Newton(rtol=tol, atol=tol, linear_solver=linear))

@@ -22,6 +22,8 @@ def read_table(path, allowed, required=("t",), need_one_of=()):
             rows = list(csv.reader(f))
     except OSError as e:
         raise DataError(f"{path}: cannot read: {e.strerror}") from None
+    except (UnicodeDecodeError, csv.Error) as e:
+        raise DataError(f"{path}: not a readable CSV text file ({e})") from None
     rows = [r for r in rows if any(c.strip() for c in r)]
     if len(rows) < 3:
         raise DataError(f"{path}: needs a header row and at least two data rows")
