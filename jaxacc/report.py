@@ -4,8 +4,8 @@ import json
 import math
 from pathlib import Path
 
+import equinox as eqx
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from .solve import STATUS, energy_balance
@@ -43,8 +43,9 @@ def summary(model, params, sol, wall_time=None):
         out["computed_until"] = float(cols["t"][-1]) if n else 0.0
     if model.energy and n:
         # Up to the last computed sample (the whole run unless it failed).
-        computed = jax.tree.map(lambda a: a[:n] if jnp.ndim(a) else a, sol)
-        out.update({k: float(v) for k, v in energy_balance(model, params, computed).items()})
+        computed = jax.tree.map(lambda a: a[:n] if np.ndim(a) else a, sol)
+        balance = eqx.filter_jit(energy_balance)(model, params, computed)  # one compiled call
+        out.update({k: float(v) for k, v in balance.items()})
     elif model.energy:
         out.update(dict.fromkeys(ENERGY_KEYS))
     if model.wall and "wall_heat_out" not in out:
@@ -126,9 +127,9 @@ def plot_simulation(out_dir, model, params, sol, title=""):
     fig, ax = plt.subplots(figsize=(6, 5))
     ax.plot(c["v"] * 1e3, c["F_friction"], lw=0.8, label="simulated")
     vmax = max(float(np.max(np.abs(c["v"]))), 1e-6)
-    v = jnp.linspace(-vmax, vmax, 801)
-    ax.plot(np.asarray(v) * 1e3, np.asarray(params.friction.stribeck_force(v)), "k:",
-            label="Stribeck curve (steady state)")
+    v = np.linspace(-vmax, vmax, 801)
+    curve = eqx.filter_jit(lambda f, v: f.stribeck_force(v))(params.friction, v)
+    ax.plot(v * 1e3, np.asarray(curve), "k:", label="Stribeck curve (steady state)")
     ax.set_xlabel("piston velocity [mm/s]")
     ax.set_ylabel("friction force [N]")
     ax.legend()
