@@ -6,7 +6,8 @@ call (see `batch`) and only these scalars, not the trajectories, leave the devic
 
 - `p_gas_max`, `p_gas_min`, `p_hyd_max`, `p_hyd_min` [Pa], `T_gas_max`, `T_gas_min` [K]:
   extremes over the saved samples.
-- `stroke_used` [m]: `x_max - x_min`; `stroke_fraction` [-]: that over the stroke L (SPEC 1).
+- `x_max`, `x_min` [m]; `stroke_used` [m]: `x_max - x_min`; `stroke_fraction` [-]: that over
+  the stroke L (SPEC 1).
 - `energy_stored` [J]: the port work between the instants of the cycle's pressure extremes,
   `|E_in(t at p_hyd max) - E_in(t at p_hyd min)|`, i.e. the hydraulic energy the accumulator
   takes up while charging from its lowest to its highest pressure (for a flow input `E_in` is
@@ -18,6 +19,8 @@ call (see `batch`) and only these scalars, not the trajectories, leave the devic
   the whole run: with the signed port work `E_in` and its total variation `M = Σ|ΔE_in|`
   between saved samples, taken in = (M + E_in)/2 and given back = (M - E_in)/2. For a run over
   whole sine periods this is the round-trip efficiency (1 for a lossless accumulator).
+- `energy_in`, `heat_out`, `friction_work`, `orifice_work`, `energy_balance_residual` [J]: as
+  in `summary.json` (`solve.energy_balance`), over the whole run.
 
 These need the energy-bookkeeping states (`Accumulator.energy`, on by default).
 """
@@ -27,15 +30,20 @@ import jax.numpy as jnp
 from .inputs import Sine
 from .solve import energy_balance
 
-NAMES = (
+DESIGN = (  # the design metrics, plotted by sweep and montecarlo
     "p_gas_max", "p_gas_min", "p_hyd_max", "p_hyd_min", "T_gas_max", "T_gas_min",
     "stroke_used", "stroke_fraction", "energy_stored", "heat_loss_per_cycle",
     "friction_loss_per_cycle", "cycle_efficiency",
 )
+# every metric tabulated in sweep.csv / samples.csv: the design metrics, then the rest of the
+# summary.json quantities (SPEC section 3), over the whole run
+NAMES = DESIGN + ("x_max", "x_min", "energy_in", "heat_out", "friction_work", "orifice_work",
+                  "energy_balance_residual")
 UNITS = dict(
     p_gas_max="Pa", p_gas_min="Pa", p_hyd_max="Pa", p_hyd_min="Pa", T_gas_max="K", T_gas_min="K",
-    stroke_used="m", stroke_fraction="-", energy_stored="J", heat_loss_per_cycle="J",
-    friction_loss_per_cycle="J", cycle_efficiency="-",
+    x_max="m", x_min="m", stroke_used="m", stroke_fraction="-", energy_stored="J",
+    heat_loss_per_cycle="J", friction_loss_per_cycle="J", cycle_efficiency="-", energy_in="J",
+    heat_out="J", friction_work="J", orifice_work="J", energy_balance_residual="J",
 )
 
 
@@ -65,10 +73,14 @@ def design_metrics(model, params, sol):
         p_hyd_min=jnp.min(p_hyd),
         T_gas_max=jnp.max(s["T_gas"]),
         T_gas_min=jnp.min(s["T_gas"]),
+        x_max=jnp.max(x),
+        x_min=jnp.min(x),
         stroke_used=stroke_used,
         stroke_fraction=stroke_used / params.geometry.stroke,
         energy_stored=jnp.abs(e_in[jnp.argmax(p_hyd)] - e_in[jnp.argmin(p_hyd)]),
         heat_loss_per_cycle=e["heat_out"] / n,
         friction_loss_per_cycle=e["friction_work"] / n,
         cycle_efficiency=jnp.where(taken > 0, given / jnp.where(taken > 0, taken, 1.0), 1.0),
+        **{k: e[k] for k in ("energy_in", "heat_out", "friction_work", "orifice_work",
+                             "energy_balance_residual")},
     )

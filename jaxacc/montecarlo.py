@@ -319,14 +319,15 @@ def local_sensitivities(cfg, keys):
 
     x0 = jnp.array([parameters.get(cfg.params, k) for k in keys])
 
-    def f(x):
+    def f(x):  # metrics, and (metrics, status) as aux: value and Jacobian in one pass
         p = parameters.set_many(cfg.params, dict(zip(keys, x, strict=True)))
         sol = simulate(cfg.model, p, cfg.settings, adjoint=diffrax.ForwardMode())
-        return M.design_metrics(cfg.model, p, sol)
+        metrics = M.design_metrics(cfg.model, p, sol)
+        return metrics, (metrics, sol.status)
 
-    jac, val = eqx.filter_jit(jax.jacfwd(lambda x: (f(x), f(x)), has_aux=True))(x0)
+    jac, (val, status) = eqx.filter_jit(jax.jacfwd(f, has_aux=True))(x0)
     return (np.asarray(x0), {k: np.asarray(v) for k, v in val.items()},
-            {k: np.asarray(v) for k, v in jac.items()})
+            {k: np.asarray(v) for k, v in jac.items()}, int(status))
 
 
 def spearman(a, b):
@@ -340,19 +341,22 @@ def spearman(a, b):
 
 
 def _sensitivity(cfg, out, keys, rows_ok, metrics_ok):
-    x0, val, jac = local_sensitivities(cfg, keys)
+    x0, val, jac, status = local_sensitivities(cfg, keys)
+    # Cells that cannot be computed stay empty, with the cause in the last column (never NaN,
+    # never a made-up 0).
+    nominal_cause = "" if status == OK else f"nominal run failed: {STATUS[status]}"
     p = out / "sensitivity.csv"
     with p.open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["metric", "key", "nominal", "derivative", "elasticity", "spearman"])
+        w.writerow(["metric", "key", "nominal", "derivative", "elasticity", "spearman", "cause"])
         for m, name in enumerate(M.NAMES):
             for j, key in enumerate(keys):
-                d = float(jac[name][j])
-                v = float(val[name])
-                el = d * x0[j] / v if v != 0 and np.isfinite(d) else 0.0
+                d, v = float(jac[name][j]), float(val[name])
+                cause = nominal_cause or ("" if np.isfinite(d) else "derivative not finite")
+                deriv = "" if cause else _fmt(d)
+                el = "" if cause or v == 0 else _fmt(d * x0[j] / v)
                 rho = spearman(rows_ok[:, j], metrics_ok[:, m])
-                w.writerow([name, key, _fmt(x0[j]), _fmt(d if np.isfinite(d) else 0.0),
-                            _fmt(el), _fmt(rho)])
+                w.writerow([name, key, _fmt(x0[j]), deriv, el, _fmt(rho), cause])
     return p
 
 
@@ -383,8 +387,8 @@ def _plots(cfg, out, keys, state, ok):
         plt.close(fig)
         written.append(p)
     fig, axes = plt.subplots(3, 4, figsize=(14, 9))
-    for ax, (m, name) in zip(axes.ravel(), enumerate(M.NAMES), strict=True):
-        ax.hist(state.metrics[ok, m], bins=30)
+    for ax, name in zip(axes.ravel(), M.DESIGN, strict=True):
+        ax.hist(state.metrics[ok, M.NAMES.index(name)], bins=30)
         ax.set_title(f"{name} [{M.UNITS[name]}]", fontsize=9)
     fig.tight_layout()
     p = out / "metrics.png"

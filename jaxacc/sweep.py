@@ -107,7 +107,8 @@ def _plots(out, keys, rows, mat, ok):
     import matplotlib.pyplot as plt
 
     written = []
-    for m, name in enumerate(M.NAMES):
+    for name in M.DESIGN:
+        m = M.NAMES.index(name)
         fig, axes = plt.subplots(1, len(keys), figsize=(5 * len(keys), 4), squeeze=False)
         for j, (ax, key) in enumerate(zip(axes[0], keys, strict=True)):
             others = [i for i in range(len(keys)) if i != j]

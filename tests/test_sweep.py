@@ -41,7 +41,7 @@ def test_sweep_csv_layout(swept):
     assert [(float(r["geometry.piston_diameter"]), float(r["input.offset"])) for r in rows] == [
         (0.09, 0.0), (0.09, -2e-3), (0.1, 0.0), (0.1, -2e-3)]
     assert "nan" not in (out / "sweep.csv").read_text().lower()
-    for name in M.NAMES:
+    for name in M.DESIGN:
         assert (out / f"sweep_{name}.png").is_file()
 
 
