@@ -31,9 +31,9 @@ from jaxacc import parameters as P
 from jaxacc.errors import ConfigError, DataError
 from jaxacc.inputs import Table
 from jaxacc.solve import Settings
-from jaxacc.tables import read_table
+from jaxacc.tables import INPUT_COLUMNS as INPUTS
+from jaxacc.tables import read_input_table
 
-INPUTS = ("q", "p_line")
 CHANNELS = ("p_gas", "p_hyd", "x")
 COLUMNS = ("t", *INPUTS, "T_amb", *CHANNELS)
 UNIFORM_RTOL = 1e-6  # relative spread of the sample spacing below which it counts as uniform
@@ -54,22 +54,10 @@ class Measurement:
 def read_measurement(path) -> Measurement:
     """Read and validate a measurement CSV (SPEC section 3)."""
     path = Path(path)
-    table = read_table(path, allowed=COLUMNS, need_one_of=INPUTS)
-    if all(n in table for n in INPUTS):
-        raise DataError(f"{path}: row 1: give either column 'q' or 'p_line', not both")
+    table, quantity = read_input_table(path, outputs=CHANNELS)
     channels = {n: table[n] for n in CHANNELS if n in table}
     if not channels:
         raise DataError(f"{path}: row 1: no measured output (needs one of {', '.join(CHANNELS)})")
-    for name in ("p_gas", "p_hyd", "T_amb"):
-        if name in table:
-            bad = np.nonzero(table[name] <= 0)[0]
-            if bad.size:
-                unit = "kelvin" if name == "T_amb" else "pascal (absolute)"
-                raise DataError(
-                    f"{path}: row {int(bad[0]) + 2}, column {name!r}: {table[name][bad[0]]:g} is "
-                    f"not a positive {unit} value (SI units expected)"
-                )
-    quantity = "flow" if "q" in table else "pressure"
     return Measurement(
         path=path,
         t=table["t"],
@@ -107,31 +95,36 @@ class Experiment:
         return len(self.t) * len(self.data)
 
 
+def with_input(cfg, t, value, quantity, ambient=None, position=None):
+    """`(model, params)` of `cfg` driven by the tabulated input `value` at times `t` (and the
+    ambient temperature `ambient`, if given), starting at rest at `position` when given."""
+    inp = Table(jnp.asarray(t), jnp.asarray(value),
+                None if ambient is None else jnp.asarray(ambient), quantity=quantity)
+    params = eqx.tree_at(lambda p: p.input, cfg.params, inp)
+    model = cfg.model
+    if position is not None:
+        params = P.set(params, "initial.position", position)
+        model = dataclasses.replace(model, position_given=True)
+    return model, params
+
+
 def experiment(cfg, measurement: Measurement, sigma=None) -> Experiment:
     """The `Experiment` of `measurement` under the config `cfg` (a `jaxacc.Config`)."""
     m = measurement
     t = m.t - m.t[0]
-    inp = Table(
-        jnp.asarray(t),
-        jnp.asarray(m.input),
-        None if m.ambient is None else jnp.asarray(m.ambient),
-        quantity=m.quantity,
-    )
     if m.quantity == "pressure" and "orifice" not in cfg.raw:
         raise ConfigError(f"{m.path}: a line-pressure input ('p_line') needs an [orifice] table "
                           "in the config")
-    params = eqx.tree_at(lambda p: p.input, cfg.params, inp)
-    model = cfg.model
+    x0 = None
     if "x" in m.channels:
         x0 = float(m.channels["x"][0])
-        stroke = float(params.geometry.stroke)
+        stroke = float(cfg.params.geometry.stroke)
         if not 0.0 <= x0 <= stroke:
             raise DataError(
                 f"{m.path}: row 2, column 'x': {x0:g} m is outside the stroke [0, {stroke:g}] m "
                 "of the config"
             )
-        params = P.set(params, "initial.position", x0)
-        model = dataclasses.replace(model, position_given=True)
+    model, params = with_input(cfg, t, m.input, m.quantity, m.ambient, x0)
     dt = np.diff(t)
     uniform = bool(np.ptp(dt) <= UNIFORM_RTOL * np.mean(dt))
     duration = float(t[-1])

@@ -31,12 +31,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import equinox as eqx
-import jax.numpy as jnp
 import numpy as np
 
-from jaxacc import parameters as P
-from jaxacc.inputs import Table
-from jaxacc.solve import Settings, simulate
+from fitting.data import with_input
+from jaxacc.solve import simulate
 
 RUNS = ("sine", "rise", "step")
 _simulate = eqx.filter_jit(simulate)
@@ -67,16 +65,7 @@ class Sensors:
 
 
 def _settings(cfg, duration, rate):
-    s = cfg.settings
-    return Settings(duration=duration, sample_rate=rate, solver=s.solver, rtol=s.rtol,
-                    atol=s.atol, max_steps=s.max_steps)
-
-
-def _with_input(cfg, t, value, quantity, position):
-    params = eqx.tree_at(lambda p: p.input, cfg.params,
-                         Table(jnp.asarray(t), jnp.asarray(value), None, quantity=quantity))
-    params = P.set(params, "initial.position", position)
-    return dataclasses.replace(cfg.model, position_given=True), params
+    return dataclasses.replace(cfg.settings, duration=duration, sample_rate=rate)
 
 
 def _rest_pressure(model, params):
@@ -98,17 +87,17 @@ def run_inputs(cfg, run, duration, rate=250.0, frequency=0.5, rise=1.0e6, step=1
     if run == "sine":
         omega = 2 * np.pi * frequency
         a = 0.5 * 0.7 * stroke * area * omega
-        return (*_with_input(cfg, t, a * np.sin(omega * t), "flow", 0.1 * stroke), t)
+        return (*with_input(cfg, t, a * np.sin(omega * t), "flow", position=0.1 * stroke), t)
     if run not in ("rise", "step"):
         raise ValueError(f"run must be one of {RUNS}")
     x0 = 0.3 * stroke
-    model, params = _with_input(cfg, t, np.zeros_like(t), "pressure", x0)
+    model, params = with_input(cfg, t, np.zeros_like(t), "pressure", position=x0)
     p0 = _rest_pressure(model, params)
     if run == "rise":
         value = p0 + rise * t / duration
     else:
         value = np.where(t >= t_step, p0 + step, p0)
-    return (*_with_input(cfg, t, value, "pressure", x0), t)
+    return (*with_input(cfg, t, value, "pressure", position=x0), t)
 
 
 def truth(cfg, run, duration, rate=250.0, channels=Sensors.channels, **kw):

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 
 from . import parameters as P
 from .accumulator import Accumulator
-from .errors import ConfigError, DataError
+from .errors import ConfigError
 from .fluid import Fluid
 from .friction import LuGre
 from .gas import BWR, Gas, IdealGas
@@ -21,7 +21,7 @@ from .inputs import Ambient, Sine, Step, Table
 from .orifice import Orifice
 from .piston import EndStops, Geometry
 from .solve import Settings, implicit_solver
-from .tables import read_table
+from .tables import read_input_table
 
 REQ = object()  # marks a required key
 
@@ -209,14 +209,9 @@ def _input(raw, base_dir):
         quantity = "flow" if kind.startswith("flow") else "pressure"
         return Step(f("initial"), f("final"), f("time"), quantity=quantity)
     path = (base_dir / values["path"]).resolve()
-    data = read_table(path, allowed=("t", "q", "p_line", "T_amb"), need_one_of=("q", "p_line"))
-    if "q" in data and "p_line" in data:
-        raise DataError(f"{path}: give either column 'q' or 'p_line', not both")
-    quantity = "flow" if "q" in data else "pressure"
+    data, quantity = read_input_table(path)
     value = data["q"] if quantity == "flow" else data["p_line"]
     amb = jnp.asarray(data["T_amb"]) if "T_amb" in data else None
-    if amb is not None and not bool(jnp.all(amb > 0)):
-        raise DataError(f"{path}: column 'T_amb' must be positive kelvin")
     return Table(jnp.asarray(data["t"]), jnp.asarray(value), amb, quantity=quantity)
 
 

@@ -62,3 +62,28 @@ def read_table(path, allowed, required=("t",), need_one_of=()):
         i = int(bad[0]) + 3
         raise DataError(f"{path}: row {i}, column 't': time is not strictly increasing")
     return table
+
+
+INPUT_COLUMNS = ("q", "p_line")  # flow into the port [m^3/s] or line pressure [Pa]
+
+
+def read_input_table(path, outputs=()):
+    """A time series that drives the accumulator: `t`, one input column (`q` or `p_line`), an
+    optional `T_amb` [K] and the measured `outputs` columns. Returns `(table, quantity)` with
+    quantity "flow" or "pressure". Used for CSV inputs of a config and for rig measurements;
+    `T_amb` and measured pressures must be positive (absolute SI values)."""
+    path = Path(path)
+    table = read_table(path, allowed=("t", *INPUT_COLUMNS, "T_amb", *outputs),
+                       need_one_of=INPUT_COLUMNS)
+    if all(n in table for n in INPUT_COLUMNS):
+        raise DataError(f"{path}: row 1: give either column 'q' or 'p_line', not both")
+    for name in ("p_gas", "p_hyd", "T_amb"):
+        if name in table:
+            bad = np.nonzero(table[name] <= 0)[0]
+            if bad.size:
+                unit = "kelvin" if name == "T_amb" else "pascal (absolute)"
+                raise DataError(
+                    f"{path}: row {int(bad[0]) + 2}, column {name!r}: {table[name][bad[0]]:g} is "
+                    f"not a positive {unit} value (SI units expected)"
+                )
+    return table, "flow" if "q" in table else "pressure"
