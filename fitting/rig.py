@@ -6,7 +6,8 @@ will read it back, so the truth is reproducible to solver precision):
 
 1. `sine`: sinusoidal servo flow q = a sin(2 pi f t) (the paper uses 0.032 Hz; faster runs
    reach higher piston velocities and so inform the viscous term). The amplitude moves the
-   piston between 10 % and 80 % of the stroke. Stribeck parameters F_C, F_S, F_v (v_S, v_d).
+   piston between 10 % and 60 % of the stroke, which keeps the gas pressure of the shipped
+   configs (5 MPa precharge) below the 25 MPa full scale of the pressure sensors. Stribeck parameters F_C, F_S, F_v (v_S, v_d).
 2. `rise`: a slow linear rise of the line pressure through the orifice, starting in
    equilibrium: the seal first deflects elastically (pre-sliding, sigma0, sigma1), then breaks
    away. The paper did this on a separate diaphragm-accumulator set-up; here it is the same rig.
@@ -86,7 +87,7 @@ def run_inputs(cfg, run, duration, rate=250.0, frequency=0.5, rise=1.0e6, step=1
     stroke, area = float(g.stroke), float(g.area)
     if run == "sine":
         omega = 2 * np.pi * frequency
-        a = 0.5 * 0.7 * stroke * area * omega
+        a = 0.5 * 0.5 * stroke * area * omega
         return (*with_input(cfg, t, a * np.sin(omega * t), "flow", position=0.1 * stroke), t)
     if run not in ("rise", "step"):
         raise ValueError(f"run must be one of {RUNS}")

@@ -63,7 +63,7 @@ def fits(truth_cfg, rig_truth):
     out = []
     for seed in range(3):
         pr = _problem(truth_cfg, rig_truth, seed)
-        res = optimize.fit(pr, iterations=6, progress=False)
+        res = optimize.fit(pr, iterations=12, progress=False)
         _, std, _, _ = uncertainty.covariance(res["J"], res["r"], pr.dx_du(res["u"]))
         out.append((pr, res, std[:len(FREE)]))
     return out
