@@ -29,7 +29,8 @@ ENERGY_STATES = (
     "W_orifice",  # work dissipated in the orifice
     "W_stops",  # work dissipated by the end-stop dampers
     "W_leak",  # flow work carried out by leaked gas
-    "U_gas",  # change of internal energy of the gas in the accumulator
+    "U_gas",  # integral of m du of the gas left in the accumulator (its internal-energy
+    # change when no gas leaks)
     "E_fluid",  # elastic energy taken up by compressing the fluid
 )
 WALL_ENERGY_STATES = ("Q_ambient",)  # heat from the wall to the ambient (with [wall])
