@@ -95,6 +95,7 @@ def fit(problem, iterations=30, adam_steps=0, adam_lr=0.05, out_dir=None, resume
         bar = tqdm(total=total, initial=state["iteration"], desc="fit", unit="it")
     stopped = 0
     while not state["done"] and state["iteration"] < total:
+        accepted = True  # an iteration is one accepted step (or one Adam update)
         if state["iteration"] < adam_steps:
             grad = 2.0 * cur["J"].T @ cur["r"]
             upd, adam_state = opt.update(jnp.asarray(grad), adam_state)
@@ -105,17 +106,19 @@ def fit(problem, iterations=30, adam_steps=0, adam_lr=0.05, out_dir=None, resume
         else:
             new, step = _lm_step(problem, u, cur, state)
             if new is None:
-                state["done"] = True
+                state["done"] = True  # no step lowers the loss: converged
+                accepted = False
             else:
                 rel = (cur["loss"] - new["loss"]) / max(cur["loss"], 1e-300)
                 u, cur = u + step, new
                 if rel < ftol or np.max(np.abs(step)) < xtol:
                     state["done"] = True
-        state["iteration"] += 1
-        state["history"].append(cur["loss"])
+        if accepted:
+            state["iteration"] += 1
+            state["history"].append(cur["loss"])
         state["u"] = [float(x) for x in u]
         state["adam"] = [np.asarray(x).tolist() for x in jax.tree.leaves(adam_state)]
-        if bar is not None:
+        if bar is not None and accepted:
             bar.set_postfix(loss=f"{cur['loss']:.6g}")
             bar.update(1)
         stopped += 1

@@ -7,7 +7,8 @@ will read it back, so the truth is reproducible to solver precision):
 1. `sine`: sinusoidal servo flow q = a sin(2 pi f t) (the paper uses 0.032 Hz; faster runs
    reach higher piston velocities and so inform the viscous term). The amplitude moves the
    piston between 10 % and 60 % of the stroke, which keeps the gas pressure of the shipped
-   configs (5 MPa precharge) below the 25 MPa full scale of the pressure sensors. Stribeck parameters F_C, F_S, F_v (v_S, v_d).
+   configs (5 MPa precharge) below the 25 MPa full scale of the pressure sensors. Stribeck
+   parameters F_C, F_S, F_v (v_S, v_d).
 2. `rise`: a slow linear rise of the line pressure through the orifice, starting in
    equilibrium: the seal first deflects elastically (pre-sliding, sigma0, sigma1), then breaks
    away. The paper did this on a separate diaphragm-accumulator set-up; here it is the same rig.
