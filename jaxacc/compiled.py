@@ -14,6 +14,7 @@ is what a process gets that imported equinox before jaxacc (see `jaxacc/__init__
 """
 
 import hashlib
+import logging
 import os
 import pickle
 from importlib import metadata
@@ -123,6 +124,8 @@ def simulate_cached(model, params, settings) -> Solution:
             os.replace(tmp, path)  # atomic: a concurrent reader never sees half a file
         program = export.deserialize(bytearray(blob))
         out = jax.jit(program.call)(*arrays)
-    except Exception:  # noqa: BLE001 - any failure of the cache falls back to the plain path
+    except Exception as e:  # noqa: BLE001 - any failure of the cache falls back to the plain path
+        logging.getLogger(__name__).info("exported-program cache not used (%s: %s); "
+                                         "compiling directly", type(e).__name__, e)
         return eqx.filter_jit(simulate)(model, params, settings)
     return _unflatten(out, names)
