@@ -70,7 +70,7 @@ import numpy as np
 from . import metrics as M
 from . import parameters
 from .errors import ConfigError
-from .solve import simulate
+from .solve import NONFINITE, OK, simulate
 
 TRACKED = ("p_gas", "p_hyd", "x", "T_gas")  # trajectories the Monte Carlo bands follow
 
@@ -93,9 +93,14 @@ def member(model, settings, keys, trajectories=()):
     def f(params, row):
         p = parameters.set_many(params, {k: row[i] for i, k in enumerate(keys)})
         sol = simulate(model, p, settings)
-        out = dict(status=sol.status, steps=sol.steps, metrics=M.design_metrics(model, p, sol))
+        metrics = M.design_metrics(model, p, sol)
+        out = dict(steps=sol.steps, metrics=metrics)
+        finite = jnp.all(jnp.stack([jnp.isfinite(v) for v in metrics.values()]))
         if trajectories:
             out["traj"] = {n: _trajectory(sol, n) for n in trajectories}
+            finite &= jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in out["traj"].values()]))
+        # a solve that reports success but yields a non-finite metric or trajectory is a failure
+        out["status"] = jnp.where((sol.status == OK) & ~finite, NONFINITE, sol.status)
         return out
 
     return f

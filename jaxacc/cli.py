@@ -60,9 +60,7 @@ def _sweep(args):
     from .config import load
 
     cfg = load(args.config)
-    values = sweep.parse_sets(args.set, cfg.params)
-    for key in values:
-        cfg.require_active(key, "--set")
+    values = sweep.parse_sets(args.set, cfg)
     out = Path(args.out or Path("runs") / f"sweep_{Path(args.config).stem}")
     res = sweep.run(cfg, values, out)
     for p in res["written"]:

@@ -36,7 +36,7 @@ from . import metrics as M
 from . import parameters, sampling
 from .batch import TRACKED, Batch
 from .errors import ConfigError
-from .solve import NONFINITE, OK, STATUS
+from .solve import OK, STATUS
 
 QUANTILES = (0.05, 0.50, 0.95)
 INVALID = 6  # status of a draw outside the config bounds (not simulated)
@@ -184,8 +184,7 @@ class _State:
     def absorb(self, lo, hi, res, ok):
         """Take the results of rows lo:hi (`ok` marks successful rows)."""
         self.metrics[lo:hi] = np.stack([res["metrics"][k] for k in M.NAMES], axis=1)
-        st = res["status"]
-        self.status[lo:hi] = np.where(ok, OK, np.where(st == OK, NONFINITE, st))
+        self.status[lo:hi] = res["status"]  # OK exactly where `ok`
         self.steps[lo:hi] = res["steps"]
         traj = {k: res["traj"][k][ok] for k in TRACKED}
         if self.sketch is not None:
@@ -250,12 +249,8 @@ def run(cfg, n, seed=0, out="runs/montecarlo", chunk=256, block=16, resume=False
     with tqdm(total=n, initial=state.done, unit="sample", desc="montecarlo",
               disable=not progress, smoothing=0.1) as bar:
         for lo, hi, res in eng.chunks(sim_rows, start=state.done):
-            ok = (res["status"] == OK) & (bad[lo:hi] == "")
-            finite = np.all(np.isfinite(np.stack([res["metrics"][k] for k in M.NAMES])), axis=0)
+            ok = (res["status"] == OK) & (bad[lo:hi] == "")  # non-finite results: see batch
             res["status"] = np.where(bad[lo:hi] != "", INVALID, res["status"])
-            ok &= finite
-            for k in TRACKED:
-                ok &= np.all(np.isfinite(res["traj"][k]), axis=1)
             state.absorb(lo, hi, res, ok)
             state.save(ck, fp)
             bar.update(hi - lo)

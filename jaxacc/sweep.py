@@ -17,22 +17,21 @@ from pathlib import Path
 import numpy as np
 
 from . import metrics as M
-from . import parameters
 from .batch import TRACKED, Batch, cartesian
 from .errors import ConfigError
-from .solve import NONFINITE, OK, STATUS
+from .solve import OK, STATUS
 
 
-def parse_sets(items, params):
-    """`["KEY=V1,V2", ...]` -> `{key: [floats]}`; a bad item is a one-line ConfigError naming
-    the key."""
+def parse_sets(items, cfg):
+    """`["KEY=V1,V2", ...]` -> `{key: [floats]}` for the config `cfg`; a bad item (or a key that
+    has no effect in `cfg`) is a one-line ConfigError naming the key."""
     out = {}
     for item in items:
         key, sep, vals = item.partition("=")
         key = key.strip()
         if not sep or not key:
             raise ConfigError(f"--set {item!r}: expected KEY=V1,V2,...")
-        parameters.get(params, key)  # names the key if it is not a parameter
+        cfg.require_active(key, "--set")
         try:
             values = [float(v) for v in vals.split(",") if v.strip()]
         except ValueError:
@@ -80,8 +79,7 @@ def run(cfg, values, out="runs/sweep", chunk=64, block=8, progress=True, plots=T
     res = {k: np.concatenate([r[k] for r in parts]) for k in ("status", "steps")}
     res["metrics"] = {m: np.concatenate([r["metrics"][m] for r in parts]) for m in M.NAMES}
     mat = np.stack([res["metrics"][k] for k in M.NAMES], axis=1)
-    status = np.asarray(res["status"]).copy()
-    status[(status == OK) & ~np.all(np.isfinite(mat), axis=1)] = NONFINITE
+    status = np.asarray(res["status"])
     ok = status == OK
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

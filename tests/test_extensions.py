@@ -279,7 +279,7 @@ def test_extension_parameters_are_dotted_keys():
     from jaxacc import sampling, sweep
 
     assert sweep.parse_sets(["wall.heat_capacity=100,200", "leakage.coefficient=0,1e-12"],
-                            cfg.params) == {"wall.heat_capacity": [100.0, 200.0],
+                            cfg) == {"wall.heat_capacity": [100.0, 200.0],
                                             "leakage.coefficient": [0.0, 1e-12]}
     names, rows = sampling.sample(cfg.params, cfg.uncertainty, 64, seed=1)
     assert names == ("wall.heat_capacity", "leakage.coefficient")
