@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxacc import parameters as P
-from jaxacc.config import SCHEMA, require_active
+from jaxacc.config import key_spec, require_active
 from jaxacc.errors import ConfigError
 
 
@@ -50,8 +50,7 @@ class Transform:
 def transform_for(params, key) -> Transform:
     """The transform of the free parameter `key`, starting from its value in `params`."""
     x0 = float(P.get(params, key))
-    table, name = key.split(".")
-    spec = SCHEMA.get(table, {}).get(name)
+    spec = key_spec(key)
     lo = hi = None
     if spec is not None:
         lo = spec.low if spec.low is not None else spec.low_inclusive

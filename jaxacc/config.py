@@ -119,6 +119,13 @@ DISTRIBUTIONS = {"normal": ("std",), "lognormal": ("sigma",), "uniform": ("low",
 UNUSED_ORIFICE = {"discharge_coefficient": 0.7, "area": 1e-5, "transition_reynolds": 100.0}
 
 
+def key_spec(key):
+    """The schema entry (`Key`: kind, bounds, default) of a dotted table key, or None (input
+    keys, unknown keys)."""
+    table, _, name = key.partition(".")
+    return SCHEMA.get(table, {}).get(name)
+
+
 @dataclass
 class Config:
     """A loaded config: the static model, the parameter pytree, the solver settings, the

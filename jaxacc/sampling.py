@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import parameters
-from .config import SCHEMA
+from .config import key_spec
 
 BLOCK = 1024
 
@@ -54,8 +54,7 @@ def invalid(keys, rows):
     from a normal distribution), or "" when it is valid. Uses the config schema's bounds."""
     out = np.full(len(rows), "", dtype=object)
     for j, key in enumerate(keys):
-        table, name = key.split(".")
-        spec = SCHEMA.get(table, {}).get(name)
+        spec = key_spec(key)
         if spec is None:
             continue
         v = rows[:, j]
