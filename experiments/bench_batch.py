@@ -38,14 +38,22 @@ CONFIG = Path(__file__).resolve().parents[1] / "configs" / "piston_100mm.toml"
 
 
 def machine():
-    return (f"{platform.platform()}, {platform.processor() or platform.machine()}, "
-            f"{os.cpu_count()} CPUs, JAX {jax.__version__} devices {jax.devices()}")
+    return (
+        f"{platform.platform()}, {platform.processor() or platform.machine()}, "
+        f"{os.cpu_count()} CPUs, JAX {jax.__version__} devices {jax.devices()}"
+    )
 
 
 def settings(cfg, duration, rate=50.0):
     s = cfg.settings
-    return jaxacc.Settings(duration=duration, sample_rate=rate, solver=s.solver, rtol=s.rtol,
-                           atol=s.atol, max_steps=s.max_steps)
+    return jaxacc.Settings(
+        duration=duration,
+        sample_rate=rate,
+        solver=s.solver,
+        rtol=s.rtol,
+        atol=s.atol,
+        max_steps=s.max_steps,
+    )
 
 
 def bench_batch(n=1024, block=16, radau_runs=3):
@@ -53,8 +61,10 @@ def bench_batch(n=1024, block=16, radau_runs=3):
     cfg = dataclasses.replace(cfg, settings=settings(cfg, 62.5))
     s = cfg.settings
     print(f"machine: {machine()}")
-    print(f"config: {CONFIG.name}, {s.duration} s, {s.sample_rate} Hz saved, rtol {s.rtol}, "
-          f"atol {s.atol}, solver {s.solver}")
+    print(
+        f"config: {CONFIG.name}, {s.duration} s, {s.sample_rate} Hz saved, rtol {s.rtol}, "
+        f"atol {s.atol}, solver {s.solver}"
+    )
     keys, rows = sampling.sample(cfg.params, cfg.uncertainty, n, seed=0)
     eng = Batch(cfg.model, cfg.params, cfg.settings, keys, block=block, chunk=n)
     t = time.perf_counter()
@@ -65,16 +75,20 @@ def bench_batch(n=1024, block=16, radau_runs=3):
     wall = time.perf_counter() - t
     ok = int(np.sum(res["status"] == 0))
     per = wall / n
-    print(f"batch: {n} samples (block {block}) in {wall:.2f} s after a {compile_s:.1f} s "
-          f"compile+first block: {per * 1e3:.2f} ms/sample, {ok}/{n} ok, "
-          f"steps {int(res['steps'].min())}..{int(res['steps'].max())}")
+    print(
+        f"batch: {n} samples (block {block}) in {wall:.2f} s after a {compile_s:.1f} s "
+        f"compile+first block: {per * 1e3:.2f} ms/sample, {ok}/{n} ok, "
+        f"steps {int(res['steps'].min())}..{int(res['steps'].max())}"
+    )
     walls = []
     for _ in range(radau_runs):
         _, states, nfev, nsteps, w = radau_simulate(cfg, s.rtol, s.atol)
         walls.append(w)
     radau = float(np.median(walls))
-    print(f"scipy Radau (same RHS, jitted RHS + jacfwd Jacobian): {nsteps} steps, {nfev} RHS "
-          f"evaluations, median {radau:.3f} s/simulation over {radau_runs} runs")
+    print(
+        f"scipy Radau (same RHS, jitted RHS + jacfwd Jacobian): {nsteps} steps, {nfev} RHS "
+        f"evaluations, median {radau:.3f} s/simulation over {radau_runs} runs"
+    )
     print(f"ratio Radau / batched per sample: {radau / per:.1f}x")
 
 
@@ -83,15 +97,28 @@ def bench_montecarlo(n, duration, chunk=256, block=16, out=None):
     cfg = dataclasses.replace(cfg, settings=settings(cfg, duration))
     out = Path(out or tempfile.mkdtemp(prefix="mc_bench_"))
     print(f"machine: {machine()}")
-    print(f"montecarlo: {n} samples, {duration} s at 50 Hz, chunk {chunk}, block {block}, "
-          f"out {out}", flush=True)
+    print(
+        f"montecarlo: {n} samples, {duration} s at 50 Hz, chunk {chunk}, block {block}, out {out}",
+        flush=True,
+    )
     t = time.perf_counter()
-    res = montecarlo.run(cfg, n, seed=0, out=out, chunk=chunk, block=block, resume=True,
-                         sensitivity=False, plots=False)
+    res = montecarlo.run(
+        cfg,
+        n,
+        seed=0,
+        out=out,
+        chunk=chunk,
+        block=block,
+        resume=True,
+        sensitivity=False,
+        plots=False,
+    )
     wall = time.perf_counter() - t
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # kB -> MiB on Linux
-    print(f"done: {res['n_ok']} ok, {res['n_failed']} failed in {wall:.0f} s "
-          f"({n / wall:.1f} samples/s); peak RSS {rss:.0f} MiB")
+    print(
+        f"done: {res['n_ok']} ok, {res['n_failed']} failed in {wall:.0f} s "
+        f"({n / wall:.1f} samples/s); peak RSS {rss:.0f} MiB"
+    )
 
 
 if __name__ == "__main__":

@@ -47,23 +47,32 @@ def timed(f, repeat=5):
 
 
 def main():
-    print(f"machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
-          f"{os.cpu_count()} cpus; jax {jax.__version__} on {jax.devices()}")
+    print(
+        f"machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
+        f"{os.cpu_count()} cpus; jax {jax.__version__} on {jax.devices()}"
+    )
     cfg = jaxacc.load_config(ROOT / "configs" / "piston_100mm.toml")
-    truth_cfg = dataclasses.replace(cfg, params=P.set_many(cfg.params, dict(zip(FREE, TRUTH,
-                                                                                strict=True))))
-    start_cfg = dataclasses.replace(cfg, params=P.set_many(cfg.params, dict(zip(FREE, START,
-                                                                                strict=True))))
+    truth_cfg = dataclasses.replace(
+        cfg, params=P.set_many(cfg.params, dict(zip(FREE, TRUTH, strict=True)))
+    )
+    start_cfg = dataclasses.replace(
+        cfg, params=P.set_many(cfg.params, dict(zip(FREE, START, strict=True)))
+    )
     exps = []
     for run, duration in RUNS.items():
         c = rig.measure(truth_cfg, run, duration, seed=0, frequency=0.5)
         inp = "q" if "q" in c else "p_line"
-        m = data.Measurement(run, c["t"], "flow" if inp == "q" else "pressure", c[inp], None,
-                             {k: c[k] for k in data.CHANNELS})
+        m = data.Measurement(
+            run,
+            c["t"],
+            "flow" if inp == "q" else "pressure",
+            c[inp],
+            None,
+            {k: c[k] for k in data.CHANNELS},
+        )
         exps.append(data.experiment(start_cfg, m))
     pr = loss.Problem(exps, FREE)
-    print(f"data: {', '.join(f'{r} {d:g} s' for r, d in RUNS.items())}; "
-          f"{pr.n_residuals} residuals")
+    print(f"data: {', '.join(f'{r} {d:g} s' for r, d in RUNS.items())}; {pr.n_residuals} residuals")
     u = pr.u0()
     rows = {
         "forward loss": lambda: pr.loss(u)[0],
@@ -75,22 +84,27 @@ def main():
     for name, f in rows.items():
         first, run, _ = timed(f)
         base = base or run
-        print(f"{name:50s} first call {first:6.1f} s, then {run * 1e3:7.1f} ms "
-              f"({run / base:.2f}x forward loss)")
+        print(
+            f"{name:50s} first call {first:6.1f} s, then {run * 1e3:7.1f} ms "
+            f"({run / base:.2f}x forward loss)"
+        )
     t0 = time.perf_counter()
     res = optimize.fit(pr, iterations=20, progress=False)
     wall = time.perf_counter() - t0
-    _, std, corr, problems = uncertainty.covariance(res["J"], res["r"],
-                                                    pr.dx_du(res["u"]))
-    std, corr = std[:len(FREE)], corr[:len(FREE), :len(FREE)]  # marginal over nuisances
-    print(f"fit: {wall:.1f} s wall (compiled), {res['iterations']} iterations, "
-          f"converged {res['converged']}, loss {res['loss']:.2f}")
-    print(f"{'parameter':28s} {'truth':>10s} {'start':>10s} {'fitted':>10s} {'error':>8s} "
-          f"{'std':>8s}")
+    _, std, corr, problems = uncertainty.covariance(res["J"], res["r"], pr.dx_du(res["u"]))
+    std, corr = std[: len(FREE)], corr[: len(FREE), : len(FREE)]  # marginal over nuisances
+    print(
+        f"fit: {wall:.1f} s wall (compiled), {res['iterations']} iterations, "
+        f"converged {res['converged']}, loss {res['loss']:.2f}"
+    )
+    print(
+        f"{'parameter':28s} {'truth':>10s} {'start':>10s} {'fitted':>10s} {'error':>8s} {'std':>8s}"
+    )
     for k, t, s0, s in zip(FREE, TRUTH, START, std, strict=True):
         v = res["values"][k]
-        print(f"{k:28s} {t:10.4g} {s0:10.4g} {v:10.5g} {100 * (v / t - 1):+7.2f}% "
-              f"{100 * s / t:7.2f}%")
+        print(
+            f"{k:28s} {t:10.4g} {s0:10.4g} {v:10.5g} {100 * (v / t - 1):+7.2f}% {100 * s / t:7.2f}%"
+        )
     print("correlation:\n", np.array2string(corr, precision=2))
     for m in problems:
         print("warning:", m)

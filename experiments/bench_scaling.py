@@ -29,7 +29,8 @@ CONFIG = Path(__file__).resolve().parents[1] / "configs" / "piston_100mm.toml"
 
 def timed_run(cfg, n, duration):
     cfg = dataclasses.replace(
-        cfg, settings=dataclasses.replace(cfg.settings, duration=duration, sample_rate=50.0))
+        cfg, settings=dataclasses.replace(cfg.settings, duration=duration, sample_rate=50.0)
+    )
     keys, rows = sampling.sample(cfg.params, cfg.uncertainty, n, seed=0)
     eng = Batch(cfg.model, cfg.params, cfg.settings, keys, block=16, chunk=n)
     eng.run(rows)  # compile + first run
@@ -46,8 +47,10 @@ def main():
     ap.add_argument("--durations", type=float, nargs="+", default=[7.8125, 15.625, 31.25])
     args = ap.parse_args()
     cfg = jaxacc.load_config(CONFIG)
-    print(f"machine: {platform.platform()}, {os.cpu_count()} CPUs, JAX {jax.__version__} "
-          f"{jax.devices()}")
+    print(
+        f"machine: {platform.platform()}, {os.cpu_count()} CPUs, JAX {jax.__version__} "
+        f"{jax.devices()}"
+    )
     d0 = args.durations[-1]
     base = None
     print(f"samples (horizon {d0} s): n, wall [s], ms/sample, ratio to the first")
@@ -57,8 +60,10 @@ def main():
         print(f"  {n:6d} {per * n:8.2f} {per * 1e3:8.2f} {per / base:6.2f}")
     n0 = args.sizes[0]
     base = None
-    print(f"horizon (batch {n0}): duration [s], wall [s], ms per sample and simulated second, "
-          "ratio to the first")
+    print(
+        f"horizon (batch {n0}): duration [s], wall [s], ms per sample and simulated second, "
+        "ratio to the first"
+    )
     for d in args.durations:
         per = timed_run(cfg, n0, d) / (n0 * d)
         base = base or per

@@ -38,8 +38,10 @@ def machine():
     except (OSError, StopIteration):
         pass
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    return (f"{cpu}, {os.cpu_count()} cores, load {load:.1f}, {jax.default_backend()}, "
-            f"jax {jax.__version__}, python {platform.python_version()}")
+    return (
+        f"{cpu}, {os.cpu_count()} cores, load {load:.1f}, {jax.default_backend()}, "
+        f"jax {jax.__version__}, python {platform.python_version()}"
+    )
 
 
 def timed(fn, *args):
@@ -51,22 +53,31 @@ def timed(fn, *args):
 
 def errors(states, ref):
     p = np.asarray(states["p_hyd"])
-    return (float(np.max(np.abs(p - ref["p_hyd"]) / ref["p_hyd"])),
-            float(np.max(np.abs(np.asarray(states["T_gas"]) - ref["T_gas"]))))
+    return (
+        float(np.max(np.abs(p - ref["p_hyd"]) / ref["p_hyd"])),
+        float(np.max(np.abs(np.asarray(states["T_gas"]) - ref["T_gas"]))),
+    )
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default=str(ROOT / "configs" / "piston_100mm.toml"))
     ap.add_argument("--reps", type=int, default=9)
-    ap.add_argument("--matched", type=float, nargs="*", default=[1e-7, 3e-8],
-                    help="extra jaxacc rtols to compare at (closer) matched accuracy")
+    ap.add_argument(
+        "--matched",
+        type=float,
+        nargs="*",
+        default=[1e-7, 3e-8],
+        help="extra jaxacc rtols to compare at (closer) matched accuracy",
+    )
     args = ap.parse_args()
     cfg = jaxacc.load_config(args.config)
     s = cfg.settings
     print(f"machine: {machine()}")
-    print(f"config: {args.config}: {s.duration} s, {s.n_samples} samples, {s.solver}, "
-          f"rtol {s.rtol}, atol {s.atol}")
+    print(
+        f"config: {args.config}: {s.duration} s, {s.n_samples} samples, {s.solver}, "
+        f"rtol {s.rtol}, atol {s.atol}"
+    )
 
     sim = eqx.filter_jit(jaxacc.simulate)
     trace = jax.jit(lambda p, st: jaxacc.simulate(cfg.model, p, st), static_argnums=1)
@@ -76,8 +87,14 @@ def main():
     walls = [timed(exe, cfg.params)[1] for _ in range(args.reps)]
     sol = exe(cfg.params)
 
-    tight = jaxacc.Settings(duration=s.duration, sample_rate=s.sample_rate, solver=s.solver,
-                            rtol=1e-10, atol=1e-13, max_steps=400_000)
+    tight = jaxacc.Settings(
+        duration=s.duration,
+        sample_rate=s.sample_rate,
+        solver=s.solver,
+        rtol=1e-10,
+        atol=1e-13,
+        max_steps=400_000,
+    )
     ref_sol = sim(cfg.model, cfg.params, tight)
     ref = {k: np.asarray(v) for k, v in ref_sol.states.items()}
 
@@ -87,32 +104,48 @@ def main():
 
     ours, theirs = float(np.median(walls)), float(np.median(r_walls))
     e_ours, e_theirs = errors(sol.states, ref), errors(r_states, ref)
-    print(f"tight reference: jaxacc rtol 1e-10: {int(ref_sol.steps)} steps, status "
-          f"{int(ref_sol.status)}")
-    print(f"jaxacc: compile {compile_s:.2f} s (trace+lower+XLA, no persistent cache hit "
-          f"guaranteed); solve median {ours * 1e3:.1f} ms (min {min(walls) * 1e3:.1f}, "
-          f"{args.reps} runs); {int(sol.steps)} steps, {int(sol.rejected_steps)} rejected; "
-          f"max rel p_hyd err {e_ours[0]:.1e}, max T err {e_ours[1]:.1e} K")
-    print(f"Radau:  solve median {theirs * 1e3:.1f} ms (min {min(r_walls) * 1e3:.1f}, "
-          f"{len(r_walls)} runs); {r_steps} steps, {nfev} RHS evaluations; "
-          f"max rel p_hyd err {e_theirs[0]:.1e}, max T err {e_theirs[1]:.1e} K")
-    print(f"ratio Radau / jaxacc (median): {theirs / ours:.1f}x  (min/min: "
-          f"{min(r_walls) / min(walls):.1f}x); target >= 5x")
+    print(
+        f"tight reference: jaxacc rtol 1e-10: {int(ref_sol.steps)} steps, status "
+        f"{int(ref_sol.status)}"
+    )
+    print(
+        f"jaxacc: compile {compile_s:.2f} s (trace+lower+XLA, no persistent cache hit "
+        f"guaranteed); solve median {ours * 1e3:.1f} ms (min {min(walls) * 1e3:.1f}, "
+        f"{args.reps} runs); {int(sol.steps)} steps, {int(sol.rejected_steps)} rejected; "
+        f"max rel p_hyd err {e_ours[0]:.1e}, max T err {e_ours[1]:.1e} K"
+    )
+    print(
+        f"Radau:  solve median {theirs * 1e3:.1f} ms (min {min(r_walls) * 1e3:.1f}, "
+        f"{len(r_walls)} runs); {r_steps} steps, {nfev} RHS evaluations; "
+        f"max rel p_hyd err {e_theirs[0]:.1e}, max T err {e_theirs[1]:.1e} K"
+    )
+    print(
+        f"ratio Radau / jaxacc (median): {theirs / ours:.1f}x  (min/min: "
+        f"{min(r_walls) / min(walls):.1f}x); target >= 5x"
+    )
 
     # Radau's saved samples are more accurate at the same rtol: Kvaerno5's dense output between
     # steps is a cubic Hermite, so the error at the 100 Hz samples exceeds that at the step ends.
     # Tighter jaxacc tolerances show the cost at matched sample accuracy.
     for rtol in args.matched:
-        st = jaxacc.Settings(duration=s.duration, sample_rate=s.sample_rate, solver=s.solver,
-                             rtol=rtol, atol=rtol * s.atol / s.rtol, max_steps=s.max_steps)
+        st = jaxacc.Settings(
+            duration=s.duration,
+            sample_rate=s.sample_rate,
+            solver=s.solver,
+            rtol=rtol,
+            atol=rtol * s.atol / s.rtol,
+            max_steps=s.max_steps,
+        )
         exe_m = trace.lower(cfg.params, st).compile()
         w = [timed(exe_m, cfg.params)[1] for _ in range(args.reps)]
         sol_m = exe_m(cfg.params)
         e = errors(sol_m.states, ref)
-        print(f"jaxacc rtol {rtol:g}: solve median {np.median(w) * 1e3:.1f} ms (min "
-              f"{min(w) * 1e3:.1f}); {int(sol_m.steps)} steps, {int(sol_m.rejected_steps)} "
-              f"rejected; max rel p_hyd err {e[0]:.1e}, max T err {e[1]:.1e} K; Radau (rtol "
-              f"{s.rtol:g}) / this: {theirs / np.median(w):.1f}x")
+        print(
+            f"jaxacc rtol {rtol:g}: solve median {np.median(w) * 1e3:.1f} ms (min "
+            f"{min(w) * 1e3:.1f}); {int(sol_m.steps)} steps, {int(sol_m.rejected_steps)} "
+            f"rejected; max rel p_hyd err {e[0]:.1e}, max T err {e[1]:.1e} K; Radau (rtol "
+            f"{s.rtol:g}) / this: {theirs / np.median(w):.1f}x"
+        )
 
 
 if __name__ == "__main__":

@@ -39,11 +39,12 @@ def main():
     args = ap.parse_args()
     path = Path(args.config)
     raw = tomllib.loads(path.read_text())
-    print(f"machine: {platform.node()} {platform.machine()} {platform.processor() or ''}, "
-          f"{os.cpu_count()} CPUs, python {platform.python_version()}, jax {jax.__version__}, "
-          f"devices {jax.devices()}")
-    print(f"config: {path}, duration {raw['simulation']['duration']} s, "
-          f"repeats {args.repeats}")
+    print(
+        f"machine: {platform.node()} {platform.machine()} {platform.processor() or ''}, "
+        f"{os.cpu_count()} CPUs, python {platform.python_version()}, jax {jax.__version__}, "
+        f"devices {jax.devices()}"
+    )
+    print(f"config: {path}, duration {raw['simulation']['duration']} s, repeats {args.repeats}")
     sim = eqx.filter_jit(jaxacc.simulate)
     medians, minima = {}, {}
     for model in ("bwr", "span2000"):
@@ -53,12 +54,16 @@ def main():
         times = [timed(sim, cfg.model, cfg.params, cfg.settings)[0] for _ in range(args.repeats)]
         medians[model] = statistics.median(times)
         minima[model] = min(times)
-        print(f"{model:9s} compile+first {first:7.2f} s | steps {int(sol.steps):5d} "
-              f"rejected {int(sol.rejected_steps):4d} | per solve min {min(times) * 1e3:8.1f} ms "
-              f"median {medians[model] * 1e3:8.1f} ms | per step "
-              f"{medians[model] / int(sol.steps) * 1e6:6.1f} us")
-    print(f"span2000 / bwr: min {minima['span2000'] / minima['bwr']:.2f}, "
-          f"median {medians['span2000'] / medians['bwr']:.2f}")
+        print(
+            f"{model:9s} compile+first {first:7.2f} s | steps {int(sol.steps):5d} "
+            f"rejected {int(sol.rejected_steps):4d} | per solve min {min(times) * 1e3:8.1f} ms "
+            f"median {medians[model] * 1e3:8.1f} ms | per step "
+            f"{medians[model] / int(sol.steps) * 1e6:6.1f} us"
+        )
+    print(
+        f"span2000 / bwr: min {minima['span2000'] / minima['bwr']:.2f}, "
+        f"median {medians['span2000'] / medians['bwr']:.2f}"
+    )
 
 
 if __name__ == "__main__":

@@ -66,8 +66,14 @@ def stribeck_from_sine(cols, params):
 def experiment(cfg, cols):
     """A `fitting` experiment of the rig run `cols` under `cfg`."""
     inp = "q" if "q" in cols else "p_line"
-    m = data.Measurement(inp, cols["t"], "flow" if inp == "q" else "pressure", cols[inp], None,
-                         {k: cols[k] for k in data.CHANNELS})
+    m = data.Measurement(
+        inp,
+        cols["t"],
+        "flow" if inp == "q" else "pressure",
+        cols[inp],
+        None,
+        {k: cols[k] for k in data.CHANNELS},
+    )
     return data.experiment(cfg, m)
 
 
@@ -85,8 +91,10 @@ def main():
     sine = rig.measure(truth_cfg, "sine", SINE_T, seed=0, frequency=SINE_F)
     step = rig.measure(truth_cfg, "step", STEP_T, seed=0, t_step=T_STEP)
     stribeck = stribeck_from_sine(sine, truth_cfg.params)
-    print("Stribeck curve read off the sine run:",
-          {k: round(float(v), 2) for k, v in stribeck.items()})
+    print(
+        "Stribeck curve read off the sine run:",
+        {k: round(float(v), 2) for k, v in stribeck.items()},
+    )
     one = {**stribeck, FREE[3]: tau_from_step(start_cfg, step, stribeck)}
 
     pr = loss.Problem([experiment(start_cfg, c) for c in (sine, step)], FREE)
@@ -94,15 +102,19 @@ def main():
     res = optimize.fit(pr, iterations=20, progress=False)
     wall = time.perf_counter() - t0
     _, std, _, _ = uncertainty.covariance(res["J"], res["r"], pr.dx_du(res["u"]))
-    std = std[:len(FREE)]  # marginal over the nuisance initial positions
+    std = std[: len(FREE)]  # marginal over the nuisance initial positions
     print(f"rig: sine {SINE_F} Hz {SINE_T} s, step 1 MPa {STEP_T} s, 250 Hz, seed 0")
     print(f"all-at-once fit: {wall:.1f} s (incl. compile), {res['iterations']} iterations")
-    print(f"{'parameter':28s} {'truth':>9s} {'one-group':>10s} {'error':>8s} {'all-at-once':>12s} "
-          f"{'error':>8s} {'std':>7s}")
+    print(
+        f"{'parameter':28s} {'truth':>9s} {'one-group':>10s} {'error':>8s} {'all-at-once':>12s} "
+        f"{'error':>8s} {'std':>7s}"
+    )
     for k, s in zip(FREE, std, strict=True):
         t, a, b = TRUTH[k], one[k], res["values"][k]
-        print(f"{k:28s} {t:9.4g} {a:10.5g} {100 * (a / t - 1):+7.2f}% {b:12.5g} "
-              f"{100 * (b / t - 1):+7.2f}% {100 * s / t:6.2f}%")
+        print(
+            f"{k:28s} {t:9.4g} {a:10.5g} {100 * (a / t - 1):+7.2f}% {b:12.5g} "
+            f"{100 * (b / t - 1):+7.2f}% {100 * s / t:6.2f}%"
+        )
 
 
 if __name__ == "__main__":

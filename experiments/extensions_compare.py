@@ -67,15 +67,19 @@ def main():
             raise SystemExit(f"{case}/{model}: {jaxacc.STATUS[int(sol.status)]}")
         results[(case, model)] = report.columns(cfg.model, sol)
 
-    print(f"{'input':6s} {'model':16s} {'p_gas max [MPa]':>16s} {'dp vs BWR':>10s} "
-          f"{'T_gas max [K]':>14s} {'dT vs BWR':>10s} {'T_gas end [K]':>14s} {'x end [mm]':>11s}")
+    print(
+        f"{'input':6s} {'model':16s} {'p_gas max [MPa]':>16s} {'dp vs BWR':>10s} "
+        f"{'T_gas max [K]':>14s} {'dT vs BWR':>10s} {'T_gas end [K]':>14s} {'x end [mm]':>11s}"
+    )
     for (case, model), c in results.items():
         ref = results[(case, "bwr")]
         p, T = c["p_gas"].max(), c["T_gas"].max()
         dp = (p / ref["p_gas"].max() - 1.0) * 100
         dT = T - ref["T_gas"].max()
-        print(f"{case:6s} {model:16s} {p / 1e6:16.4f} {dp:+9.3f}% {T:14.3f} {dT:+9.3f}K "
-              f"{c['T_gas'][-1]:14.3f} {c['x'][-1] * 1e3:11.3f}")
+        print(
+            f"{case:6s} {model:16s} {p / 1e6:16.4f} {dp:+9.3f}% {T:14.3f} {dT:+9.3f}K "
+            f"{c['T_gas'][-1]:14.3f} {c['x'][-1] * 1e3:11.3f}"
+        )
 
     import matplotlib
 
@@ -93,8 +97,7 @@ def main():
             axes[2, j].plot(c["t"], c["x"] * 1e3, ls=ls, label=model)
             if "T_wall" in c:
                 axes[1, j].plot(c["t"], c["T_wall"] - 273.15, ls="-.", label="T_wall")
-        title = ("0.032 Hz flow cycle" if case == "cycle"
-                 else "line pressure step 6 -> 15 MPa")
+        title = "0.032 Hz flow cycle" if case == "cycle" else "line pressure step 6 -> 15 MPa"
         axes[0, j].set_title(title)
         axes[0, j].set_ylabel("gas pressure [MPa]")
         axes[1, j].set_ylabel("temperature [°C]")

@@ -52,8 +52,11 @@ def pieces(cfg):
     n = n_all - n_q
     f = lambda y: model(0.3, y, (params, d))  # noqa: E731
     jac_full = lambda y: jax.jacfwd(f)(y).sum(axis=1)  # noqa: E731
-    jac_base = lambda y: jnp.pad(  # noqa: E731
-        jax.vmap(lambda e: jax.jvp(f, (y,), (e,))[1])(jnp.eye(n_all)[:n]).sum(0), (0, 0))
+
+    def jac_base(y):
+        rows = jax.vmap(lambda e: jax.jvp(f, (y,), (e,))[1])(jnp.eye(n_all)[:n])
+        return jnp.pad(rows.sum(0), (0, 0))
+
     a_full = jnp.eye(n_all) + 1e-3 * jax.jacfwd(f)(y0)
     a_base = a_full[:n, :n]
     out = {
@@ -62,7 +65,8 @@ def pieces(cfg):
         f"Jacobian, {n} columns (QuadratureLU)": loop_time(jac_base, y0),
         f"LU solve {n_all}x{n_all}": loop_time(lambda y: jnp.linalg.solve(a_full, y), y0),
         f"LU solve {n}x{n}": loop_time(
-            lambda y: jnp.concatenate([jnp.linalg.solve(a_base, y[:n]), y[n:]]), y0),
+            lambda y: jnp.concatenate([jnp.linalg.solve(a_base, y[:n]), y[n:]]), y0
+        ),
     }
     return out
 
@@ -91,8 +95,14 @@ def compiled(cfg, settings, **patch):
 
 
 def settings_like(s, **kw):
-    base = dict(duration=s.duration, sample_rate=s.sample_rate, solver=s.solver, rtol=s.rtol,
-                atol=s.atol, max_steps=s.max_steps)
+    base = dict(
+        duration=s.duration,
+        sample_rate=s.sample_rate,
+        solver=s.solver,
+        rtol=s.rtol,
+        atol=s.atol,
+        max_steps=s.max_steps,
+    )
     return jaxacc.Settings(**{**base, **kw})
 
 
@@ -100,9 +110,11 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reps", type=int, default=7)
     args = ap.parse_args()
-    print(f"machine: {platform.processor() or platform.machine()}, {jax.device_count()} "
-          f"{jax.default_backend()} device(s), jax {jax.__version__}, "
-          f"diffrax {diffrax.__version__}")
+    print(
+        f"machine: {platform.processor() or platform.machine()}, {jax.device_count()} "
+        f"{jax.default_backend()} device(s), jax {jax.__version__}, "
+        f"diffrax {diffrax.__version__}"
+    )
     cfg = jaxacc.load_config(CONFIG)
     s = cfg.settings
 
@@ -133,15 +145,19 @@ def main():
             sol = exe(cfg.params)
             sol.ts.block_until_ready()
             times[name].append(time.perf_counter() - t)
-    print(f"   {'variant':24s} {'compile s':>9s} {'steps':>6s} {'rej':>5s} {'min ms':>8s} "
-          f"{'med ms':>8s} {'us/step':>8s} {'p err':>8s}")
+    print(
+        f"   {'variant':24s} {'compile s':>9s} {'steps':>6s} {'rej':>5s} {'min ms':>8s} "
+        f"{'med ms':>8s} {'us/step':>8s} {'p err':>8s}"
+    )
     for name, (exe, tc) in exes.items():
         sol = exe(cfg.params)
         steps, rej = int(sol.steps), int(sol.rejected_steps)
         err = float(np.max(np.abs(np.asarray(sol.states["p_hyd"]) - ref) / ref))
         w = np.array(times[name])
-        print(f"   {name:24s} {tc:9.2f} {steps:6d} {rej:5d} {w.min() * 1e3:8.1f} "
-              f"{np.median(w) * 1e3:8.1f} {w.min() / (steps + rej) * 1e6:8.1f} {err:8.1e}")
+        print(
+            f"   {name:24s} {tc:9.2f} {steps:6d} {rej:5d} {w.min() * 1e3:8.1f} "
+            f"{np.median(w) * 1e3:8.1f} {w.min() / (steps + rej) * 1e6:8.1f} {err:8.1e}"
+        )
 
 
 if __name__ == "__main__":

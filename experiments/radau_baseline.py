@@ -58,8 +58,17 @@ def radau_simulate(cfg, rtol, atol):
     for i, (a, b) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
         last = i == len(edges) - 2
         mask = (ts >= a) & ((ts <= b) if last else (ts < b))
-        sol = solve_ivp(rhs, (a, b), y, method="Radau", rtol=rtol, atol=atol, jac=jac,
-                        t_eval=ts[mask], dense_output=True)
+        sol = solve_ivp(
+            rhs,
+            (a, b),
+            y,
+            method="Radau",
+            rtol=rtol,
+            atol=atol,
+            jac=jac,
+            t_eval=ts[mask],
+            dense_output=True,
+        )
         if sol.status != 0:
             raise RuntimeError(f"Radau failed on [{a}, {b}]: {sol.message}")
         ys.append(sol.y.T)
@@ -76,5 +85,7 @@ if __name__ == "__main__":
     cfg = jaxacc.load_config(sys.argv[1] if len(sys.argv) > 1 else "configs/piston_100mm.toml")
     s = cfg.settings
     ts, states, nfev, nsteps, wall = radau_simulate(cfg, s.rtol, s.atol)
-    print(f"Radau: {nsteps} steps, {nfev} RHS evaluations, {wall:.2f} s; "
-          f"p_hyd {states['p_hyd'].min() / 1e6:.4f}..{states['p_hyd'].max() / 1e6:.4f} MPa")
+    print(
+        f"Radau: {nsteps} steps, {nfev} RHS evaluations, {wall:.2f} s; "
+        f"p_hyd {states['p_hyd'].min() / 1e6:.4f}..{states['p_hyd'].max() / 1e6:.4f} MPa"
+    )

@@ -98,8 +98,12 @@ class Experiment:
 def with_input(cfg, t, value, quantity, ambient=None, position=None):
     """`(model, params)` of `cfg` driven by the tabulated input `value` at times `t` (and the
     ambient temperature `ambient`, if given), starting at rest at `position` when given."""
-    inp = Table(jnp.asarray(t), jnp.asarray(value),
-                None if ambient is None else jnp.asarray(ambient), quantity=quantity)
+    inp = Table(
+        jnp.asarray(t),
+        jnp.asarray(value),
+        None if ambient is None else jnp.asarray(ambient),
+        quantity=quantity,
+    )
     params = eqx.tree_at(lambda p: p.input, cfg.params, inp)
     model = cfg.model
     if position is not None:
@@ -113,8 +117,9 @@ def experiment(cfg, measurement: Measurement, sigma=None) -> Experiment:
     m = measurement
     t = m.t - m.t[0]
     if m.quantity == "pressure" and "orifice" not in cfg.raw:
-        raise ConfigError(f"{m.path}: a line-pressure input ('p_line') needs an [orifice] table "
-                          "in the config")
+        raise ConfigError(
+            f"{m.path}: a line-pressure input ('p_line') needs an [orifice] table in the config"
+        )
     x0 = None
     if "x" in m.channels:
         x0 = float(m.channels["x"][0])

@@ -77,8 +77,9 @@ class Problem:
         # Nuisance parameters: the initial position of each experiment that measures x. Taking
         # it from the first (noisy) sample alone offsets the whole trajectory by that sample's
         # noise, a bias the fit would absorb into the physical parameters (measured: F_v +31 %).
-        self.nuisance = [i for i, e in enumerate(self.experiments)
-                         if fit_initial_position and "x" in e.channels]
+        self.nuisance = [
+            i for i, e in enumerate(self.experiments) if fit_initial_position and "x" in e.channels
+        ]
         groups = {}
         for i, e in enumerate(self.experiments):
             groups.setdefault(_group_key(e), []).append(i)
@@ -89,15 +90,22 @@ class Problem:
             es = [self.experiments[i] for i in idx]
             e0 = es[0]
             self._static.append((e0.model, e0.settings, e0.channels, e0.uniform))
-            self._batches.append(dict(
-                params=_stack([e.params for e in es]),
-                data=jnp.stack([jnp.stack([jnp.asarray(e.data[c]) for c in e0.channels])
-                                for e in es]),
-                inv_sigma=jnp.asarray([[1.0 / e.sigma[c] for c in e0.channels] for e in es]),
-                t=jnp.stack([jnp.asarray(e.t) for e in es]),
-                nuisance=jnp.asarray([len(self.free) + self.nuisance.index(i)
-                                      if i in self.nuisance else -1 for i in idx]),
-            ))
+            self._batches.append(
+                dict(
+                    params=_stack([e.params for e in es]),
+                    data=jnp.stack(
+                        [jnp.stack([jnp.asarray(e.data[c]) for c in e0.channels]) for e in es]
+                    ),
+                    inv_sigma=jnp.asarray([[1.0 / e.sigma[c] for c in e0.channels] for e in es]),
+                    t=jnp.stack([jnp.asarray(e.t) for e in es]),
+                    nuisance=jnp.asarray(
+                        [
+                            len(self.free) + self.nuisance.index(i) if i in self.nuisance else -1
+                            for i in idx
+                        ]
+                    ),
+                )
+            )
         self.n_residuals = sum(e.n_residuals for e in self.experiments)
 
     # --- the traced pieces ------------------------------------------------------------------
@@ -108,8 +116,10 @@ class Problem:
         u_ext = jnp.concatenate([u, jnp.zeros(1)])  # index -1: no nuisance offset
         out, status = [], jnp.zeros((), int)
         for (model, settings, channels, uniform), b in zip(self._static, batches, strict=True):
-            def one(params, t, k, model=model, settings=settings, channels=channels,
-                    uniform=uniform):
+
+            def one(
+                params, t, k, model=model, settings=settings, channels=channels, uniform=uniform
+            ):
                 params = P.set_many(params, values)
                 if model.position_given:
                     x0 = params.initial.position + POSITION_SCALE * u_ext[k]
@@ -128,8 +138,10 @@ class Problem:
 
     def _residuals(self, u, batches, adjoint):
         sims, status = self._simulated(u, batches, adjoint)
-        r = [((y - b["data"]) * b["inv_sigma"][:, :, None]).ravel()
-             for y, b in zip(sims, batches, strict=True)]
+        r = [
+            ((y - b["data"]) * b["inv_sigma"][:, :, None]).ravel()
+            for y, b in zip(sims, batches, strict=True)
+        ]
         return jnp.concatenate(r), status
 
     def _compiled(self, name):
@@ -150,7 +162,8 @@ class Problem:
                 simulated=lambda u, b: self._simulated(u, b, rev),
                 loss=lambda u, b: loss_fn(u, b, rev),
                 grad_reverse=lambda u, b: jax.value_and_grad(
-                    lambda u: loss_fn(u, b, rev), has_aux=True)(u),
+                    lambda u: loss_fn(u, b, rev), has_aux=True
+                )(u),
                 grad_forward=lambda u, b: _value_and_jacfwd(lambda u: loss_fn(u, b, fwd), u),
                 jacobian=lambda u, b: _value_and_jacfwd(lambda u: self._residuals(u, b, fwd), u),
             )
@@ -176,8 +189,9 @@ class Problem:
     def dx_du(self, u):
         """d(natural)/du for every entry of u (nuisance offsets: POSITION_SCALE)."""
         n = len(self.free)
-        return np.concatenate([self.free.jacobian_diag(u[:n]),
-                               np.full(len(self.nuisance), POSITION_SCALE)])
+        return np.concatenate(
+            [self.free.jacobian_diag(u[:n]), np.full(len(self.nuisance), POSITION_SCALE)]
+        )
 
     def residuals(self, u):
         """(r, status): the scaled residual vector at u and the worst solver status."""
@@ -208,10 +222,10 @@ class Problem:
 
 def _value_and_jacfwd(f, u):
     """((f(u), aux), df/du) in one forward-mode pass; f returns (value, aux)."""
+
     def g(u):
         value, aux = f(u)
         return value, (value, aux)
 
     jac, (value, aux) = jax.jacfwd(g, has_aux=True)(u)
     return (value, aux), jac
-

@@ -57,8 +57,19 @@ def _save(path, state):
     tmp.replace(path)
 
 
-def fit(problem, iterations=30, adam_steps=0, adam_lr=0.05, out_dir=None, resume=False,
-        checkpoint_every=2, ftol=1e-10, xtol=1e-8, progress=True, stop_after=None):
+def fit(
+    problem,
+    iterations=30,
+    adam_steps=0,
+    adam_lr=0.05,
+    out_dir=None,
+    resume=False,
+    checkpoint_every=2,
+    ftol=1e-10,
+    xtol=1e-8,
+    progress=True,
+    stop_after=None,
+):
     """Minimise `problem`'s loss; returns a dict with u, values, loss, iterations, history, and
     the final residuals r and Jacobian J (for `fitting.uncertainty`).
 
@@ -72,16 +83,24 @@ def fit(problem, iterations=30, adam_steps=0, adam_lr=0.05, out_dir=None, resume
     u0 = problem.u0()
     adam_state = opt.init(jnp.asarray(u0))
     treedef = jax.tree.structure(adam_state)
-    state = dict(u=[float(x) for x in u0], lam=LAMBDA0, iteration=0, history=[],
-                 adam=[np.asarray(x).tolist() for x in jax.tree.leaves(adam_state)],
-                 done=False, keys=problem.free.keys)
+    state = dict(
+        u=[float(x) for x in u0],
+        lam=LAMBDA0,
+        iteration=0,
+        history=[],
+        adam=[np.asarray(x).tolist() for x in jax.tree.leaves(adam_state)],
+        done=False,
+        keys=problem.free.keys,
+    )
     if resume:
         if ckpt is None or not ckpt.exists():
             raise DataError(f"--resume: no checkpoint at {ckpt}")
         state = json.loads(ckpt.read_text())
         if state.get("keys") != problem.free.keys:
-            raise DataError(f"{ckpt}: checkpoint is for the free keys {state.get('keys')}, "
-                            f"not {problem.free.keys}")
+            raise DataError(
+                f"{ckpt}: checkpoint is for the free keys {state.get('keys')}, "
+                f"not {problem.free.keys}"
+            )
     adam_state = jax.tree.unflatten(treedef, [jnp.asarray(x) for x in state["adam"]])
     u = np.asarray(state["u"], float)
     cur = _evaluate(problem, u)

@@ -69,8 +69,7 @@ def fitted_config(cfg, values):
 def report_dict(free, result, std, corr, warnings_):
     return {
         "parameters": {
-            k: {"initial": free.initial[k], "value": float(result["values"][k]),
-                "std": float(s)}
+            k: {"initial": free.initial[k], "value": float(result["values"][k]), "std": float(s)}
             for k, s in zip(free.keys, std, strict=True)
         },
         "loss": float(result["loss"]),
@@ -113,8 +112,7 @@ def plot_fit(path, problem, u, history):
     return Path(path)
 
 
-def run_fit(config, data, free, out=None, resume=False, iterations=30, adam_steps=0,
-            progress=True):
+def run_fit(config, data, free, out=None, resume=False, iterations=30, adam_steps=0, progress=True):
     """The `jaxacc fit` command; returns the report dict and the paths written."""
     import warnings
 
@@ -131,8 +129,14 @@ def run_fit(config, data, free, out=None, resume=False, iterations=30, adam_step
     problem = Problem(experiments, keys)
     out = Path(out or Path("runs") / f"fit_{Path(config).stem}")
     out.mkdir(parents=True, exist_ok=True)
-    result = fit(problem, iterations=iterations, adam_steps=adam_steps, out_dir=out,
-                 resume=resume, progress=progress)
+    result = fit(
+        problem,
+        iterations=iterations,
+        adam_steps=adam_steps,
+        out_dir=out,
+        resume=resume,
+        progress=progress,
+    )
     _, std, corr, problems = covariance(result["J"], result["r"], problem.dx_du(result["u"]))
     n = len(problem.free)  # marginal over the nuisance initial positions
     std, corr = std[:n], corr[:n, :n]

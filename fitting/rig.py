@@ -76,8 +76,7 @@ def _rest_pressure(model, params):
     return float(y0[model.index("p_hyd")])
 
 
-def run_inputs(cfg, run, duration, rate=250.0, frequency=0.5, rise=1.0e6, step=1.0e6,
-               t_step=0.2):
+def run_inputs(cfg, run, duration, rate=250.0, frequency=0.5, rise=1.0e6, step=1.0e6, t_step=0.2):
     """(model, params, t) of a calibration run: the config with the run's tabulated input.
 
     `frequency` [Hz] of the sine run; `rise` [Pa] of the pressure ramp over `duration`; `step`
@@ -110,15 +109,17 @@ def truth(cfg, run, duration, rate=250.0, channels=Sensors.channels, **kw):
         raise RuntimeError(f"rig run {run!r}: simulation failed (status {int(sol.status)})")
     series = {**sol.states, **sol.outputs}
     inp = "q" if params.input.quantity == "flow" else "p_line"
-    return {"t": t, inp: np.asarray(params.input.value),
-            **{c: np.asarray(series[c]) for c in channels}}
+    return {
+        "t": t,
+        inp: np.asarray(params.input.value),
+        **{c: np.asarray(series[c]) for c in channels},
+    }
 
 
 def add_noise(cols, run, seed=0, sensors=Sensors()):
     """The sensor readings of a noise-free run (`truth`), drawn with `seed`."""
     rng = np.random.default_rng([seed, RUNS.index(run)])
-    return {k: sensors.measure(k, v, rng) if k in sensors.channels else v
-            for k, v in cols.items()}
+    return {k: sensors.measure(k, v, rng) if k in sensors.channels else v for k, v in cols.items()}
 
 
 def measure(cfg, run, duration, seed=0, sensors=Sensors(), **kw):
@@ -130,8 +131,14 @@ def measure(cfg, run, duration, seed=0, sensors=Sensors(), **kw):
 def write_csv(path, cols):
     """Write `{column: array}` as a measurement CSV (header row, SI units)."""
     names = list(cols)
-    np.savetxt(path, np.column_stack([cols[n] for n in names]), delimiter=",",
-               header=",".join(names), comments="", fmt="%.12g")
+    np.savetxt(
+        path,
+        np.column_stack([cols[n] for n in names]),
+        delimiter=",",
+        header=",".join(names),
+        comments="",
+        fmt="%.12g",
+    )
     return Path(path)
 
 
@@ -140,8 +147,10 @@ def write_runs(cfg, out_dir, seed=0, durations=None, sensors=Sensors(), runs=RUN
     durations = {"sine": 2.0, "rise": 4.0, "step": 20.0, **(durations or {})}
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    return [write_csv(out_dir / f"{r}.csv", measure(cfg, r, durations[r], seed, sensors, **kw))
-            for r in runs]
+    return [
+        write_csv(out_dir / f"{r}.csv", measure(cfg, r, durations[r], seed, sensors, **kw))
+        for r in runs
+    ]
 
 
 def main(argv=None):

@@ -59,8 +59,9 @@ def transform_for(params, key) -> Transform:
         hi = float(params.geometry.stroke)
     if lo is not None and hi is not None:
         if not lo < x0 < hi:
-            raise ConfigError(f"{key}: initial value {x0:g} must lie inside ({lo:g}, {hi:g}) "
-                              "to be fitted")
+            raise ConfigError(
+                f"{key}: initial value {x0:g} must lie inside ({lo:g}, {hi:g}) to be fitted"
+            )
         return Transform("logit", lo, hi - lo)
     if lo == 0.0 and x0 > 0.0:
         return Transform("log", x0, 1.0)

@@ -34,8 +34,10 @@ def covariance(J, r, dx_du, scale_by_fit=True):
     cond = np.linalg.cond(scaled)
     problems = []
     if not np.isfinite(cond) or cond > CONDITION_LIMIT:
-        problems.append(f"J^T J is near-singular (condition number {cond:.3g}): some "
-                        "combination of the free parameters is not determined by the data")
+        problems.append(
+            f"J^T J is near-singular (condition number {cond:.3g}): some "
+            "combination of the free parameters is not determined by the data"
+        )
     cov_u = np.linalg.pinv(scaled) / np.outer(d, d)
     if scale_by_fit and n_res > n:
         cov_u = cov_u * float(r @ r) / (n_res - n)
@@ -61,8 +63,10 @@ def check_correlations(keys, corr, problems=(), limit=CORRELATION_LIMIT):
     for i in range(len(keys)):
         for j in range(i + 1, len(keys)):
             if abs(corr[i, j]) > limit:
-                msgs.append(f"{keys[i]} and {keys[j]} are correlated ({corr[i, j]:+.3f}): the data "
-                            "hardly separate them")
+                msgs.append(
+                    f"{keys[i]} and {keys[j]} are correlated ({corr[i, j]:+.3f}): the data "
+                    "hardly separate them"
+                )
     for m in msgs:
         warnings.warn(m, IdentifiabilityWarning, stacklevel=2)
     return msgs

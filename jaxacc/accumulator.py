@@ -81,9 +81,11 @@ class Accumulator(eqx.Module):
         the orifice of a flow input, the default that a given value replaces). Sweeping,
         sampling or fitting one of them would silently change nothing, so callers refuse them."""
         off = {}
-        tables = {"wall": (self.wall, "[wall] is off"),
-                  "leakage": (self.leakage, "[leakage] is off"),
-                  "orifice": (p.input.quantity == "pressure", "a flow input bypasses the orifice")}
+        tables = {
+            "wall": (self.wall, "[wall] is off"),
+            "leakage": (self.leakage, "[leakage] is off"),
+            "orifice": (p.input.quantity == "pressure", "a flow input bypasses the orifice"),
+        }
         for table, (on, why) in tables.items():
             if not on:
                 for name in getattr(p, table).__dataclass_fields__:
@@ -105,8 +107,10 @@ class Accumulator(eqx.Module):
         g = p.geometry
         mass = gas_mass(self.eos, p.gas, g.gas_volume, self.mass_given)
         t_ref = p.ambient.temperature
-        p_ref = p.gas.precharge_pressure if not self.mass_given else (
-            self.eos.pressure(t_ref, g.gas_volume / mass)
+        p_ref = (
+            p.gas.precharge_pressure
+            if not self.mass_given
+            else (self.eos.pressure(t_ref, g.gas_volume / mass))
         )
         ref = dict(
             x=g.stroke,
@@ -201,7 +205,12 @@ class Accumulator(eqx.Module):
             if self.wall:
                 rates["Q_ambient"] = p.wall.ambient_conductance * (T_wall - t_amb)
         outputs = dict(
-            p_gas=p_gas, q=q, p_line=p_line, F_friction=f_mu, V_gas=V_gas, F_stop=f_stop,
+            p_gas=p_gas,
+            q=q,
+            p_line=p_line,
+            F_friction=f_mu,
+            V_gas=V_gas,
+            F_stop=f_stop,
             T_amb=t_amb,
         )
         return rates, outputs

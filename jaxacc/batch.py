@@ -130,8 +130,9 @@ class Batch:
     `TRACKED` (or any state or output) to return per member, `[n, n_t]`.
     """
 
-    def __init__(self, model, params, settings, keys, *, block=16, chunk=256, trajectories=(),
-                 devices=None):
+    def __init__(
+        self, model, params, settings, keys, *, block=16, chunk=256, trajectories=(), devices=None
+    ):
         for k in keys:
             parameters.get(params, k)  # ConfigError naming a bad key
         if block < 1 or chunk < 1:
@@ -161,13 +162,15 @@ class Batch:
         """Simulate padded rows `lo : lo + chunk` (lo a multiple of `block`) -> host dict."""
         if lo % self.block:
             raise ValueError("a chunk must start on a block boundary")
-        part = padded_rows[lo:lo + self.chunk]
+        part = padded_rows[lo : lo + self.chunk]
         full = np.tile(self._nominal, (len(part), 1))
         full[:, self._cols] = part
         blocks = full.reshape(-1, self.block, len(self._all))
         n_dev = len(self.devices)
-        outs = [self._call(self._params[i % n_dev], jax.device_put(b, self.devices[i % n_dev]))
-                for i, b in enumerate(blocks)]  # dispatched asynchronously
+        outs = [
+            self._call(self._params[i % n_dev], jax.device_put(b, self.devices[i % n_dev]))
+            for i, b in enumerate(blocks)
+        ]  # dispatched asynchronously
         return jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a]), *outs)
 
     def chunks(self, rows, start=0, process_index=0, process_count=1, skip=()):
@@ -188,8 +191,9 @@ class Batch:
         from tqdm import tqdm
 
         parts = []
-        with tqdm(total=len(rows), unit="sim", desc=desc, disable=not progress,
-                  smoothing=0.1) as bar:
+        with tqdm(
+            total=len(rows), unit="sim", desc=desc, disable=not progress, smoothing=0.1
+        ) as bar:
             for lo, hi, res in self.chunks(rows):
                 parts.append(res)
                 bar.update(hi - lo)
@@ -207,8 +211,9 @@ def simulate_batch(model, params, settings, values):
     @eqx.filter_jit
     def run(p, r):
         return jax.vmap(
-            lambda row: simulate(model, parameters.set_many(p, dict(zip(keys, row, strict=True))),
-                                 settings)
+            lambda row: simulate(
+                model, parameters.set_many(p, dict(zip(keys, row, strict=True))), settings
+            )
         )(r)
 
     return run(params, rows)

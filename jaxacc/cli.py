@@ -33,20 +33,32 @@ def _simulate(args):
     for p in plots:
         print(f"wrote {p}")
     if summary["status"] != "ok":
-        print(f"jaxacc: simulation failed: {summary['status']} at t = "
-              f"{summary['computed_until']:g} s (trajectory.csv ends there)", file=sys.stderr)
+        print(
+            f"jaxacc: simulation failed: {summary['status']} at t = "
+            f"{summary['computed_until']:g} s (trajectory.csv ends there)",
+            file=sys.stderr,
+        )
         return 1
-    print(f"ok: {summary['steps']} steps ({summary['rejected_steps']} rejected), "
-          f"p_gas {summary['p_gas_min'] / 1e6:.3f}..{summary['p_gas_max'] / 1e6:.3f} MPa, "
-          f"{wall:.2f} s")
+    print(
+        f"ok: {summary['steps']} steps ({summary['rejected_steps']} rejected), "
+        f"p_gas {summary['p_gas_min'] / 1e6:.3f}..{summary['p_gas_max'] / 1e6:.3f} MPa, "
+        f"{wall:.2f} s"
+    )
     return 0
 
 
 def _fit(args):
     from fitting.report import run_fit
 
-    rep, paths = run_fit(args.config, args.data, args.free, out=args.out, resume=args.resume,
-                         iterations=args.iterations, adam_steps=args.adam)
+    rep, paths = run_fit(
+        args.config,
+        args.data,
+        args.free,
+        out=args.out,
+        resume=args.resume,
+        iterations=args.iterations,
+        adam_steps=args.adam,
+    )
     for p in paths:
         print(f"wrote {p}")
     for k, v in rep["parameters"].items():
@@ -75,8 +87,9 @@ def _montecarlo(args):
 
     cfg = load(args.config)
     out = Path(args.out or Path("runs") / f"montecarlo_{Path(args.config).stem}")
-    res = montecarlo.run(cfg, args.samples, seed=args.seed, out=out, chunk=args.chunk,
-                         resume=args.resume)
+    res = montecarlo.run(
+        cfg, args.samples, seed=args.seed, out=out, chunk=args.chunk, resume=args.resume
+    )
     for p in res["written"]:
         print(f"wrote {p}")
     print(f"{res['n_ok']} samples ok, {res['n_failed']} failed (see status/cause in samples.csv)")
@@ -101,8 +114,13 @@ def parser():
     f.set_defaults(func=_fit)
     w = sub.add_parser("sweep", help="design metrics over a cartesian product of values")
     w.add_argument("config")
-    w.add_argument("--set", action="append", required=True, metavar="KEY=V1,V2,...",
-                   help="dotted key and its values (repeat for a cartesian product)")
+    w.add_argument(
+        "--set",
+        action="append",
+        required=True,
+        metavar="KEY=V1,V2,...",
+        help="dotted key and its values (repeat for a cartesian product)",
+    )
     w.add_argument("--out", help="output folder (default runs/sweep_<config name>)")
     w.set_defaults(func=_sweep)
     m = sub.add_parser("montecarlo", help="sample [uncertainty]: metrics, bands, sensitivities")

@@ -59,29 +59,51 @@ def _split(model, params, settings):
     leaves, treedef = jax.tree.flatten((model, params, settings))
     is_array = [isinstance(leaf, (jax.Array, np.ndarray)) for leaf in leaves]
     arrays = [leaf for leaf, a in zip(leaves, is_array, strict=True) if a]
-    desc = [f"{leaf.shape}{leaf.dtype}" if a else repr(leaf)
-            for leaf, a in zip(leaves, is_array, strict=True)]
-    key = "\n".join([repr(treedef), *desc, *_versions(), _source_hash(), jax.default_backend(),
-                     str(jax.config.jax_enable_x64), os.environ.get("EQX_ON_ERROR", "")])
+    desc = [
+        f"{leaf.shape}{leaf.dtype}" if a else repr(leaf)
+        for leaf, a in zip(leaves, is_array, strict=True)
+    ]
+    key = "\n".join(
+        [
+            repr(treedef),
+            *desc,
+            *_versions(),
+            _source_hash(),
+            jax.default_backend(),
+            str(jax.config.jax_enable_x64),
+            os.environ.get("EQX_ON_ERROR", ""),
+        ]
+    )
     return leaves, treedef, is_array, arrays, hashlib.sha256(key.encode()).hexdigest()[:32]
 
 
 def _flatten(sol: Solution):
     """A `Solution` as a flat list of arrays and its (state names, output names)."""
     names = (tuple(sol.states), tuple(sol.outputs))
-    arrays = [sol.ts, *sol.states.values(), *sol.outputs.values(), sol.status, sol.steps,
-              sol.rejected_steps]
+    arrays = [
+        sol.ts,
+        *sol.states.values(),
+        *sol.outputs.values(),
+        sol.status,
+        sol.steps,
+        sol.rejected_steps,
+    ]
     return arrays, names
 
 
 def _unflatten(arrays, names) -> Solution:
     states, outputs = names
     ts, rest = arrays[0], arrays[1:]
-    s, rest = rest[: len(states)], rest[len(states):]
-    o, (status, steps, rejected) = rest[: len(outputs)], rest[len(outputs):]
-    return Solution(ts=ts, states=dict(zip(states, s, strict=True)),
-                    outputs=dict(zip(outputs, o, strict=True)), status=status, steps=steps,
-                    rejected_steps=rejected)
+    s, rest = rest[: len(states)], rest[len(states) :]
+    o, (status, steps, rejected) = rest[: len(outputs)], rest[len(outputs) :]
+    return Solution(
+        ts=ts,
+        states=dict(zip(states, s, strict=True)),
+        outputs=dict(zip(outputs, o, strict=True)),
+        status=status,
+        steps=steps,
+        rejected_steps=rejected,
+    )
 
 
 def _export(leaves, treedef, is_array, arrays):
@@ -125,7 +147,8 @@ def simulate_cached(model, params, settings) -> Solution:
         program = export.deserialize(bytearray(blob))
         out = jax.jit(program.call)(*arrays)
     except Exception as e:  # noqa: BLE001 - any failure of the cache falls back to the plain path
-        logging.getLogger(__name__).info("exported-program cache not used (%s: %s); "
-                                         "compiling directly", type(e).__name__, e)
+        logging.getLogger(__name__).info(
+            "exported-program cache not used (%s: %s); compiling directly", type(e).__name__, e
+        )
         return eqx.filter_jit(simulate)(model, params, settings)
     return _unflatten(out, names)

@@ -49,8 +49,12 @@ SCHEMA = {
         "gas_dead_volume": Key(**POS, doc="[m^3], gas volume left at full stroke"),
         "fluid_dead_volume": Key(**POS, doc="V_f0 [m^3]"),
         "piston_mass": Key(**POS, doc="m_p [kg]"),
-        "inclination": Key(default=0.0, low_inclusive=-math.pi / 2, high_inclusive=math.pi / 2,
-                           doc="theta [rad] above horizontal, gas end up"),
+        "inclination": Key(
+            default=0.0,
+            low_inclusive=-math.pi / 2,
+            high_inclusive=math.pi / 2,
+            doc="theta [rad] above horizontal, gas end up",
+        ),
     },
     "gas": {
         "model": Key("str", "bwr", choices=("bwr", "ideal", "span2000")),
@@ -148,8 +152,10 @@ def require_active(model, params, key, origin):
     """Raise a ConfigError naming `origin` if `key` is not a numeric parameter of `params` or
     has no effect under `model`."""
     if key not in P.keys(params):
-        raise ConfigError(f"{origin} {key!r}: not a numeric parameter (known: "
-                          f"{', '.join(k for k in P.keys(params))})")
+        raise ConfigError(
+            f"{origin} {key!r}: not a numeric parameter (known: "
+            f"{', '.join(k for k in P.keys(params))})"
+        )
     why = model.inactive_keys(params).get(key)
     if why is not None:
         raise ConfigError(f"{origin} {key!r}: has no effect in this config ({why})")
@@ -230,9 +236,7 @@ def _uncertainty(raw, model, params, where="uncertainty"):
     for key, spec in table.items():
         require_active(model, params, key, f"[{where}]")
         if not isinstance(spec, dict) or spec.get("dist") not in DISTRIBUTIONS:
-            raise ConfigError(
-                f"{where}.{key!r}: needs dist = one of {', '.join(DISTRIBUTIONS)}"
-            )
+            raise ConfigError(f"{where}.{key!r}: needs dist = one of {', '.join(DISTRIBUTIONS)}")
         need = DISTRIBUTIONS[spec["dist"]]
         args = {}
         for name in spec:
@@ -279,8 +283,9 @@ def from_dict(raw, base_dir=Path("."), path=None) -> Config:
     stroke = float(Geometry(**geo).stroke)
     initial = t["initial"]
     if initial["position"] is not None and initial["position"] > stroke:
-        raise ConfigError(f"initial.position: {initial['position']:g} m is beyond the stroke "
-                          f"{stroke:g} m")
+        raise ConfigError(
+            f"initial.position: {initial['position']:g} m is beyond the stroke {stroke:g} m"
+        )
     sim = t["simulation"]
     try:
         implicit_solver(sim["solver"])
@@ -296,8 +301,10 @@ def from_dict(raw, base_dir=Path("."), path=None) -> Config:
         eos = BWR(real_cv=gas["cv_model"] == "real")
     a = lambda v: jnp.asarray(jnp.nan if v is None else v, float)  # noqa: E731
     block = lambda cls, vals: cls(**{k: a(v) for k, v in vals.items()})  # noqa: E731
-    gas_vals = {k: gas[k] for k in ("precharge_pressure", "precharge_temperature",
-                                    "thermal_time_constant", "mass")}
+    gas_vals = {
+        k: gas[k]
+        for k in ("precharge_pressure", "precharge_temperature", "thermal_time_constant", "mass")
+    }
     params = P.Parameters(
         geometry=block(Geometry, geo),
         gas=block(Gas, gas_vals),

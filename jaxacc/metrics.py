@@ -31,19 +31,50 @@ from .inputs import Sine
 from .solve import energy_balance
 
 DESIGN = (  # the design metrics, plotted by sweep and montecarlo
-    "p_gas_max", "p_gas_min", "p_hyd_max", "p_hyd_min", "T_gas_max", "T_gas_min",
-    "stroke_used", "stroke_fraction", "energy_stored", "heat_loss_per_cycle",
-    "friction_loss_per_cycle", "cycle_efficiency",
+    "p_gas_max",
+    "p_gas_min",
+    "p_hyd_max",
+    "p_hyd_min",
+    "T_gas_max",
+    "T_gas_min",
+    "stroke_used",
+    "stroke_fraction",
+    "energy_stored",
+    "heat_loss_per_cycle",
+    "friction_loss_per_cycle",
+    "cycle_efficiency",
 )
 # every metric tabulated in sweep.csv / samples.csv: the design metrics, then the rest of the
 # summary.json quantities (SPEC section 3), over the whole run
-NAMES = DESIGN + ("x_max", "x_min", "energy_in", "heat_out", "friction_work", "orifice_work",
-                  "energy_balance_residual")
+NAMES = DESIGN + (
+    "x_max",
+    "x_min",
+    "energy_in",
+    "heat_out",
+    "friction_work",
+    "orifice_work",
+    "energy_balance_residual",
+)
 UNITS = dict(
-    p_gas_max="Pa", p_gas_min="Pa", p_hyd_max="Pa", p_hyd_min="Pa", T_gas_max="K", T_gas_min="K",
-    x_max="m", x_min="m", stroke_used="m", stroke_fraction="-", energy_stored="J",
-    heat_loss_per_cycle="J", friction_loss_per_cycle="J", cycle_efficiency="-", energy_in="J",
-    heat_out="J", friction_work="J", orifice_work="J", energy_balance_residual="J",
+    p_gas_max="Pa",
+    p_gas_min="Pa",
+    p_hyd_max="Pa",
+    p_hyd_min="Pa",
+    T_gas_max="K",
+    T_gas_min="K",
+    x_max="m",
+    x_min="m",
+    stroke_used="m",
+    stroke_fraction="-",
+    energy_stored="J",
+    heat_loss_per_cycle="J",
+    friction_loss_per_cycle="J",
+    cycle_efficiency="-",
+    energy_in="J",
+    heat_out="J",
+    friction_work="J",
+    orifice_work="J",
+    energy_balance_residual="J",
 )
 
 
@@ -81,6 +112,14 @@ def design_metrics(model, params, sol):
         heat_loss_per_cycle=e["heat_out"] / n,
         friction_loss_per_cycle=e["friction_work"] / n,
         cycle_efficiency=jnp.where(taken > 0, given / jnp.where(taken > 0, taken, 1.0), 1.0),
-        **{k: e[k] for k in ("energy_in", "heat_out", "friction_work", "orifice_work",
-                             "energy_balance_residual")},
+        **{
+            k: e[k]
+            for k in (
+                "energy_in",
+                "heat_out",
+                "friction_work",
+                "orifice_work",
+                "energy_balance_residual",
+            )
+        },
     )

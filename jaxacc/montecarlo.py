@@ -88,8 +88,11 @@ class QuantileSketch:
         idx = np.clip(idx, 0, BINS + 1)
         V, n_t = self.lo.shape
         flat = (np.arange(V)[:, None, None] * n_t + np.arange(n_t)[None, None, :]) * (BINS + 2)
-        self.counts += np.bincount((flat + idx).ravel(), minlength=self.counts.size).reshape(
-            self.counts.shape).astype(np.int32)
+        self.counts += (
+            np.bincount((flat + idx).ravel(), minlength=self.counts.size)
+            .reshape(self.counts.shape)
+            .astype(np.int32)
+        )
         self.mins = np.minimum(self.mins, stack.min(axis=1))
         self.maxs = np.maximum(self.maxs, stack.max(axis=1))
         self.n += m
@@ -123,8 +126,14 @@ class QuantileSketch:
         return np.stack(out)
 
     def state(self):
-        return dict(lo=self.lo, hi=self.hi, counts=self.counts, mins=self.mins, maxs=self.maxs,
-                    n=np.int64(self.n))
+        return dict(
+            lo=self.lo,
+            hi=self.hi,
+            counts=self.counts,
+            mins=self.mins,
+            maxs=self.maxs,
+            n=np.int64(self.n),
+        )
 
     @classmethod
     def from_state(cls, st, names=TRACKED):
@@ -134,8 +143,7 @@ class QuantileSketch:
 
 
 def _fingerprint(cfg, n, seed, block):
-    text = json.dumps(dict(raw=cfg.raw, n=n, seed=seed, block=block), sort_keys=True,
-                      default=str)
+    text = json.dumps(dict(raw=cfg.raw, n=n, seed=seed, block=block), sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -160,11 +168,20 @@ class _State:
             extra = {f"sketch_{k}": v for k, v in self.sketch.state().items()}
         else:
             for k in TRACKED:
-                extra[f"buf_{k}"] = (np.concatenate(self.buffer[k]) if self.buffer_idx
-                                     else np.zeros((0, 0)))
+                extra[f"buf_{k}"] = (
+                    np.concatenate(self.buffer[k]) if self.buffer_idx else np.zeros((0, 0))
+                )
             extra["buf_idx"] = np.asarray(self.buffer_idx, np.int64)
-        np.savez(tmp, fingerprint=fingerprint, done=self.done, metrics=self.metrics,
-                 status=self.status, steps=self.steps, pilot=self.pilot, **extra)
+        np.savez(
+            tmp,
+            fingerprint=fingerprint,
+            done=self.done,
+            metrics=self.metrics,
+            status=self.status,
+            steps=self.steps,
+            pilot=self.pilot,
+            **extra,
+        )
         os.replace(tmp, path)
 
     @classmethod
@@ -174,8 +191,9 @@ class _State:
         s.done, s.pilot = int(z["done"]), int(z["pilot"])
         s.metrics, s.status, s.steps = z["metrics"], z["status"], z["steps"]
         if "sketch_lo" in z:
-            s.sketch = QuantileSketch.from_state({k: z[f"sketch_{k}"] for k in
-                                                  ("lo", "hi", "counts", "mins", "maxs", "n")})
+            s.sketch = QuantileSketch.from_state(
+                {k: z[f"sketch_{k}"] for k in ("lo", "hi", "counts", "mins", "maxs", "n")}
+            )
         elif len(z["buf_idx"]):
             s.buffer = {k: [z[f"buf_{k}"]] for k in TRACKED}
             s.buffer_idx = list(z["buf_idx"])
@@ -213,8 +231,19 @@ class _State:
                 self.pilot *= 2
 
 
-def run(cfg, n, seed=0, out="runs/montecarlo", chunk=256, block=16, resume=False,
-        progress=True, max_chunks=None, sensitivity=True, plots=True):
+def run(
+    cfg,
+    n,
+    seed=0,
+    out="runs/montecarlo",
+    chunk=256,
+    block=16,
+    resume=False,
+    progress=True,
+    max_chunks=None,
+    sensitivity=True,
+    plots=True,
+):
     """Run the Monte Carlo study and write its files; returns `{written, n_ok, n_failed,
     complete}`. `max_chunks` stops after that many chunks with the checkpoint kept (for
     wall-time-limited jobs; finish with `resume=True`)."""
@@ -230,15 +259,18 @@ def run(cfg, n, seed=0, out="runs/montecarlo", chunk=256, block=16, resume=False
     ck = ckdir / "state.npz"
     keys, rows = sampling.sample(cfg.params, cfg.uncertainty, n, seed)
     bad = sampling.invalid(keys, rows)
-    eng = Batch(cfg.model, cfg.params, cfg.settings, keys, block=block, chunk=chunk,
-                trajectories=TRACKED)
+    eng = Batch(
+        cfg.model, cfg.params, cfg.settings, keys, block=block, chunk=chunk, trajectories=TRACKED
+    )
     fp = _fingerprint(cfg, n, seed, block)
     state = _State(n, len(M.NAMES))
     if resume and ck.exists():
         state, old = _State.load(ck, n, len(M.NAMES))
         if old != fp:
-            raise ConfigError(f"{ck}: checkpoint of a different run (config, --samples, --seed "
-                              "or block differ); remove it or drop --resume")
+            raise ConfigError(
+                f"{ck}: checkpoint of a different run (config, --samples, --seed "
+                "or block differ); remove it or drop --resume"
+            )
     # invalid draws are simulated with the nominal values (kept in the batch so that blocks stay
     # the same) and reported as invalid
     sim_rows = rows.copy()
@@ -246,8 +278,14 @@ def run(cfg, n, seed=0, out="runs/montecarlo", chunk=256, block=16, resume=False
         nominal = np.array([float(parameters.get(cfg.params, k)) for k in keys])
         sim_rows[bad != ""] = nominal
     ran = 0
-    with tqdm(total=n, initial=state.done, unit="sample", desc="montecarlo",
-              disable=not progress, smoothing=0.1) as bar:
+    with tqdm(
+        total=n,
+        initial=state.done,
+        unit="sample",
+        desc="montecarlo",
+        disable=not progress,
+        smoothing=0.1,
+    ) as bar:
         for lo, hi, res in eng.chunks(sim_rows, start=state.done):
             ok = (res["status"] == OK) & (bad[lo:hi] == "")  # non-finite results: see batch
             res["status"] = np.where(bad[lo:hi] != "", INVALID, res["status"])
@@ -279,8 +317,16 @@ def _write(cfg, out, keys, rows, bad, state, sensitivity, plots):
         w.writerow(["sample", *keys, *M.NAMES, "steps", "status", "cause"])
         for i in range(len(rows)):
             mvals = [_fmt(v) for v in state.metrics[i]] if ok[i] else [""] * len(M.NAMES)
-            w.writerow([i, *(_fmt(v) for v in rows[i]), *mvals, int(state.steps[i]),
-                        int(state.status[i]), _cause(state.status[i], bad[i])])
+            w.writerow(
+                [
+                    i,
+                    *(_fmt(v) for v in rows[i]),
+                    *mvals,
+                    int(state.steps[i]),
+                    int(state.status[i]),
+                    _cause(state.status[i], bad[i]),
+                ]
+            )
     written.append(p)
     sk = state.sketch
     if sk is not None and sk.n > 0:
@@ -292,8 +338,14 @@ def _write(cfg, out, keys, rows, bad, state, sensitivity, plots):
                 cols[f"{name}_q{round(qq * 100):02d}"] = q[j, v]
         cols["n_samples"] = np.full(len(ts), sk.n)
         p = out / "bands.csv"
-        np.savetxt(p, np.column_stack(list(cols.values())), delimiter=",",
-                   header=",".join(cols), comments="", fmt="%.10g")
+        np.savetxt(
+            p,
+            np.column_stack(list(cols.values())),
+            delimiter=",",
+            header=",".join(cols),
+            comments="",
+            fmt="%.10g",
+        )
         written.append(p)
     if sensitivity and ok.any():
         written.append(_sensitivity(cfg, out, keys, rows[ok], state.metrics[ok]))
@@ -321,8 +373,12 @@ def local_sensitivities(cfg, keys):
         return metrics, (metrics, sol.status)
 
     jac, (val, status) = eqx.filter_jit(jax.jacfwd(f, has_aux=True))(x0)
-    return (np.asarray(x0), {k: np.asarray(v) for k, v in val.items()},
-            {k: np.asarray(v) for k, v in jac.items()}, int(status))
+    return (
+        np.asarray(x0),
+        {k: np.asarray(v) for k, v in val.items()},
+        {k: np.asarray(v) for k, v in jac.items()},
+        int(status),
+    )
 
 
 def spearman(a, b):

@@ -28,8 +28,12 @@ class Orifice(eqx.Module):
         """Eq. (14): Delta p_tr = Re^2 nu_k^2 pi sqrt(rho) / (sqrt(32) C_q K) [Pa]."""
         k = self.flow_coefficient(fluid)
         re, nu = self.transition_reynolds, fluid.kinematic_viscosity
-        return re**2 * nu**2 * jnp.pi * jnp.sqrt(fluid.density) / (
-            jnp.sqrt(32.0) * self.discharge_coefficient * k
+        return (
+            re**2
+            * nu**2
+            * jnp.pi
+            * jnp.sqrt(fluid.density)
+            / (jnp.sqrt(32.0) * self.discharge_coefficient * k)
         )
 
     def flow(self, dp, fluid: Fluid):

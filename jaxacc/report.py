@@ -10,8 +10,19 @@ import numpy as np
 
 from .solve import STATUS, energy_balance
 
-TRAJECTORY_COLUMNS = ("t", "x", "v", "z", "T_gas", "p_gas", "p_hyd", "q", "p_line",
-                      "F_friction", "V_gas")
+TRAJECTORY_COLUMNS = (
+    "t",
+    "x",
+    "v",
+    "z",
+    "T_gas",
+    "p_gas",
+    "p_hyd",
+    "q",
+    "p_line",
+    "F_friction",
+    "V_gas",
+)
 EXTENSION_COLUMNS = ("T_wall", "gas_mass")
 ENERGY_KEYS = ("energy_in", "heat_out", "friction_work", "orifice_work", "energy_balance_residual")
 
@@ -51,10 +62,14 @@ def summary(model, params, sol, wall_time=None):
     if model.wall and "wall_heat_out" not in out:
         # Without the energy integrals: trapezoid of G_a (T_wall - T_amb) over the samples.
         t_amb = np.asarray(sol.outputs["T_amb"])[: len(cols["t"])]
-        out["wall_heat_out"] = float(np.sum(
-            params.wall.ambient_conductance * np.diff(cols["t"]) * 0.5
-            * _pair_sum(cols["T_wall"] - t_amb)
-        ))
+        out["wall_heat_out"] = float(
+            np.sum(
+                params.wall.ambient_conductance
+                * np.diff(cols["t"])
+                * 0.5
+                * _pair_sum(cols["T_wall"] - t_amb)
+            )
+        )
     if model.leakage:
         out["gas_lost"] = float(cols["gas_mass"][0] - cols["gas_mass"][-1])
     out.update(
@@ -64,8 +79,9 @@ def summary(model, params, sol, wall_time=None):
         status_code=code,
         wall_time=wall_time,
     )
-    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-            for k, v in out.items()}
+    return {
+        k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()
+    }
 
 
 def _pair_sum(a):

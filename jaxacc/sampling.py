@@ -58,9 +58,11 @@ def invalid(keys, rows):
         if spec is None:
             continue
         v = rows[:, j]
-        for bound, bad, op in ((spec.low, lambda v, b: ~(v > b), ">"),
-                               (spec.low_inclusive, lambda v, b: ~(v >= b), ">="),
-                               (spec.high_inclusive, lambda v, b: ~(v <= b), "<=")):
+        for bound, bad, op in (
+            (spec.low, lambda v, b: ~(v > b), ">"),
+            (spec.low_inclusive, lambda v, b: ~(v >= b), ">="),
+            (spec.high_inclusive, lambda v, b: ~(v <= b), "<="),
+        ):
             if bound is None:
                 continue
             hit = bad(v, bound) & (out == "")

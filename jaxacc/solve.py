@@ -131,8 +131,9 @@ def implicit_solver(name, rtol=1e-6, n_quadratures=0):
     )
     if not usable:
         names = sorted(n for n in dir(diffrax) if n.startswith(("Kvaerno", "ImplicitEuler")))
-        raise ValueError(f"{name!r} is not a usable implicit diffrax solver "
-                         f"(e.g. {', '.join(names)})")
+        raise ValueError(
+            f"{name!r} is not a usable implicit diffrax solver (e.g. {', '.join(names)})"
+        )
     tol = 0.1 * rtol**0.5
     linear = QuadratureLU(n_quadratures) if n_quadratures else lx.AutoLinearSolver(well_posed=None)
     return cls(root_finder=optx.Newton(rtol=tol, atol=tol, linear_solver=linear))
@@ -168,8 +169,7 @@ def _cavitation_event(model):
     return diffrax.Event(lambda t, y, args, **kwargs: y[i] < 0.0)
 
 
-def simulate(model: Accumulator, params: Parameters, settings: Settings,
-             adjoint=None) -> Solution:
+def simulate(model: Accumulator, params: Parameters, settings: Settings, adjoint=None) -> Solution:
     """Solve the accumulator ODE over `settings.duration` and save at `settings.ts`."""
     derived = model.derived(params)
     y0 = model.initial_state(params, derived) / derived.scales
@@ -223,8 +223,19 @@ def energy_balance(model: Accumulator, params: Parameters, sol: Solution):
     s = sol.states
     ys = jnp.stack([s[n] for n in model.state_names], axis=-1)
     mech = model.stored_energy(ys[-1], params) - model.stored_energy(ys[0], params)
-    out = {k: s[k][-1] for k in ("E_in", "Q_out", "W_friction", "W_orifice", "W_stops",
-                                  "W_leak", "U_gas", "E_fluid")}
+    out = {
+        k: s[k][-1]
+        for k in (
+            "E_in",
+            "Q_out",
+            "W_friction",
+            "W_orifice",
+            "W_stops",
+            "W_leak",
+            "U_gas",
+            "E_fluid",
+        )
+    }
     heat = out["Q_out"]
     wall = {}
     if model.wall:

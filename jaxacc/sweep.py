@@ -35,8 +35,9 @@ def parse_sets(items, cfg):
         try:
             values = [float(v) for v in vals.split(",") if v.strip()]
         except ValueError:
-            raise ConfigError(f"--set {key}: {vals!r} is not a comma-separated list of numbers")\
-                from None
+            raise ConfigError(
+                f"--set {key}: {vals!r} is not a comma-separated list of numbers"
+            ) from None
         if not values:
             raise ConfigError(f"--set {key}: no values given")
         if not all(math.isfinite(v) for v in values):
@@ -66,8 +67,15 @@ def run(cfg, values, out="runs/sweep", chunk=64, block=8, progress=True, plots=T
     block = max(1, min(block, len(rows)))
     # the tracked trajectories are dropped, but asking for them makes this the same compiled
     # program as montecarlo's (one compile serves both commands in a session)
-    eng = Batch(cfg.model, cfg.params, cfg.settings, keys, block=block,
-                chunk=min(chunk, len(rows)), trajectories=TRACKED)
+    eng = Batch(
+        cfg.model,
+        cfg.params,
+        cfg.settings,
+        keys,
+        block=block,
+        chunk=min(chunk, len(rows)),
+        trajectories=TRACKED,
+    )
     parts = []
     from tqdm import tqdm
 
@@ -89,13 +97,24 @@ def run(cfg, values, out="runs/sweep", chunk=64, block=8, progress=True, plots=T
         w.writerow([*keys, *M.NAMES, "steps", "status", "cause"])
         for i in range(len(rows)):
             mvals = [f"{v:.10g}" for v in mat[i]] if ok[i] else [""] * len(M.NAMES)
-            w.writerow([*(f"{v:.10g}" for v in rows[i]), *mvals, int(res["steps"][i]),
-                        int(status[i]), "ok" if ok[i] else STATUS[int(status[i])]])
+            w.writerow(
+                [
+                    *(f"{v:.10g}" for v in rows[i]),
+                    *mvals,
+                    int(res["steps"][i]),
+                    int(status[i]),
+                    "ok" if ok[i] else STATUS[int(status[i])],
+                ]
+            )
     written = [p]
     if plots and ok.any():
         written += _plots(out, keys, rows, mat, ok)
-    return dict(written=written, n_ok=int(ok.sum()), n_failed=int((~ok).sum()),
-                result=dict(keys=keys, rows=rows, metrics=mat, status=status))
+    return dict(
+        written=written,
+        n_ok=int(ok.sum()),
+        n_failed=int((~ok).sum()),
+        result=dict(keys=keys, rows=rows, metrics=mat, status=status),
+    )
 
 
 def _plots(out, keys, rows, mat, ok):

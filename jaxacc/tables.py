@@ -73,8 +73,9 @@ def read_input_table(path, outputs=()):
     quantity "flow" or "pressure". Used for CSV inputs of a config and for rig measurements;
     `T_amb` and measured pressures must be positive (absolute SI values)."""
     path = Path(path)
-    table = read_table(path, allowed=("t", *INPUT_COLUMNS, "T_amb", *outputs),
-                       need_one_of=INPUT_COLUMNS)
+    table = read_table(
+        path, allowed=("t", *INPUT_COLUMNS, "T_amb", *outputs), need_one_of=INPUT_COLUMNS
+    )
     if all(n in table for n in INPUT_COLUMNS):
         raise DataError(f"{path}: row 1: give either column 'q' or 'p_line', not both")
     for name in ("p_gas", "p_hyd", "T_amb"):

@@ -18,10 +18,7 @@ import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
-ROOT = Path(__file__).resolve().parents[1]
-CONFIGS = ROOT / "configs"
-SHARED = ROOT.parent / "shared"
-REFERENCE_CASES = SHARED / "reference" / "cases"
+from helpers import CONFIGS, REFERENCE_CASES, short  # noqa: E402
 
 
 @pytest.fixture(scope="session")
@@ -35,35 +32,6 @@ def config_100mm():
     return jaxacc.load_config(CONFIGS / "piston_100mm.toml")
 
 
-def short(cfg, duration, sample_rate=None, **settings):
-    """A copy of `cfg.settings` with a shorter horizon (and any other solver settings)."""
-    s = cfg.settings
-    kw = dict(duration=duration, sample_rate=sample_rate or s.sample_rate, solver=s.solver,
-              rtol=s.rtol, atol=s.atol, max_steps=s.max_steps)
-    kw.update(settings)
-    return jaxacc.Settings(**kw)
-
-
-def config_with(path, **tables):
-    """The config at `path` with some of its tables changed, validated by `jaxacc.config`.
-
-    `config_with(p, gas={"thermal_time_constant": 1e-3}, input={...})`: each keyword is a table
-    whose keys are merged into the file's (a value of None deletes the key); the `input` table is
-    replaced whole (its keys depend on its kind).
-    """
-    import tomllib
-
-    from jaxacc.config import from_dict
-
-    path = Path(path)
-    raw = tomllib.loads(path.read_text())
-    for name, table in tables.items():
-        merged = {} if name == "input" else dict(raw.get(name, {}))
-        merged.update(table)
-        raw[name] = {k: v for k, v in merged.items() if v is not None}
-    return from_dict(raw, path.parent, path)
-
-
 @pytest.fixture(scope="session")
 def cycle_100mm(simulate_jit, config_100mm):
     """configs/piston_100mm.toml over one period of its input (31.25 s) at its shipped
@@ -75,7 +43,7 @@ def cycle_100mm(simulate_jit, config_100mm):
 @pytest.fixture(scope="session")
 def reference_case(simulate_jit):
     """`reference_case(name) -> (config, solution, reference columns)` for the cases in
-    shared/reference/cases, each solved once per session at the case's own settings."""
+    tests/data/reference_cases, each solved once per session at the case's own settings."""
     import numpy as np
 
     solved = {}

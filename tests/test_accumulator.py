@@ -11,7 +11,7 @@ A slow constant flow (2e-4 m^3/s for 5 s, the gas volume 1.81 -> 0.81 L) into th
 import CoolProp.CoolProp as CP
 import numpy as np
 import pytest
-from conftest import CONFIGS, config_with
+from helpers import CONFIGS, config_with
 
 import jaxacc
 from jaxacc.gas import bwr_pressure
@@ -24,8 +24,12 @@ SHORT = dict(duration=5.0, sample_rate=10.0)
 @pytest.fixture(scope="module")
 def compress(simulate_jit):
     def run(tau, cv_model):
-        cfg = config_with(BASE, gas=dict(thermal_time_constant=tau, cv_model=cv_model),
-                          input=SLOW_FLOW, simulation=SHORT)
+        cfg = config_with(
+            BASE,
+            gas=dict(thermal_time_constant=tau, cv_model=cv_model),
+            input=SLOW_FLOW,
+            simulation=SHORT,
+        )
         sol = simulate_jit(cfg.model, cfg.params, cfg.settings)
         assert int(sol.status) == 0
         return cfg, sol
@@ -60,8 +64,10 @@ def test_no_heat_exchange_follows_isentrope(compress):
     cfg, sol = compress(1e9, "real")
     m, V, p, T = _gas(cfg, sol)
     rise, ref = T[-1] - T[0], _coolprop_rise(m, V, T)
-    print(f"\nisentrope, real c_v: rise {rise:.3f} K vs CoolProp {ref:.3f} K "
-          f"({rise / ref - 1:+.2%}), p_end {p[-1] / 1e6:.2f} MPa")
+    print(
+        f"\nisentrope, real c_v: rise {rise:.3f} K vs CoolProp {ref:.3f} K "
+        f"({rise / ref - 1:+.2%}), p_end {p[-1] / 1e6:.2f} MPa"
+    )
     assert ref > 100.0
     assert abs(rise / ref - 1.0) < 1e-2
     eb = jaxacc.energy_balance(cfg.model, cfg.params, sol)
@@ -77,8 +83,10 @@ def test_paper_cv_against_isentrope(compress):
     cfg, sol = compress(1e9, "ideal")
     m, V, _, T = _gas(cfg, sol)
     rise, ref = T[-1] - T[0], _coolprop_rise(m, V, T)
-    print(f"\nisentrope, paper c_v0: rise {rise:.3f} K vs CoolProp {ref:.3f} K "
-          f"({rise / ref - 1:+.2%})")
+    print(
+        f"\nisentrope, paper c_v0: rise {rise:.3f} K vs CoolProp {ref:.3f} K "
+        f"({rise / ref - 1:+.2%})"
+    )
     assert 0.0 < rise / ref - 1.0 < 5e-2
 
 

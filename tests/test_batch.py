@@ -9,7 +9,7 @@ import dataclasses
 import jax
 import numpy as np
 import pytest
-from conftest import short
+from helpers import short
 
 import jaxacc
 from jaxacc import metrics as M
@@ -29,8 +29,15 @@ def mc_config(config_100mm):
 @pytest.fixture(scope="module")
 def batched(mc_config):
     keys, rows = sampling.sample(mc_config.params, mc_config.uncertainty, N, seed=1)
-    eng = Batch(mc_config.model, mc_config.params, mc_config.settings, keys, block=4, chunk=8,
-                trajectories=TRACKED)
+    eng = Batch(
+        mc_config.model,
+        mc_config.params,
+        mc_config.settings,
+        keys,
+        block=4,
+        chunk=8,
+        trajectories=TRACKED,
+    )
     return keys, rows, eng.run(rows)
 
 
@@ -45,9 +52,13 @@ def test_batched_equals_one_by_one(mc_config, batched, simulate_jit):
         for name in M.NAMES:
             # members of one vmap share its loops: agreement to the solver tolerance (rtol 1e-6),
             # not bit for bit; energies are differences of integrals, hence the absolute part
-            np.testing.assert_allclose(res["metrics"][name][i], float(ref[name]), rtol=2e-5,
-                                       atol=1e-3 if name != "cycle_efficiency" else 1e-9,
-                                       err_msg=name)
+            np.testing.assert_allclose(
+                res["metrics"][name][i],
+                float(ref[name]),
+                rtol=2e-5,
+                atol=1e-3 if name != "cycle_efficiency" else 1e-9,
+                err_msg=name,
+            )
         for name in TRACKED:
             one = sol.states[name] if name in sol.states else sol.outputs[name]
             np.testing.assert_allclose(res["traj"][name][i], np.asarray(one), rtol=2e-5)
@@ -71,8 +82,14 @@ def test_cartesian_order_and_padding(mc_config):
     keys, rows = cartesian({"a.b": [1.0, 2.0], "c.d": [10.0, 20.0, 30.0]})
     assert keys == ("a.b", "c.d") and rows.shape == (6, 2)
     assert rows[:3, 0].tolist() == [1.0] * 3 and rows[:3, 1].tolist() == [10.0, 20.0, 30.0]
-    eng = Batch(mc_config.model, mc_config.params, mc_config.settings, ("friction.coulomb",),
-                block=4, chunk=5)
+    eng = Batch(
+        mc_config.model,
+        mc_config.params,
+        mc_config.settings,
+        ("friction.coulomb",),
+        block=4,
+        chunk=5,
+    )
     assert eng.chunk == 8 and eng.devices == jax.local_devices()
     padded = eng.padded(np.arange(5.0))
     assert padded[:, 0].tolist() == [0, 1, 2, 3, 4, 4, 4, 4]

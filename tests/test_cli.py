@@ -7,7 +7,7 @@ import subprocess
 import sys
 
 import pytest
-from test_config import BAD_CONFIGS, BAD_CSVS, BASE_TEXT, CSV_INPUT, write_config
+from helpers import BAD_CONFIGS, BAD_CSVS, BASE_TEXT, CSV_INPUT, write_config
 
 from jaxacc import cli
 
@@ -35,8 +35,9 @@ def test_bad_csv(tmp_path, capsys, case):
     text, words = BAD_CSVS[case]
     (tmp_path / "input.csv").write_text(text)
     path = write_config(tmp_path, *CSV_INPUT)
-    _one_line_error(capsys, ["simulate", str(path), "--out", str(tmp_path / "out")],
-                    "input.csv", *words)
+    _one_line_error(
+        capsys, ["simulate", str(path), "--out", str(tmp_path / "out")], "input.csv", *words
+    )
 
 
 def test_missing_file(tmp_path, capsys):
@@ -45,8 +46,13 @@ def test_missing_file(tmp_path, capsys):
 
 def test_console_script_prints_no_traceback(tmp_path):
     path = write_config(tmp_path, *BAD_CONFIGS["nan"][:2])
-    res = subprocess.run([sys.executable, "-m", "jaxacc.cli", "simulate", str(path)],
-                         capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    res = subprocess.run(
+        [sys.executable, "-m", "jaxacc.cli", "simulate", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
     assert res.returncode == 2
     assert "Traceback" not in res.stderr
     assert res.stderr.strip().count("\n") == 0 and "gas.thermal_time_constant" in res.stderr
@@ -58,12 +64,20 @@ FAILURES = {
     # not used: past cavitation p_hyd falls at B q / V_f0 ~ 7.5e12 Pa/s, the fluid volume is
     # squeezed to zero by the stop within ~40 us, and the solver grinds to the 200 000-step limit
     # in ~90 s, reported as "step limit", not as cavitation.)
-    "cavitation": (('kind = "flow_sine"\namplitude = 1.0e-4\nfrequency = 0.032\noffset = 0.0',
-                    'kind = "pressure_step"\ninitial = 6.0e6\nfinal = -0.5e6\ntime = 0.1'),
-                   ("position = 0.0242", "# position"), ("duration = 62.5", "duration = 2.0"),
-                   "cavitation"),
-    "step_limit": (("rtol = 1.0e-6", "rtol = 1.0e-6\nmax_steps = 10"),
-                   ("duration = 62.5", "duration = 5.0"), "step limit"),
+    "cavitation": (
+        (
+            'kind = "flow_sine"\namplitude = 1.0e-4\nfrequency = 0.032\noffset = 0.0',
+            'kind = "pressure_step"\ninitial = 6.0e6\nfinal = -0.5e6\ntime = 0.1',
+        ),
+        ("position = 0.0242", "# position"),
+        ("duration = 62.5", "duration = 2.0"),
+        "cavitation",
+    ),
+    "step_limit": (
+        ("rtol = 1.0e-6", "rtol = 1.0e-6\nmax_steps = 10"),
+        ("duration = 62.5", "duration = 5.0"),
+        "step limit",
+    ),
 }
 
 

@@ -6,39 +6,11 @@ import math
 
 import numpy as np
 import pytest
-from conftest import CONFIGS
+from helpers import BAD_CONFIGS, BAD_CSVS, CONFIGS, CSV_INPUT, write_config
 
 import jaxacc
 from jaxacc import parameters
 from jaxacc.errors import ConfigError, DataError
-
-BASE_TEXT = (CONFIGS / "piston_100mm.toml").read_text()
-
-# (replace this line of piston_100mm.toml, by this, error must mention these words)
-BAD_CONFIGS = {
-    "unknown_key": ("piston_mass = 2.0", "piston_mass = 2.0\npiston_weight = 3.0",
-                    ("geometry.piston_weight", "unknown key")),
-    "unknown_table": ("[ambient]", "[ambiant]\ntemperature = 1.0\n[ambient]",
-                      ("[ambiant]", "unknown table")),
-    "missing_key": ("piston_mass = 2.0", "", ("geometry.piston_mass", "missing")),
-    "wrong_type": ("coulomb = 150.0", 'coulomb = "150 N"', ("friction.coulomb", "number")),
-    "negative": ("bulk_modulus = 1.5e9", "bulk_modulus = -1.5e9",
-                 ("fluid.bulk_modulus", "must be > 0")),
-    "nan": ("thermal_time_constant = 10.0", "thermal_time_constant = nan",
-            ("gas.thermal_time_constant", "not finite")),
-    "inf": ("density = 870.0", "density = inf", ("fluid.density", "not finite")),
-    "no_stroke": ("gas_dead_volume = 1.0e-4", "gas_dead_volume = 2.0e-3",
-                  ("geometry.gas_dead_volume", "no stroke")),
-    "bad_choice": ('model = "bwr"', 'model = "vdw"', ("gas.model", "'vdw'")),
-    "bad_solver": ('solver = "Kvaerno5"', 'solver = "Tsit5"', ("simulation.solver", "implicit")),
-}
-
-
-def write_config(tmp_path, old, new, name="bad.toml"):
-    assert old in BASE_TEXT
-    path = tmp_path / name
-    path.write_text(BASE_TEXT.replace(old, new, 1))
-    return path
 
 
 def test_shipped_config_loads_its_values():
@@ -62,17 +34,6 @@ def test_bad_config_names_the_key(tmp_path, case):
     assert "\n" not in msg and str(path) in msg
     for w in words:
         assert w in msg, (w, msg)
-
-
-CSV_INPUT = ('kind = "flow_sine"\namplitude = 1.0e-4\nfrequency = 0.032\noffset = 0.0',
-             'kind = "csv"\npath = "input.csv"')
-BAD_CSVS = {
-    "gap": ("t,q\n0.0,0.0\n0.5,\n1.0,1e-4\n", ("row 3", "'q'")),
-    "nan": ("t,q\n0.0,0.0\n0.5,nan\n1.0,1e-4\n", ("row 3", "'q'", "not finite")),
-    "time_not_increasing": ("t,q\n0.0,0.0\n1.0,1e-4\n1.0,2e-4\n2.0,0\n",
-                            ("row 4", "'t'", "increasing")),
-    "unknown_column": ("t,q_lpm\n0.0,0.0\n1.0,1.0\n", ("row 1", "q_lpm")),
-}
 
 
 def test_csv_input_loads(tmp_path):

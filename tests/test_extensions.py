@@ -19,7 +19,7 @@ import pytest
 import scipy.integrate
 import scipy.linalg
 import scipy.optimize
-from conftest import CONFIGS, short
+from helpers import CONFIGS, short
 
 from jaxacc import config as C
 from jaxacc import parameters as P
@@ -112,8 +112,12 @@ def test_inert_wall_and_no_leak_is_the_base_model(run, base, extended):
     assert float(np.ptp(sol.states["T_wall"])) < 1e-9
     np.testing.assert_array_equal(sol.states["gas_mass"], sol.states["gas_mass"][0])
     for name in ("x", "T_gas", "p_hyd"):
-        np.testing.assert_allclose(sol.states[name], sol0.states[name], rtol=1e-4,
-                                   atol=1e-4 * float(np.max(np.abs(sol0.states[name]))))
+        np.testing.assert_allclose(
+            sol.states[name],
+            sol0.states[name],
+            rtol=1e-4,
+            atol=1e-4 * float(np.max(np.abs(sol0.states[name]))),
+        )
 
 
 def test_wall_energy_closes_over_gas_wall_and_ambient(walled):
@@ -175,7 +179,8 @@ def test_step_wall_gives_a_slow_second_relaxation(base, walled):
     mass = float(cfg.model.derived(params).gas_mass)
     T_mid = 0.5 * (T[0] + T_amb)
     cv0 = CP.PropsSI("Cp0mass", "T", T_mid, "P", 1e5, "Nitrogen") - CP.PropsSI(
-        "GAS_CONSTANT", "Nitrogen") / CP.PropsSI("MOLARMASS", "Nitrogen")
+        "GAS_CONSTANT", "Nitrogen"
+    ) / CP.PropsSI("MOLARMASS", "Nitrogen")
     c_g, c_w, g_a = mass * cv0, WALL["heat_capacity"], WALL["ambient_conductance"]
     a = np.array([[-1 / TAU, 1 / TAU], [c_g / (c_w * TAU), -(c_g / TAU + g_a) / c_w]])
     y0 = np.array([T[0], Tw[0]]) - T_amb
@@ -225,8 +230,14 @@ def test_leak_precharge_decays_at_rest(run, extended):
     (measured 1.7e-3, asserted 1 %). The leak time V/(k R T) is 20 s: the pressure falls to
     38 % in the 20 s rest."""
     k = 1.15e-9
-    params, sol = run(extended, input__initial=0.0, initial__position=0.0,
-                      gas__thermal_time_constant=1e-3, leakage__coefficient=k, **INERT_WALL)
+    params, sol = run(
+        extended,
+        input__initial=0.0,
+        initial__position=0.0,
+        gas__thermal_time_constant=1e-3,
+        leakage__coefficient=k,
+        **INERT_WALL,
+    )
     t = np.asarray(sol.ts)
     p = np.asarray(sol.outputs["p_gas"])
     V = RAW["geometry"]["gas_volume"]
@@ -234,8 +245,15 @@ def test_leak_precharge_decays_at_rest(run, extended):
     p_out = LEAK["outside_pressure"]
     m0 = float(sol.states["gas_mass"][0])
     pressure = lambda m: float(bwr_pressure(T_amb, V / m))  # noqa: E731
-    ref = scipy.integrate.solve_ivp(lambda _, m: [-k * (pressure(m[0]) - p_out)], (0, DURATION),
-                                    [m0], t_eval=t, rtol=1e-10, atol=1e-14, method="LSODA")
+    ref = scipy.integrate.solve_ivp(
+        lambda _, m: [-k * (pressure(m[0]) - p_out)],
+        (0, DURATION),
+        [m0],
+        t_eval=t,
+        rtol=1e-10,
+        atol=1e-14,
+        method="LSODA",
+    )
     p_ref = np.array([pressure(m) for m in ref.y[0]])
     assert p[-1] < 0.5 * p[0]
     np.testing.assert_allclose(p, p_ref, rtol=1e-4)
@@ -263,14 +281,20 @@ def test_extension_parameters_are_dotted_keys():
     raw["wall"] = dict(WALL)
     raw["leakage"] = dict(LEAK)
     raw["gas"]["model"] = "span2000"
-    raw["uncertainty"] = {"wall.heat_capacity": {"dist": "lognormal", "sigma": 0.3},
-                          "leakage.coefficient": {"dist": "uniform", "low": 0.0, "high": 1e-10}}
+    raw["uncertainty"] = {
+        "wall.heat_capacity": {"dist": "lognormal", "sigma": 0.3},
+        "leakage.coefficient": {"dist": "uniform", "low": 0.0, "high": 1e-10},
+    }
     cfg = C.from_dict(raw)
     assert cfg.model.wall and cfg.model.leakage
     assert cfg.model.eos.__class__.__name__ == "Span2000"
     keys = P.keys(cfg.params)
-    for key in ("wall.heat_capacity", "wall.ambient_conductance", "leakage.coefficient",
-                "leakage.outside_pressure"):
+    for key in (
+        "wall.heat_capacity",
+        "wall.ambient_conductance",
+        "leakage.coefficient",
+        "leakage.outside_pressure",
+    ):
         assert key in keys
     p2 = P.set(cfg.params, "wall.heat_capacity", 123.0)
     assert float(P.get(p2, "wall.heat_capacity")) == 123.0
@@ -278,9 +302,10 @@ def test_extension_parameters_are_dotted_keys():
     # What sweep / montecarlo do with them: parse a --set, draw samples, check config bounds.
     from jaxacc import sampling, sweep
 
-    assert sweep.parse_sets(["wall.heat_capacity=100,200", "leakage.coefficient=0,1e-12"],
-                            cfg) == {"wall.heat_capacity": [100.0, 200.0],
-                                            "leakage.coefficient": [0.0, 1e-12]}
+    assert sweep.parse_sets(["wall.heat_capacity=100,200", "leakage.coefficient=0,1e-12"], cfg) == {
+        "wall.heat_capacity": [100.0, 200.0],
+        "leakage.coefficient": [0.0, 1e-12],
+    }
     names, rows = sampling.sample(cfg.params, cfg.uncertainty, 64, seed=1)
     assert names == ("wall.heat_capacity", "leakage.coefficient")
     assert np.all(rows[:, 0] > 0) and np.all((rows[:, 1] >= 0) & (rows[:, 1] <= 1e-10))
@@ -288,12 +313,15 @@ def test_extension_parameters_are_dotted_keys():
     assert "wall.heat_capacity" in bad[0] and "leakage.coefficient" in bad[1]
 
 
-@pytest.mark.parametrize("table,key,value", [
-    ("wall", "heat_capacity", 0.0),
-    ("wall", "ambient_conductance", -1.0),
-    ("leakage", "coefficient", -1e-12),
-    ("leakage", "bogus", 1.0),
-])
+@pytest.mark.parametrize(
+    "table,key,value",
+    [
+        ("wall", "heat_capacity", 0.0),
+        ("wall", "ambient_conductance", -1.0),
+        ("leakage", "coefficient", -1e-12),
+        ("leakage", "bogus", 1.0),
+    ],
+)
 def test_extension_config_errors_name_the_key(table, key, value):
     raw = copy.deepcopy(RAW)
     raw["wall"] = dict(WALL)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import short
+from helpers import short
 
 import jaxacc
 from fitting import data, loss, optimize, rig, uncertainty
@@ -26,17 +26,24 @@ from jaxacc import parameters as P
 from jaxacc.errors import ConfigError, DataError
 
 FREE = ["friction.coulomb", "friction.static", "friction.viscous", "gas.thermal_time_constant"]
-TRUTH = {"friction.coulomb": 150.0, "friction.static": 200.0, "friction.viscous": 400.0,
-         "gas.thermal_time_constant": 2.0}
-START = {"friction.coulomb": 145.0, "friction.static": 206.0, "friction.viscous": 380.0,
-         "gas.thermal_time_constant": 2.1}
+TRUTH = {
+    "friction.coulomb": 150.0,
+    "friction.static": 200.0,
+    "friction.viscous": 400.0,
+    "gas.thermal_time_constant": 2.0,
+}
+START = {
+    "friction.coulomb": 145.0,
+    "friction.static": 206.0,
+    "friction.viscous": 380.0,
+    "gas.thermal_time_constant": 2.1,
+}
 RUNS = {"sine": 2.0, "step": 4.0}  # run: duration [s]
 
 
 @pytest.fixture(scope="session")
 def truth_cfg(config_100mm):
-    return dataclasses.replace(
-        config_100mm, params=P.set_many(config_100mm.params, TRUTH))
+    return dataclasses.replace(config_100mm, params=P.set_many(config_100mm.params, TRUTH))
 
 
 @pytest.fixture(scope="session")
@@ -51,8 +58,14 @@ def _problem(truth_cfg, rig_truth, seed, start=START):
     for run, cols in rig_truth.items():
         c = rig.add_noise(cols, run, seed)
         inp = "q" if "q" in c else "p_line"
-        m = data.Measurement(run, c["t"], "flow" if inp == "q" else "pressure", c[inp], None,
-                             {k: c[k] for k in data.CHANNELS})
+        m = data.Measurement(
+            run,
+            c["t"],
+            "flow" if inp == "q" else "pressure",
+            c[inp],
+            None,
+            {k: c[k] for k in data.CHANNELS},
+        )
         exps.append(data.experiment(cfg, m))
     return loss.Problem(exps, FREE)
 
@@ -65,7 +78,7 @@ def fits(truth_cfg, rig_truth):
         pr = _problem(truth_cfg, rig_truth, seed)
         res = optimize.fit(pr, iterations=12, progress=False)
         _, std, _, _ = uncertainty.covariance(res["J"], res["r"], pr.dx_du(res["u"]))
-        out.append((pr, res, std[:len(FREE)]))
+        out.append((pr, res, std[: len(FREE)]))
     return out
 
 
@@ -81,8 +94,12 @@ def test_recovers_known_parameters(fits):
 def test_std_consistent_with_actual_error(fits):
     """Over the noise draws, the normalised errors (error / reported std) have a mean square of
     order one (loose: std right within a factor 4, see the module docstring)."""
-    z = np.array([[(res["values"][k] - TRUTH[k]) / s for k, s in zip(FREE, std, strict=True)]
-                  for _, res, std in fits])
+    z = np.array(
+        [
+            [(res["values"][k] - TRUTH[k]) / s for k, s in zip(FREE, std, strict=True)]
+            for _, res, std in fits
+        ]
+    )
     assert 1 / 16 < np.mean(z**2) < 16.0, z
 
 
@@ -123,13 +140,16 @@ def test_gradients_against_finite_differences(truth_cfg):
 
 def test_resume_equals_uninterrupted(truth_cfg, rig_truth, tmp_path):
     pr = _problem(truth_cfg, rig_truth, 1)
-    whole = optimize.fit(pr, iterations=4, out_dir=tmp_path / "a", checkpoint_every=2,
-                         progress=False)
+    whole = optimize.fit(
+        pr, iterations=4, out_dir=tmp_path / "a", checkpoint_every=2, progress=False
+    )
     (tmp_path / "b").mkdir()
-    optimize.fit(pr, iterations=4, out_dir=tmp_path / "b", checkpoint_every=2, progress=False,
-                 stop_after=3)  # killed after iteration 3: the checkpoint holds iteration 2
-    resumed = optimize.fit(pr, iterations=4, out_dir=tmp_path / "b", checkpoint_every=2,
-                           progress=False, resume=True)
+    optimize.fit(
+        pr, iterations=4, out_dir=tmp_path / "b", checkpoint_every=2, progress=False, stop_after=3
+    )  # killed after iteration 3: the checkpoint holds iteration 2
+    resumed = optimize.fit(
+        pr, iterations=4, out_dir=tmp_path / "b", checkpoint_every=2, progress=False, resume=True
+    )
     np.testing.assert_array_equal(resumed["u"], whole["u"])
     assert resumed["history"] == whole["history"]
     assert resumed["iterations"] == whole["iterations"]
@@ -150,22 +170,26 @@ def test_covariance_of_linear_least_squares():
     """For a linear model r = J u - y with unit noise the covariance is (J^T J)^-1 exactly."""
     rng = np.random.default_rng(1)
     J = rng.standard_normal((50, 3))
-    cov, std, _, _ = uncertainty.covariance(J, np.zeros(50), np.array([1.0, 2.0, 3.0]),
-                                            scale_by_fit=False)
+    cov, std, _, _ = uncertainty.covariance(
+        J, np.zeros(50), np.array([1.0, 2.0, 3.0]), scale_by_fit=False
+    )
     expect = np.linalg.inv(J.T @ J) * np.outer([1, 2, 3], [1, 2, 3])
     np.testing.assert_allclose(cov, expect, rtol=1e-10)
 
 
-@pytest.mark.parametrize("text, match", [
-    ("t,q,p_gas\n0,0,1e6\n0,0,1e6\n", "row 3, column 't'"),
-    ("t,q,p_gas\n0,0,1e6\n1,x,1e6\n", "row 3, column 'q'"),
-    ("t,q,p_gas\n0,0,1e6\n1,0,nan\n", "row 3, column 'p_gas'"),
-    ("t,q,p_gas_bar\n0,0,10\n1,0,10\n", "row 1: unknown column 'p_gas_bar'"),
-    ("t,q,T_amb\n0,0,293\n1,0,293\n", "no measured output"),
-    ("t,q,p_line,x\n0,0,1e6,0\n1,0,1e6,0\n", "either column 'q' or 'p_line'"),
-    ("t,p_gas\n0,1e6\n1,1e6\n", "needs one of the columns q, p_line"),
-    ("t,q,p_gas\n0,0,1e6\n1,0,-50\n", "row 3, column 'p_gas'"),
-])
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("t,q,p_gas\n0,0,1e6\n0,0,1e6\n", "row 3, column 't'"),
+        ("t,q,p_gas\n0,0,1e6\n1,x,1e6\n", "row 3, column 'q'"),
+        ("t,q,p_gas\n0,0,1e6\n1,0,nan\n", "row 3, column 'p_gas'"),
+        ("t,q,p_gas_bar\n0,0,10\n1,0,10\n", "row 1: unknown column 'p_gas_bar'"),
+        ("t,q,T_amb\n0,0,293\n1,0,293\n", "no measured output"),
+        ("t,q,p_line,x\n0,0,1e6,0\n1,0,1e6,0\n", "either column 'q' or 'p_line'"),
+        ("t,p_gas\n0,1e6\n1,1e6\n", "needs one of the columns q, p_line"),
+        ("t,q,p_gas\n0,0,1e6\n1,0,-50\n", "row 3, column 'p_gas'"),
+    ],
+)
 def test_bad_data_refused(tmp_path, text, match):
     path = tmp_path / "bad.csv"
     path.write_text(text)
@@ -203,8 +227,9 @@ def test_unknown_free_key_is_a_config_error(config_100mm, tmp_path):
 
 
 def test_fitted_toml_round_trip(config_100mm, tmp_path):
-    raw = fitted_config(config_100mm, {"friction.coulomb": 151.25, "gas.thermal_time_constant":
-                                       1.0 / 3.0})
+    raw = fitted_config(
+        config_100mm, {"friction.coulomb": 151.25, "gas.thermal_time_constant": 1.0 / 3.0}
+    )
     raw["uncertainty"] = {"friction.coulomb": {"dist": "normal", "std": 15.0}}
     text = dumps_toml(raw)
     assert tomllib.loads(text) == raw

@@ -15,7 +15,7 @@ At rest on a stop the spring carries the pressure difference: penetration = (p_h
 
 import numpy as np
 import pytest
-from conftest import CONFIGS, config_with
+from helpers import CONFIGS, config_with
 
 BASE = CONFIGS / "piston_100mm.toml"
 SIM = dict(duration=4.0, sample_rate=50.0)
@@ -25,15 +25,23 @@ TOL = 1e-4  # [m]: the piston may not pass a stop by more than 0.1 mm
 @pytest.fixture(scope="module")
 def run(simulate_jit):
     def go(precharge, p0, p1, tau):
-        cfg = config_with(BASE, gas=dict(precharge_pressure=precharge, thermal_time_constant=tau),
-                          initial=dict(position=None),
-                          input=dict(kind="pressure_step", initial=p0, final=p1, time=0.1),
-                          simulation=SIM)
+        cfg = config_with(
+            BASE,
+            gas=dict(precharge_pressure=precharge, thermal_time_constant=tau),
+            initial=dict(position=None),
+            input=dict(kind="pressure_step", initial=p0, final=p1, time=0.1),
+            simulation=SIM,
+        )
         sol = simulate_jit(cfg.model, cfg.params, cfg.settings)
         assert int(sol.status) == 0
         g = cfg.params.geometry
-        return (np.asarray(sol.states["x"]), float(g.stroke), float(g.area),
-                float(cfg.params.stops.stiffness), sol)
+        return (
+            np.asarray(sol.states["x"]),
+            float(g.stroke),
+            float(g.area),
+            float(cfg.params.stops.stiffness),
+            sol,
+        )
 
     return go
 

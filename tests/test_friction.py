@@ -49,22 +49,30 @@ def test_steady_sliding_gives_stribeck_curve(lugre, sign):
     for v in sign * V_SLIDE:
         # integrate dz/dt at fixed v from z = 0 for 40 relaxation lengths g(v) / |v|
         t_end = 40.0 * (FC / S0) / abs(v)
-        sol = integrate.solve_ivp(lambda t, z, v=v: [float(rate(v, z[0]))], (0.0, t_end), [0.0],
-                                  method="LSODA", rtol=1e-11, atol=1e-14)
+        sol = integrate.solve_ivp(
+            lambda t, z, v=v: [float(rate(v, z[0]))],
+            (0.0, t_end),
+            [0.0],
+            method="LSODA",
+            rtol=1e-11,
+            atol=1e-14,
+        )
         z = sol.y[0, -1]
         force = float(lugre.force(v, z))
         assert abs(force - stribeck(v)) < 1e-7 * abs(stribeck(v)), v
     # the module's own steady-state curve agrees too
     vs = sign * V_SLIDE
-    np.testing.assert_allclose(np.asarray(lugre.stribeck_force(jnp.asarray(vs))), stribeck(vs),
-                               rtol=1e-13)
+    np.testing.assert_allclose(
+        np.asarray(lugre.stribeck_force(jnp.asarray(vs))), stribeck(vs), rtol=1e-13
+    )
 
 
 def test_friction_is_odd(lugre):
     v = jnp.asarray(np.concatenate([V_SLIDE, [0.0]]))
     z = jnp.asarray(np.linspace(-1.5e-4, 1.5e-4, v.size))
-    np.testing.assert_allclose(np.asarray(lugre.force(-v, -z)), -np.asarray(lugre.force(v, z)),
-                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(lugre.force(-v, -z)), -np.asarray(lugre.force(v, z)), rtol=0, atol=1e-12
+    )
 
 
 def _push(lugre, force, t_end, ramp=RAMP):
@@ -78,9 +86,15 @@ def _push(lugre, force, t_end, ramp=RAMP):
         return jnp.stack([v, (f - lugre.force(v, z)) / MASS, lugre.bristle_rate(v, z)])
 
     jac = jax.jit(jax.jacfwd(rhs, argnums=1))
-    sol = integrate.solve_ivp(lambda t, y: np.asarray(rhs(t, jnp.asarray(y))), (0.0, t_end),
-                              [0.0, 0.0, 0.0], method="Radau", rtol=1e-8, atol=1e-11,
-                              jac=lambda t, y: np.asarray(jac(t, jnp.asarray(y))))
+    sol = integrate.solve_ivp(
+        lambda t, y: np.asarray(rhs(t, jnp.asarray(y))),
+        (0.0, t_end),
+        [0.0, 0.0, 0.0],
+        method="Radau",
+        rtol=1e-8,
+        atol=1e-11,
+        jac=lambda t, y: np.asarray(jac(t, jnp.asarray(y))),
+    )
     assert sol.success
     return sol
 
@@ -91,8 +105,10 @@ def test_force_below_breakaway_only_creeps(lugre, fraction):
     sol = _push(lugre, force, 3.0)
     x, v = sol.y[0], sol.y[1]
     x_rest = -(FS / S0) * np.log(1.0 - fraction)
-    print(f"\nF = {fraction} F_S: x_max {x.max():.3e} m, x_end {x[-1]:.3e} m, "
-          f"closed form {x_rest:.3e} m, F/sigma0 {force / S0:.3e} m")
+    print(
+        f"\nF = {fraction} F_S: x_max {x.max():.3e} m, x_end {x[-1]:.3e} m, "
+        f"closed form {x_rest:.3e} m, F/sigma0 {force / S0:.3e} m"
+    )
     assert x.max() < 1.1 * x_rest  # of order F/sigma0 (x_rest = 1.39 F/sigma0 at F_S/2)
     assert abs(x[-1] / x_rest - 1.0) < 0.05
     assert abs(v[-1]) < 1e-6  # at rest

@@ -27,8 +27,16 @@ PRESSURES = np.array([1.0, 2.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0]) 
 TEMPERATURES = np.array([250.0, 275.0, 300.0, 325.0, 350.0, 375.0, 400.0])  # [K]
 
 # BWR constants straight from nitrogen.md's SI table (independent of the code's conversion).
-SI_TABLE = dict(A0=136.01, B0=1.4543e-3, C0=1.0404e6, a=0.115546, b=2.96663e-6, c=3356.75,
-                alpha=5.7864e-9, gamma=6.75393e-6)
+SI_TABLE = dict(
+    A0=136.01,
+    B0=1.4543e-3,
+    C0=1.0404e6,
+    a=0.115546,
+    b=2.96663e-6,
+    c=3356.75,
+    alpha=5.7864e-9,
+    gamma=6.75393e-6,
+)
 
 
 def _rel(a, b):
@@ -39,10 +47,10 @@ def _rel(a, b):
 def grid():
     """(T, p, nu) on the grid with CoolProp's density and c_v there."""
     T, p = (a.ravel() for a in np.meshgrid(TEMPERATURES, PRESSURES, indexing="ij"))
-    rho = np.array([CP.PropsSI("D", "T", t, "P", q, "Nitrogen")
-                    for t, q in zip(T, p, strict=True)])
-    cv = np.array([CP.PropsSI("CVMASS", "T", t, "D", d, "Nitrogen")
-                   for t, d in zip(T, rho, strict=True)])
+    rho = np.array([CP.PropsSI("D", "T", t, "P", q, "Nitrogen") for t, q in zip(T, p, strict=True)])
+    cv = np.array(
+        [CP.PropsSI("CVMASS", "T", t, "D", d, "Nitrogen") for t, d in zip(T, rho, strict=True)]
+    )
     return dict(T=T, p=p, nu=1.0 / rho, cv=cv)
 
 
@@ -55,16 +63,25 @@ def test_si_constants_match_reference_table():
 
 def test_bwr_pressure_against_coolprop(grid):
     rel = _rel(bwr_pressure(grid["T"], grid["nu"]), grid["p"])
-    print(f"\nBWR vs CoolProp: max |rel| {rel.max():.4%} (<=10 MPa "
-          f"{rel[grid['p'] <= 10e6].max():.4%}, <=20 MPa {rel[grid['p'] <= 20e6].max():.4%})")
+    print(
+        f"\nBWR vs CoolProp: max |rel| {rel.max():.4%} (<=10 MPa "
+        f"{rel[grid['p'] <= 10e6].max():.4%}, <=20 MPa {rel[grid['p'] <= 20e6].max():.4%})"
+    )
     assert rel[grid["p"] <= 10e6].max() < 3e-3
     assert rel[grid["p"] <= 20e6].max() < 6e-3
     assert rel.max() < 2.5e-2
 
 
-@pytest.mark.parametrize("T, p, p_bwr", [(300.0, 5e6, 4.9929e6), (300.0, 20e6, 19.9413e6),
-                                          (300.0, 40e6, 39.4265e6), (350.0, 30e6, 29.9057e6),
-                                          (250.0, 20e6, 19.8871e6)])
+@pytest.mark.parametrize(
+    "T, p, p_bwr",
+    [
+        (300.0, 5e6, 4.9929e6),
+        (300.0, 20e6, 19.9413e6),
+        (300.0, 40e6, 39.4265e6),
+        (350.0, 30e6, 29.9057e6),
+        (250.0, 20e6, 19.8871e6),
+    ],
+)
 def test_bwr_reproduces_reference_table(T, p, p_bwr):
     """nitrogen.md: BWR pressure at CoolProp's density, to the 5 digits printed there."""
     rho = CP.PropsSI("D", "T", T, "P", p, "Nitrogen")
@@ -84,8 +101,10 @@ def test_real_cv_against_coolprop(grid):
     cv = jax.vmap(BWR(real_cv=True).cv)(jnp.asarray(grid["T"][low]), jnp.asarray(grid["nu"][low]))
     rel = _rel(cv, grid["cv"][low])
     mid = (grid["T"][low] >= 275.0) & (grid["T"][low] <= 300.0)
-    print(f"\nreal c_v vs CoolProp <= 20 MPa: 275-300 K {rel[mid].max():.3%}, "
-          f"250-400 K {rel.max():.3%}")
+    print(
+        f"\nreal c_v vs CoolProp <= 20 MPa: 275-300 K {rel[mid].max():.3%}, "
+        f"250-400 K {rel.max():.3%}"
+    )
     assert rel[mid].max() < 1e-2
     assert rel.max() < 2e-2
     # The paper's c_v0 alone is further off at high pressure than the real-gas form.
@@ -98,8 +117,12 @@ def _closed_forms(T, nu):
     k = gas.BWR_SI  # the constants under test are the same; the formulas are independent
     g = k["gamma"] / nu**2
     e = np.exp(-g)
-    t_dpdt = (R * T / nu + (k["B0"] * R * T + 2.0 * k["C0"] / T**2) / nu**2 + k["b"] * R * T / nu**3
-              - 2.0 * k["c"] * (1.0 + g) * e / (nu**3 * T**2))
+    t_dpdt = (
+        R * T / nu
+        + (k["B0"] * R * T + 2.0 * k["C0"] / T**2) / nu**2
+        + k["b"] * R * T / nu**3
+        - 2.0 * k["c"] * (1.0 + g) * e / (nu**3 * T**2)
+    )
     dcv = 6.0 * k["C0"] / (T**3 * nu) - 3.0 * k["c"] / (k["gamma"] * T**3) * (2.0 - (2.0 + g) * e)
     return t_dpdt, dcv
 
@@ -126,8 +149,14 @@ def test_residual_helmholtz_gives_pressure(grid):
     da = jax.vmap(jax.grad(gas.bwr_residual_helmholtz, argnums=1))(T, nu)
     assert _rel(R * T / nu - da, bwr_pressure(T, nu)).max() < 1e-12
     for t, v in [(250.0, float(nu[-1])), (300.0, 0.02), (400.0, 0.003)]:
-        quad, _ = integrate.quad(lambda s, t=t: float(bwr_pressure(t, s)) - R * t / s, v,
-                                 np.inf, epsabs=1e-12, epsrel=1e-11, limit=200)
+        quad, _ = integrate.quad(
+            lambda s, t=t: float(bwr_pressure(t, s)) - R * t / s,
+            v,
+            np.inf,
+            epsabs=1e-12,
+            epsrel=1e-11,
+            limit=200,
+        )
         assert abs(float(gas.bwr_residual_helmholtz(t, v)) - quad) < 1e-8 * abs(quad) + 1e-9
 
 
@@ -143,8 +172,12 @@ def test_precharge_mass_gradient_matches_finite_differences():
     V = 2.0e-3
 
     def mass(p0):
-        g = gas.Gas(precharge_pressure=p0, precharge_temperature=jnp.asarray(293.15),
-                    thermal_time_constant=jnp.asarray(10.0), mass=jnp.asarray(jnp.nan))
+        g = gas.Gas(
+            precharge_pressure=p0,
+            precharge_temperature=jnp.asarray(293.15),
+            thermal_time_constant=jnp.asarray(10.0),
+            mass=jnp.asarray(jnp.nan),
+        )
         return gas.gas_mass(BWR(), g, V, False)
 
     for p0 in (1e6, 5e6, 20e6):

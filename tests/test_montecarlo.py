@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ROOT, short
+from helpers import ROOT, short
 
 import jaxacc
 from jaxacc import montecarlo, sampling
@@ -28,8 +28,7 @@ def mc_config(config_100mm):
 
 
 def _run(cfg, out, **kw):
-    kw = dict(seed=SEED, chunk=8, block=BLOCK, progress=False, sensitivity=False, plots=False)\
-        | kw
+    kw = dict(seed=SEED, chunk=8, block=BLOCK, progress=False, sensitivity=False, plots=False) | kw
     return montecarlo.run(cfg, N, out=out, **kw)
 
 
@@ -53,9 +52,11 @@ def test_draw_depends_only_on_seed_and_index(mc_config):
 
 
 def test_distributions_match_their_definitions(mc_config):
-    unc = {"friction.coulomb": dict(dist="normal", std=15.0),
-           "gas.thermal_time_constant": dict(dist="lognormal", sigma=0.3),
-           "geometry.piston_mass": dict(dist="uniform", low=1.8, high=2.2)}
+    unc = {
+        "friction.coulomb": dict(dist="normal", std=15.0),
+        "gas.thermal_time_constant": dict(dist="lognormal", sigma=0.3),
+        "geometry.piston_mass": dict(dist="uniform", low=1.8, high=2.2),
+    }
     n = 20000
     keys, rows = sampling.sample(mc_config.params, unc, n, seed=0)
     se = 1 / np.sqrt(n)
@@ -74,7 +75,7 @@ def test_sketch_quantiles_against_numpy():
     data["x"][-5:] *= 10  # far outliers beyond the pilot grid
     sk = QuantileSketch.from_pilot({k: v[:64] for k, v in data.items()})
     for lo in range(0, n, 50):  # chunks of any size: counts just add up
-        sk.add({k: v[lo:lo + 50] for k, v in data.items()})
+        sk.add({k: v[lo : lo + 50] for k, v in data.items()})
     q = sk.quantiles()
     for v, k in enumerate(TRACKED):
         ref = np.quantile(data[k], montecarlo.QUANTILES, axis=0)
@@ -101,8 +102,15 @@ def test_bands_against_numpy_on_the_trajectories(reference, mc_config):
     bands.csv within the sketch's stated bound (half a bin of the pilot grid)."""
     out, _ = reference
     keys, rows = sampling.sample(mc_config.params, mc_config.uncertainty, N, SEED)
-    res = Batch(mc_config.model, mc_config.params, mc_config.settings, keys, block=BLOCK,
-                chunk=8, trajectories=TRACKED).run(rows)
+    res = Batch(
+        mc_config.model,
+        mc_config.params,
+        mc_config.settings,
+        keys,
+        block=BLOCK,
+        chunk=8,
+        trajectories=TRACKED,
+    ).run(rows)
     bands = np.genfromtxt(out / "bands.csv", delimiter=",", names=True)
     for k in TRACKED:
         tr = res["traj"][k]
@@ -130,12 +138,12 @@ def test_resume_after_interruption(reference, mc_config, tmp_path):
 def test_two_devices_give_the_same_files(reference, tmp_path):
     script = f"""
 import dataclasses, sys, jax
-sys.path.insert(0, {str(ROOT / 'tests')!r})
-from conftest import short
+sys.path.insert(0, {str(ROOT / "tests")!r})
+from helpers import short
 import jaxacc
 from jaxacc import montecarlo
 assert len(jax.local_devices()) == 2
-cfg = jaxacc.load_config({str(ROOT / 'configs' / 'piston_100mm.toml')!r})
+cfg = jaxacc.load_config({str(ROOT / "configs" / "piston_100mm.toml")!r})
 cfg = dataclasses.replace(cfg, settings=short(cfg, 3.0, 20.0, max_steps=2000))
 montecarlo.run(cfg, {N}, seed={SEED}, out={str(tmp_path)!r}, chunk=8, block={BLOCK},
                progress=False, sensitivity=False, plots=False)
@@ -169,8 +177,9 @@ def test_sensitivities_against_finite_differences(reference, mc_config):
     """Forward-mode derivatives in sensitivity.csv vs central differences through the engine;
     and the rank correlation sees that p_gas_min is monotone in the precharge."""
     out, _ = reference
-    sens = np.genfromtxt(out / "sensitivity.csv", delimiter=",", names=True, dtype=None,
-                         encoding="utf-8")
+    sens = np.genfromtxt(
+        out / "sensitivity.csv", delimiter=",", names=True, dtype=None, encoding="utf-8"
+    )
     keys = tuple(mc_config.uncertainty)
     j = keys.index("gas.precharge_pressure")
     nominal = np.array([float(jaxacc.parameters.get(mc_config.params, k)) for k in keys])
@@ -178,8 +187,15 @@ def test_sensitivities_against_finite_differences(reference, mc_config):
     rows = np.stack([nominal, nominal, nominal, nominal])
     rows[0, j] += h
     rows[1, j] -= h
-    res = Batch(mc_config.model, mc_config.params, mc_config.settings, keys, block=BLOCK,
-                chunk=8, trajectories=TRACKED).run(rows)
+    res = Batch(
+        mc_config.model,
+        mc_config.params,
+        mc_config.settings,
+        keys,
+        block=BLOCK,
+        chunk=8,
+        trajectories=TRACKED,
+    ).run(rows)
     for metric in ("p_gas_min", "p_hyd_max", "energy_stored"):
         fd = (res["metrics"][metric][0] - res["metrics"][metric][1]) / (2 * h)
         row = sens[(sens["metric"] == metric) & (sens["key"] == "gas.precharge_pressure")]

@@ -26,8 +26,7 @@ TEMPERATURES = np.array([200.0, 225.0, 250.0, 275.0, 300.0, 350.0, 400.0, 450.0,
 def grid():
     """Flattened (T, p, nu) grid with CoolProp's c_v and (dp/dT)_rho at each state."""
     T, p = (a.ravel() for a in np.meshgrid(TEMPERATURES, PRESSURES, indexing="ij"))
-    rho = np.array([CP.PropsSI("D", "T", t, "P", q, "Nitrogen")
-                    for t, q in zip(T, p, strict=True)])
+    rho = np.array([CP.PropsSI("D", "T", t, "P", q, "Nitrogen") for t, q in zip(T, p, strict=True)])
     at = list(zip(T, rho, strict=True))
     cv = np.array([CP.PropsSI("CVMASS", "T", t, "D", d, "Nitrogen") for t, d in at])
     dpdT = np.array([CP.PropsSI("d(P)/d(T)|Dmass", "T", t, "D", d, "Nitrogen") for t, d in at])

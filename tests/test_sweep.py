@@ -4,7 +4,7 @@ import csv
 import math
 
 import pytest
-from conftest import CONFIGS
+from helpers import CONFIGS
 
 from jaxacc import cli
 from jaxacc import metrics as M
@@ -26,8 +26,18 @@ def short_config(tmp_path_factory):
 @pytest.fixture(scope="module")
 def swept(short_config, tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep_out")
-    rc = cli.main(["sweep", str(short_config), "--set", "geometry.piston_diameter=0.09,0.1",
-                   "--set", "input.offset=0,-2e-3", "--out", str(out)])
+    rc = cli.main(
+        [
+            "sweep",
+            str(short_config),
+            "--set",
+            "geometry.piston_diameter=0.09,0.1",
+            "--set",
+            "input.offset=0,-2e-3",
+            "--out",
+            str(out),
+        ]
+    )
     with (out / "sweep.csv").open() as f:
         rows = list(csv.DictReader(f))
     return rc, out, rows
@@ -39,7 +49,11 @@ def test_sweep_csv_layout(swept):
     assert list(rows[0])[:2] == ["geometry.piston_diameter", "input.offset"]
     assert list(rows[0])[2:] == [*M.NAMES, "steps", "status", "cause"]
     assert [(float(r["geometry.piston_diameter"]), float(r["input.offset"])) for r in rows] == [
-        (0.09, 0.0), (0.09, -2e-3), (0.1, 0.0), (0.1, -2e-3)]
+        (0.09, 0.0),
+        (0.09, -2e-3),
+        (0.1, 0.0),
+        (0.1, -2e-3),
+    ]
     assert "nan" not in (out / "sweep.csv").read_text().lower()
     for name in M.DESIGN:
         assert (out / f"sweep_{name}.png").is_file()
@@ -71,12 +85,15 @@ def test_failed_cases_are_reported(swept):
     assert all(r["cause"] == "ok" for r in rows if float(r["input.offset"]) == 0)
 
 
-@pytest.mark.parametrize("setting, needle", [
-    ("friction.colomb=1,2", "friction.colomb"),
-    ("friction.coulomb=1,abc", "friction.coulomb"),
-    ("geometry.piston_diameter=0.1,-0.1", "geometry.piston_diameter"),
-    ("friction.coulomb", "friction.coulomb"),
-])
+@pytest.mark.parametrize(
+    "setting, needle",
+    [
+        ("friction.colomb=1,2", "friction.colomb"),
+        ("friction.coulomb=1,abc", "friction.coulomb"),
+        ("geometry.piston_diameter=0.1,-0.1", "geometry.piston_diameter"),
+        ("friction.coulomb", "friction.coulomb"),
+    ],
+)
 def test_bad_set_is_one_line_error(short_config, tmp_path, capsys, setting, needle):
     rc = cli.main(["sweep", str(short_config), "--set", setting, "--out", str(tmp_path)])
     err = capsys.readouterr().err.strip()

@@ -1,0 +1,7 @@
+# pre-commit install  (then ruff runs on every commit, as in .ci/run)
+repos:
+  - repo: https://github.com/astral-sh/ruff-pre-commit
+    rev: v0.8.4
+    hooks:
+      - id: ruff
+      - id: ruff-format

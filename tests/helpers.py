@@ -1,0 +1,109 @@
+"""Helpers shared by the tests: paths, shortened settings, edited configs, bad-input tables.
+
+Everything a test reads lies inside the repository (`tests/data/`): a clone has nothing beside it.
+"""
+
+from pathlib import Path
+
+import jaxacc
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "configs"
+DATA = Path(__file__).resolve().parent / "data"
+# Configs with solutions by an independent implementation of the specification, at a tight
+# tolerance (copied from the project's shared reference folder).
+REFERENCE_CASES = DATA / "reference_cases"
+
+
+def short(cfg, duration, sample_rate=None, **settings):
+    """A copy of `cfg.settings` with a shorter horizon (and any other solver settings)."""
+    s = cfg.settings
+    kw = dict(
+        duration=duration,
+        sample_rate=sample_rate or s.sample_rate,
+        solver=s.solver,
+        rtol=s.rtol,
+        atol=s.atol,
+        max_steps=s.max_steps,
+    )
+    kw.update(settings)
+    return jaxacc.Settings(**kw)
+
+
+def config_with(path, **tables):
+    """The config at `path` with some of its tables changed, validated by `jaxacc.config`.
+
+    `config_with(p, gas={"thermal_time_constant": 1e-3}, input={...})`: each keyword is a table
+    whose keys are merged into the file's (a value of None deletes the key); the `input` table is
+    replaced whole (its keys depend on its kind).
+    """
+    import tomllib
+
+    from jaxacc.config import from_dict
+
+    path = Path(path)
+    raw = tomllib.loads(path.read_text())
+    for name, table in tables.items():
+        merged = {} if name == "input" else dict(raw.get(name, {}))
+        merged.update(table)
+        raw[name] = {k: v for k, v in merged.items() if v is not None}
+    return from_dict(raw, path.parent, path)
+
+
+BASE_TEXT = (CONFIGS / "piston_100mm.toml").read_text()
+
+# (replace this line of piston_100mm.toml, by this, error must mention these words)
+BAD_CONFIGS = {
+    "unknown_key": (
+        "piston_mass = 2.0",
+        "piston_mass = 2.0\npiston_weight = 3.0",
+        ("geometry.piston_weight", "unknown key"),
+    ),
+    "unknown_table": (
+        "[ambient]",
+        "[ambiant]\ntemperature = 1.0\n[ambient]",
+        ("[ambiant]", "unknown table"),
+    ),
+    "missing_key": ("piston_mass = 2.0", "", ("geometry.piston_mass", "missing")),
+    "wrong_type": ("coulomb = 150.0", 'coulomb = "150 N"', ("friction.coulomb", "number")),
+    "negative": (
+        "bulk_modulus = 1.5e9",
+        "bulk_modulus = -1.5e9",
+        ("fluid.bulk_modulus", "must be > 0"),
+    ),
+    "nan": (
+        "thermal_time_constant = 10.0",
+        "thermal_time_constant = nan",
+        ("gas.thermal_time_constant", "not finite"),
+    ),
+    "inf": ("density = 870.0", "density = inf", ("fluid.density", "not finite")),
+    "no_stroke": (
+        "gas_dead_volume = 1.0e-4",
+        "gas_dead_volume = 2.0e-3",
+        ("geometry.gas_dead_volume", "no stroke"),
+    ),
+    "bad_choice": ('model = "bwr"', 'model = "vdw"', ("gas.model", "'vdw'")),
+    "bad_solver": ('solver = "Kvaerno5"', 'solver = "Tsit5"', ("simulation.solver", "implicit")),
+}
+
+
+def write_config(tmp_path, old, new, name="bad.toml"):
+    assert old in BASE_TEXT
+    path = tmp_path / name
+    path.write_text(BASE_TEXT.replace(old, new, 1))
+    return path
+
+
+CSV_INPUT = (
+    'kind = "flow_sine"\namplitude = 1.0e-4\nfrequency = 0.032\noffset = 0.0',
+    'kind = "csv"\npath = "input.csv"',
+)
+BAD_CSVS = {
+    "gap": ("t,q\n0.0,0.0\n0.5,\n1.0,1e-4\n", ("row 3", "'q'")),
+    "nan": ("t,q\n0.0,0.0\n0.5,nan\n1.0,1e-4\n", ("row 3", "'q'", "not finite")),
+    "time_not_increasing": (
+        "t,q\n0.0,0.0\n1.0,1e-4\n1.0,2e-4\n2.0,0\n",
+        ("row 4", "'t'", "increasing"),
+    ),
+    "unknown_column": ("t,q_lpm\n0.0,0.0\n1.0,1.0\n", ("row 1", "q_lpm")),
+}
