@@ -8,9 +8,11 @@ docs_dir: docs
 site_dir: site
 strict: true
 
-# Not part of the site: the proposed short README (the coordinator moves it to README.md).
+# Not pages of the site: the proposed short README (the coordinator moves it to README.md) and the
+# result tables that experiments/docs_figures.py writes for the pages to include (pymdownx.snippets).
 exclude_docs: |
   README-proposal.md
+  snippets/
 
 theme:
   name: material
@@ -62,6 +64,9 @@ markdown_extensions:
   - pymdownx.inlinehilite
   - pymdownx.arithmatex:
       generic: true
+  - pymdownx.snippets:
+      base_path: [docs/snippets]
+      check_paths: true  # a missing snippet fails the build
 
 extra_javascript:
   - javascripts/mathjax.js
