@@ -11,8 +11,10 @@ Runs, exactly as `docs/getting-started.md`, `docs/simulate.md`, `docs/sweep.md` 
 
 then copies the PNGs the pages show to `docs/img/` and writes small Markdown tables of the
 results to `docs/snippets/` (pulled into the pages by `pymdownx.snippets`), so every figure and
-number on those pages comes from a run and changes with the code. About 3-5 minutes on two
-cores from a cold compilation cache. `--only simulate|sweep|montecarlo` runs one part.
+number on those pages comes from a run and changes with the code. Measured: 956 s from a cold
+compilation cache on two cores shared with other jobs (load average ~11; simulate 136 + 193 s,
+sweep 216 s, montecarlo 406 s), mostly compilation. `--only simulate|sweep|montecarlo` runs one
+part.
 
     python experiments/docs_figures.py [--only PART]
 """
