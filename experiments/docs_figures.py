@@ -14,9 +14,9 @@ results to `docs/snippets/` (pulled into the pages by `pymdownx.snippets`), so e
 number on those pages comes from a run and changes with the code. Measured: 956 s from a cold
 compilation cache on two cores shared with other jobs (load average ~11; simulate 136 + 193 s,
 sweep 216 s, montecarlo 406 s), mostly compilation. `--only simulate|sweep|montecarlo` runs one
-part.
+part; `--reuse` keeps the outputs of an earlier run and only copies figures and remakes tables.
 
-    python experiments/docs_figures.py [--only PART]
+    python experiments/docs_figures.py [--only PART] [--reuse]
 """
 
 import argparse
@@ -60,10 +60,17 @@ MONTECARLO = [
 ]
 
 
+REUSE = False  # --reuse: keep the outputs of an earlier run, only copy figures and remake tables
+
+
 def _jaxacc(argv):
     """`jaxacc ARGV` in this process; stops the script on a non-zero exit."""
     from jaxacc import cli
 
+    out = Path(argv[argv.index("--out") + 1])
+    if REUSE and out.is_dir():
+        print(f"$ jaxacc {' '.join(argv)}  (reused {out})", flush=True)
+        return
     print("$ jaxacc " + " ".join(argv), flush=True)
     start = time.perf_counter()
     rc = cli.main(argv)
@@ -151,21 +158,21 @@ def sweep():
                 f"{float(r['friction_loss_per_cycle']):.1f}",
                 f"{float(r['heat_loss_per_cycle']):.1f}",
                 f"{float(r['cycle_efficiency']):.4f}",
-                r["cause"],
             )
         )
     header = (
         "D",
         "precharge",
         "p_gas_max [MPa]",
-        "stroke_fraction",
-        "energy_stored [kJ]",
+        "stroke fraction",
+        "energy stored [kJ]",
         "friction / cycle [J]",
         "heat / cycle [J]",
-        "cycle_efficiency",
-        "cause",
+        "efficiency",
     )
-    _write_snippet("sweep_table.md", _table(header, rows))
+    n = sum(r["cause"] == "ok" for r in _read_csv(out / "sweep.csv"))
+    text = f"{n} of {len(rows)} cases ok.\n\n" + _table(header, rows)
+    _write_snippet("sweep_table.md", text)
 
 
 def montecarlo():
@@ -215,7 +222,12 @@ PARTS = dict(simulate=simulate, sweep=sweep, montecarlo=montecarlo)
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", choices=tuple(PARTS), action="append")
+    ap.add_argument(
+        "--reuse", action="store_true", help="keep existing runs/docs/* outputs (no new runs)"
+    )
     args = ap.parse_args()
+    global REUSE
+    REUSE = args.reuse
     import os
 
     os.chdir(ROOT)
