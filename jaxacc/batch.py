@@ -29,34 +29,12 @@ Layout of the computation (why it looks the way it does):
   one program per block and device is equivalent and needs no collective.)
 - Only scalars (design metrics, status, step counts) leave the device unless trajectories are
   asked for (`trajectories=("p_gas", ...)`, each `[n, n_t]`), which the Monte Carlo bands need
-  chunk by chunk and `simulate_batch` returns whole for small batches.
+  chunk by chunk.
 
 The same code runs on CPU, GPU or several of either: it uses `jax.local_devices()` (force
 several CPU devices for testing with `XLA_FLAGS=--xla_force_host_platform_device_count=2`).
-
-Past one host: start one process per host with `jax.distributed.initialize`; each process then
-sees its own `jax.local_devices()`, every process draws the same rows (draws depend only on
-seed and index), and `Batch.chunks(rows, process_index=jax.process_index(),
-process_count=jax.process_count())` runs chunk `i` only on process `i % process_count`. Each
-process gets its rows' results; combining them (e.g. `multihost_utils.process_allgather`, or
-writing per-process files) is the caller's step: the `sweep` and `montecarlo` commands run in
-one process. Launch example (two hosts; not exercised by the tests)::
-
-    # host 0 (PROC=0) and host 1 (PROC=1):
-    python - <<'PY'
-    import os, jax, numpy as np
-    jax.distributed.initialize(coordinator_address="host0:1234", num_processes=2,
-                               process_id=int(os.environ["PROC"]))
-    import jaxacc
-    from jaxacc import sampling
-    from jaxacc.batch import Batch
-    cfg = jaxacc.load_config("configs/piston_100mm.toml")
-    keys, rows = sampling.sample(cfg.params, cfg.uncertainty, 100_000, seed=0)
-    eng = Batch(cfg.model, cfg.params, cfg.settings, keys, chunk=1024)
-    for lo, hi, res in eng.chunks(rows, process_index=jax.process_index(),
-                                  process_count=jax.process_count()):
-        np.savez(f"out/rows_{lo}_{hi}.npz", status=res["status"], **res["metrics"])
-    PY
+Past one process, `jaxacc.cluster` sends chunks as tasks to Dask workers, each running
+`Batch.run_chunk` on its own devices; the chunk layout, and so every bit, is the same.
 """
 
 import itertools
@@ -70,9 +48,8 @@ import numpy as np
 from . import metrics as M
 from . import parameters
 from .errors import ConfigError
+from .sketch import TRACKED as TRACKED  # the trajectories the Monte Carlo bands follow
 from .solve import NONFINITE, OK, simulate
-
-TRACKED = ("p_gas", "p_hyd", "x", "T_gas")  # trajectories the Monte Carlo bands follow
 
 
 def cartesian(values):
@@ -106,19 +83,13 @@ def member(model, settings, keys, trajectories=()):
     return f
 
 
-_CACHE = []
-
-
-def _compiled_block(model, settings, keys, trajectories):
-    """The jitted `f(params, rows[block, K])` for one (model, settings, keys, trajectories),
-    shared by every `Batch` with an equal model (so a process compiles each shape once: the
+@eqx.filter_jit
+def _block(model, settings, keys, trajectories, params, rows):
+    """One block `rows[block, K]` for one (model, settings, keys, trajectories), all static:
+    `eqx.filter_jit` keys its compile cache on them (the arrays inside `model` and `params` are
+    traced), so a process compiles each shape once, for every `Batch` of an equal model (the
     rows always carry every key of `parameters.keys`, whichever keys are swept)."""
-    for m, s, k, t, f in _CACHE:
-        if (s, k, t) == (settings, keys, trajectories) and eqx.tree_equal(m, model) is True:
-            return f
-    f = eqx.filter_jit(jax.vmap(member(model, settings, keys, trajectories), in_axes=(None, 0)))
-    _CACHE.append((model, settings, keys, trajectories, f))
-    return f
+    return jax.vmap(member(model, settings, keys, trajectories), in_axes=(None, 0))(params, rows)
 
 
 class Batch:
@@ -148,7 +119,6 @@ class Batch:
         self._all = tuple(parameters.keys(params))
         self._nominal = np.array([float(parameters.get(params, k)) for k in self._all])
         self._cols = [self._all.index(k) for k in self.keys]
-        self._call = _compiled_block(model, settings, self._all, self.trajectories)
         self._params = [jax.device_put(params, d) for d in self.devices]
 
     def padded(self, rows):
@@ -168,20 +138,24 @@ class Batch:
         blocks = full.reshape(-1, self.block, len(self._all))
         n_dev = len(self.devices)
         outs = [
-            self._call(self._params[i % n_dev], jax.device_put(b, self.devices[i % n_dev]))
+            _block(
+                self.model,
+                self.settings,
+                self._all,
+                self.trajectories,
+                self._params[i % n_dev],
+                jax.device_put(b, self.devices[i % n_dev]),
+            )
             for i, b in enumerate(blocks)
         ]  # dispatched asynchronously
         return jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a]), *outs)
 
-    def chunks(self, rows, start=0, process_index=0, process_count=1, skip=()):
+    def chunks(self, rows, start=0):
         """Yield `(lo, hi, result)` for the chunks of `rows` from row `start` on (a block
-        boundary); `result` covers real rows `lo:hi` only. Chunk `i` (from `start`) is run here
-        when `i % process_count == process_index` and `lo` is not in `skip`."""
+        boundary); `result` covers real rows `lo:hi` only."""
         n = len(rows)
         padded = self.padded(rows)
-        for i, lo in enumerate(range(start, n, self.chunk)):
-            if i % process_count != process_index or lo in skip:
-                continue
+        for lo in range(start, n, self.chunk):
             res = self.run_chunk(padded, lo)
             hi = min(lo + self.chunk, n)
             yield lo, hi, jax.tree.map(lambda a, m=hi - lo: a[:m], res)
@@ -198,22 +172,3 @@ class Batch:
                 parts.append(res)
                 bar.update(hi - lo)
         return jax.tree.map(lambda *a: np.concatenate(a), *parts)
-
-
-def simulate_batch(model, params, settings, values):
-    """Whole batched `Solution` (trajectories included) for `{key: array[n]}`: one vmap, no
-    chunks; for small batches (memory grows with n x n_t)."""
-    keys = tuple(values)
-    for k in keys:
-        parameters.get(params, k)
-    rows = jnp.stack([jnp.asarray(values[k], float) for k in keys], axis=-1)
-
-    @eqx.filter_jit
-    def run(p, r):
-        return jax.vmap(
-            lambda row: simulate(
-                model, parameters.set_many(p, dict(zip(keys, row, strict=True))), settings
-            )
-        )(r)
-
-    return run(params, rows)

@@ -1,7 +1,8 @@
 """The `jaxacc` command (SPEC section 4). Parses, calls the API, prints where files went.
 
 User mistakes (`JaxaccError`) are printed as one line on stderr with exit code 2; a simulation
-that fails prints its cause and exits 1.
+that fails prints its cause and exits 1, and so does a cluster run that cannot go on
+(`ClusterError`: its checkpoint is kept for `--resume`).
 """
 
 import argparse
@@ -9,17 +10,23 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import JaxaccError
+from .errors import ClusterError, JaxaccError
 
 
 def _simulate(args):
-    from . import report
-    from .compiled import simulate_cached
+    from .checkpoint import OutLock
     from .config import load
 
     cfg = load(args.config)
     out = Path(args.out or Path("runs") / Path(args.config).stem)
-    out.mkdir(parents=True, exist_ok=True)
+    with OutLock(out):
+        return _simulate_into(args, cfg, out)
+
+
+def _simulate_into(args, cfg, out):
+    from . import plots, report
+    from .compiled import simulate_cached
+
     start = time.perf_counter()
     sol = simulate_cached(cfg.model, cfg.params, cfg.settings)
     sol.ts.block_until_ready()
@@ -27,10 +34,10 @@ def _simulate(args):
     summary = report.summary(cfg.model, cfg.params, sol, wall_time=wall)
     report.write_trajectory(out / "trajectory.csv", report.columns(cfg.model, sol))
     report.write_json(out / "summary.json", summary)
-    plots = report.plot_simulation(out, cfg.model, cfg.params, sol, title=Path(args.config).stem)
+    written = plots.simulation(out, cfg.model, cfg.params, sol, title=Path(args.config).stem)
     print(f"wrote {out / 'trajectory.csv'}")
     print(f"wrote {out / 'summary.json'}")
-    for p in plots:
+    for p in written:
         print(f"wrote {p}")
     if summary["status"] != "ok":
         print(
@@ -74,7 +81,15 @@ def _sweep(args):
     cfg = load(args.config)
     values = sweep.parse_sets(args.set, cfg)
     out = Path(args.out or Path("runs") / f"sweep_{Path(args.config).stem}")
-    res = sweep.run(cfg, values, out)
+    res = sweep.run(
+        cfg,
+        values,
+        out,
+        chunk=args.chunk,
+        resume=args.resume,
+        workers=args.workers,
+        scheduler=args.scheduler,
+    )
     for p in res["written"]:
         print(f"wrote {p}")
     print(f"{res['n_ok']} cases ok, {res['n_failed']} failed (see status/cause in sweep.csv)")
@@ -88,7 +103,14 @@ def _montecarlo(args):
     cfg = load(args.config)
     out = Path(args.out or Path("runs") / f"montecarlo_{Path(args.config).stem}")
     res = montecarlo.run(
-        cfg, args.samples, seed=args.seed, out=out, chunk=args.chunk, resume=args.resume
+        cfg,
+        args.samples,
+        seed=args.seed,
+        out=out,
+        chunk=args.chunk,
+        resume=args.resume,
+        workers=args.workers,
+        scheduler=args.scheduler,
     )
     for p in res["written"]:
         print(f"wrote {p}")
@@ -121,23 +143,42 @@ def parser():
         metavar="KEY=V1,V2,...",
         help="dotted key and its values (repeat for a cartesian product)",
     )
+    w.add_argument("--chunk", type=int, default=64, help="cases per compiled call (one task)")
+    w.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint/")
     w.add_argument("--out", help="output folder (default runs/sweep_<config name>)")
+    _cluster_options(w)
     w.set_defaults(func=_sweep)
     m = sub.add_parser("montecarlo", help="sample [uncertainty]: metrics, bands, sensitivities")
     m.add_argument("config")
     m.add_argument("--samples", type=int, required=True)
     m.add_argument("--seed", type=int, default=0)
-    m.add_argument("--chunk", type=int, default=256, help="samples per compiled call")
+    m.add_argument("--chunk", type=int, default=256, help="samples per compiled call (one task)")
     m.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint/")
     m.add_argument("--out", help="output folder (default runs/montecarlo_<config name>)")
+    _cluster_options(m)
     m.set_defaults(func=_montecarlo)
     return ap
+
+
+def _cluster_options(p):
+    g = p.add_mutually_exclusive_group()
+    g.add_argument(
+        "--workers", type=int, metavar="N", help="run on a local Dask cluster of N worker processes"
+    )
+    g.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run on the Dask cluster at ADDRESS (tcp://host:8786)",
+    )
 
 
 def main(argv=None):
     args = parser().parse_args(argv)
     try:
         return args.func(args)
+    except ClusterError as e:  # not the user's input: the run stopped, its checkpoint is kept
+        print(f"jaxacc: error: {e}", file=sys.stderr)
+        return 1
     except JaxaccError as e:
         print(f"jaxacc: error: {e}", file=sys.stderr)
         return 2

@@ -11,3 +11,13 @@ class ConfigError(JaxaccError):
 
 class DataError(JaxaccError):
     """A CSV file is wrong; the message names the file, row and column."""
+
+
+class LockError(JaxaccError):
+    """An output folder is in use by another run (its lock file names the process)."""
+
+
+class ClusterError(JaxaccError):
+    """A run on a Dask cluster cannot go on (scheduler gone, no workers left, a chunk that
+    kills every worker it runs on). Not the user's input: the CLI exits 1; the checkpoint
+    holds every chunk finished so far, so the run resumes with `--resume`."""

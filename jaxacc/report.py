@@ -1,5 +1,7 @@
-"""Results out: trajectory.csv, summary.json and the plots of one simulation (SPEC section 3)."""
+"""Results out: trajectory.csv and summary.json of one simulation (SPEC section 3), and the cases
+table of `sweep.csv` / `samples.csv`. The plots are in `plots`."""
 
+import csv
 import json
 import math
 from pathlib import Path
@@ -8,7 +10,7 @@ import equinox as eqx
 import jax
 import numpy as np
 
-from .solve import STATUS, energy_balance
+from .solve import OK, STATUS, energy_balance
 
 TRAJECTORY_COLUMNS = (
     "t",
@@ -99,64 +101,41 @@ def write_json(path, obj):
     Path(path).write_text(json.dumps(obj, indent=2, allow_nan=False) + "\n")
 
 
-def plot_simulation(out_dir, model, params, sol, title=""):
-    """PNG plots of one run: pressures, position, temperature, pV chart, friction vs velocity."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    c = columns(model, sol)
-    out_dir = Path(out_dir)
-    written = []
-    if len(c["t"]) < 2:
-        return written  # nothing to draw: the solve failed at its first step
-
-    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
-    axes[0].plot(c["t"], c["p_gas"] / 1e6, label="p_gas")
-    axes[0].plot(c["t"], c["p_hyd"] / 1e6, label="p_hyd", ls="--")
-    if np.all(np.isfinite(c["p_line"])):
-        axes[0].plot(c["t"], c["p_line"] / 1e6, label="p_line", ls=":")
-    axes[0].set_ylabel("pressure [MPa]")
-    axes[0].legend()
-    axes[1].plot(c["t"], c["x"] * 1e3)
-    axes[1].axhline(float(params.geometry.stroke) * 1e3, color="grey", lw=0.5)
-    axes[1].set_ylabel("piston position [mm]")
-    axes[2].plot(c["t"], c["T_gas"] - 273.15, label="T_gas")
-    if "T_wall" in c:
-        axes[2].plot(c["t"], c["T_wall"] - 273.15, label="T_wall")
-    axes[2].set_ylabel("temperature [°C]")
-    axes[2].set_xlabel("t [s]")
-    axes[2].legend()
-    fig.suptitle(title)
-    fig.tight_layout()
-    written.append(_save(fig, out_dir / "timeseries.png"))
-
-    fig, ax = plt.subplots(figsize=(6, 5))
-    ax.plot(c["V_gas"] * 1e3, c["p_gas"] / 1e6)
-    ax.set_xlabel("gas volume [L]")
-    ax.set_ylabel("gas pressure [MPa]")
-    ax.set_title(f"pV chart {title}")
-    fig.tight_layout()
-    written.append(_save(fig, out_dir / "pv_chart.png"))
-
-    fig, ax = plt.subplots(figsize=(6, 5))
-    ax.plot(c["v"] * 1e3, c["F_friction"], lw=0.8, label="simulated")
-    vmax = max(float(np.max(np.abs(c["v"]))), 1e-6)
-    v = np.linspace(-vmax, vmax, 801)
-    curve = eqx.filter_jit(lambda f, v: f.stribeck_force(v))(params.friction, v)
-    ax.plot(v * 1e3, np.asarray(curve), "k:", label="Stribeck curve (steady state)")
-    ax.set_xlabel("piston velocity [mm/s]")
-    ax.set_ylabel("friction force [N]")
-    ax.legend()
-    fig.tight_layout()
-    written.append(_save(fig, out_dir / "friction.png"))
-    return written
+def cause(code, reason=""):
+    """The `cause` cell of a case: "ok", the given `reason` (e.g. an invalid draw), or the
+    message of the solver status `code`."""
+    if reason:
+        return reason
+    return "ok" if int(code) == OK else STATUS.get(int(code), "failed")
 
 
-def _save(fig, path):
-    import matplotlib.pyplot as plt
+def write_cases(path, keys, rows, metrics, steps, status, reasons=None, index=None):
+    """The cases table of `sweep.csv` and `samples.csv`: one row per case, `[index column]`, the
+    varied `keys`, the metrics of `metrics.NAMES` (`metrics[n, len(NAMES)]`), `steps`, `status`
+    and `cause`. A failed case's metric cells are empty, never NaN. `index`: name of a leading
+    column numbering the cases (`"sample"`), or None. `reasons[i]`: a cause that overrides the
+    status message (an invalid draw)."""
+    from . import metrics as M
 
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    def fmt(v):
+        return f"{v:.10g}"
+
+    status = np.asarray(status)
+    with Path(path).open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow([*([index] if index else []), *keys, *M.NAMES, "steps", "status", "cause"])
+        for i in range(len(rows)):
+            ok = int(status[i]) == OK
+            mvals = [fmt(v) for v in metrics[i]] if ok else [""] * len(M.NAMES)
+            reason = reasons[i] if reasons is not None else ""
+            w.writerow(
+                [
+                    *([i] if index else []),
+                    *(fmt(v) for v in rows[i]),
+                    *mvals,
+                    int(steps[i]),
+                    int(status[i]),
+                    cause(status[i], reason),
+                ]
+            )
+    return Path(path)

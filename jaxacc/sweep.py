@@ -5,21 +5,29 @@
 
 - `sweep.csv`: one row per case, the swept keys, then the metrics of `metrics` (definitions
   there), `steps`, `status` (code of `solve.STATUS`) and `cause` ("ok" or why it failed); a
-  failed case's metric cells are empty, never NaN.
+  failed case's metric cells are empty, never NaN (`report.write_cases`).
 - `sweep_<metric>.png`: each metric against each swept key (one line per combination of the
-  other keys).
+  other keys; `plots.sweep`).
+- `checkpoint/`: the finished chunks (`checkpoint.Checkpoint`), for `--resume`.
+
+The cases run in chunks in this process or as Dask tasks (`--workers`, `--scheduler`;
+`cluster.chunk_results`); the files are the same bits in every mode.
 """
 
-import csv
+import contextlib
 import math
 from pathlib import Path
 
 import numpy as np
 
 from . import metrics as M
-from .batch import TRACKED, Batch, cartesian
+from . import plots as P
+from . import report
+from .batch import TRACKED, cartesian
+from .checkpoint import Checkpoint, OutLock
+from .cluster import Job, chunk_results
 from .errors import ConfigError
-from .solve import OK, STATUS
+from .solve import OK
 
 
 def parse_sets(items, cfg):
@@ -59,89 +67,71 @@ def _check_bounds(keys, rows):
             raise ConfigError("--set " + reason.removeprefix("invalid draw: "))
 
 
-def run(cfg, values, out="runs/sweep", chunk=64, block=8, progress=True, plots=True):
+def run(
+    cfg,
+    values,
+    out="runs/sweep",
+    chunk=64,
+    block=8,
+    progress=True,
+    plots=True,
+    resume=False,
+    workers=None,
+    scheduler=None,
+    client=None,
+):
     """Simulate the cartesian product of `values` (`{key: [v, ...]}`), write the files; returns
-    `{written, n_ok, n_failed, result}`."""
+    `{written, n_ok, n_failed, result}`. Each finished chunk is appended to `DIR/checkpoint/`;
+    `resume=True` goes on from there. `workers`, `scheduler`, `client`: run the chunks on Dask
+    (`cluster.chunk_results`); the files are the same."""
     keys, rows = cartesian(values)
     _check_bounds(keys, rows)
     block = max(1, min(block, len(rows)))
-    # the tracked trajectories are dropped, but asking for them makes this the same compiled
-    # program as montecarlo's (one compile serves both commands in a session)
-    eng = Batch(
-        cfg.model,
-        cfg.params,
-        cfg.settings,
-        keys,
-        block=block,
-        chunk=min(chunk, len(rows)),
-        trajectories=TRACKED,
-    )
-    parts = []
-    from tqdm import tqdm
-
-    with tqdm(total=len(rows), unit="case", desc="sweep", disable=not progress) as bar:
-        for lo, hi, r in eng.chunks(rows):
-            r.pop("traj")
-            parts.append(r)
-            bar.update(hi - lo)
-    res = {k: np.concatenate([r[k] for r in parts]) for k in ("status", "steps")}
-    res["metrics"] = {m: np.concatenate([r["metrics"][m] for r in parts]) for m in M.NAMES}
-    mat = np.stack([res["metrics"][k] for k in M.NAMES], axis=1)
-    status = np.asarray(res["status"])
-    ok = status == OK
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    p = out / "sweep.csv"
-    with p.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow([*keys, *M.NAMES, "steps", "status", "cause"])
-        for i in range(len(rows)):
-            mvals = [f"{v:.10g}" for v in mat[i]] if ok[i] else [""] * len(M.NAMES)
-            w.writerow(
-                [
-                    *(f"{v:.10g}" for v in rows[i]),
-                    *mvals,
-                    int(res["steps"][i]),
-                    int(status[i]),
-                    "ok" if ok[i] else STATUS[int(status[i])],
-                ]
-            )
-    written = [p]
-    if plots and ok.any():
-        written += _plots(out, keys, rows, mat, ok)
+    with OutLock(out):
+        # the tracked trajectories are dropped, but asking for them makes this the same compiled
+        # program as montecarlo's (one compile serves both commands in a session)
+        job = Job(cfg.model, cfg.params, cfg.settings, keys, block, min(chunk, len(rows)), TRACKED)
+        fingerprint = dict(command="sweep", raw=cfg.raw, values=values, block=block)
+        ck = Checkpoint(out / "checkpoint", fingerprint, resume)
+        mat = np.zeros((len(rows), len(M.NAMES)))
+        status = np.zeros(len(rows), np.int64)
+        steps = np.zeros(len(rows), np.int64)
+
+        def take(lo, hi, rec):
+            mat[lo:hi], status[lo:hi], steps[lo:hi] = rec["metrics"], rec["status"], rec["steps"]
+
+        done = 0
+        for lo, hi, path in ck.finished():
+            take(lo, hi, ck.read(path))
+            done = hi
+        results = chunk_results(
+            job,
+            rows,
+            done,
+            workers=workers,
+            scheduler=scheduler,
+            client=client,
+            progress=progress,
+            desc="sweep",
+            unit="case",
+        )
+        with contextlib.closing(results):
+            for lo, hi, r in results:
+                rec = dict(
+                    metrics=np.stack([r["metrics"][m] for m in M.NAMES], axis=1),
+                    status=np.asarray(r["status"], np.int64),
+                    steps=np.asarray(r["steps"], np.int64),
+                )
+                take(lo, hi, rec)
+                ck.write(lo, hi, rec)
+        ok = status == OK
+        written = [report.write_cases(out / "sweep.csv", keys, rows, mat, steps, status)]
+        if plots and ok.any():
+            written += P.sweep(out, keys, rows, mat, ok)
     return dict(
         written=written,
         n_ok=int(ok.sum()),
         n_failed=int((~ok).sum()),
         result=dict(keys=keys, rows=rows, metrics=mat, status=status),
     )
-
-
-def _plots(out, keys, rows, mat, ok):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    written = []
-    for name in M.DESIGN:
-        m = M.NAMES.index(name)
-        fig, axes = plt.subplots(1, len(keys), figsize=(5 * len(keys), 4), squeeze=False)
-        for j, (ax, key) in enumerate(zip(axes[0], keys, strict=True)):
-            others = [i for i in range(len(keys)) if i != j]
-            groups = {tuple(r[others]) for r in rows}
-            for g in sorted(groups):
-                sel = ok & np.all(rows[:, others] == np.array(g), axis=1) if others else ok
-                order = np.argsort(rows[sel, j])
-                label = ", ".join(f"{keys[i]}={v:g}" for i, v in zip(others, g, strict=True))
-                ax.plot(rows[sel, j][order], mat[sel, m][order], "o-", label=label or None)
-            ax.set_xlabel(key)
-            ax.set_ylabel(f"{name} [{M.UNITS[name]}]")
-            if others and len(groups) <= 8:
-                ax.legend(fontsize=7)
-        fig.tight_layout()
-        p = out / f"sweep_{name}.png"
-        fig.savefig(p, dpi=90)
-        plt.close(fig)
-        written.append(p)
-    return written
