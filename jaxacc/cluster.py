@@ -20,8 +20,8 @@ shared by the workers of one host, saves the XLA compile after the first).
 
 At most `2 x threads + 1` chunks are in flight: results come back as they finish (the progress
 bar counts them), are held until every earlier chunk is back, and memory stays bounded by that
-window. When the run cannot go on (scheduler gone, no worker for `no_worker_timeout` seconds,
-a chunk that killed every worker it ran on) it raises `ClusterError` with one line; the caller's
+window. When the run cannot go on (scheduler gone, no worker for `NO_WORKER_TIMEOUT` seconds, a
+chunk that killed every worker it ran on) it raises `ClusterError` with one line; the caller's
 checkpoint then holds every chunk handed back so far.
 """
 
@@ -35,6 +35,8 @@ import numpy as np
 
 from .batch import Batch
 from .errors import ClusterError, ConfigError
+
+NO_WORKER_TIMEOUT = 120.0  # [s] without any worker before a Dask run gives up
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,7 +85,7 @@ def chunk_results(
     progress=False,
     desc="simulations",
     unit="sim",
-    no_worker_timeout=120.0,
+    no_worker_timeout=None,
 ):
     """Yield `(lo, hi, result)` for the chunks of `rows` from `start` on, in row order (see the
     module docstring); the progress bar starts at `start` of `len(rows)`."""
@@ -93,6 +95,8 @@ def chunk_results(
         raise ConfigError("give --workers or --scheduler, not both")
     if workers is not None and workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
+    if no_worker_timeout is None:
+        no_worker_timeout = NO_WORKER_TIMEOUT
     eng = job.batch()
     job = dataclasses.replace(job, chunk=eng.chunk)  # rounded up to whole blocks
     n = len(rows)
@@ -182,14 +186,15 @@ def _on_dask(client, job, padded, parts, bar, no_worker_timeout):
                 last_worker_seen = now
             elif now - last_worker_seen > no_worker_timeout:
                 raise ClusterError(
-                    f"no Dask worker for {no_worker_timeout:g} s; "
-                    f"rows up to {parts[nxt][0]} are checkpointed (resume with --resume)"
+                    f"no Dask worker for {no_worker_timeout:g} s (the chunks finished before "
+                    "are checkpointed: rerun with --resume)"
                 )
             window = 2 * max(n_threads, 1) + 1
             while submitted < len(parts) and submitted < nxt + window:
                 lo, hi = parts[submitted]
                 part = padded[lo : lo + job.chunk]
-                f = client.submit(run_chunk, blob, part)  # key: a hash of (job, rows)
+                # a key of its own per run: results of another run are never taken for these
+                f = client.submit(run_chunk, blob, part, pure=False)
                 pending[f] = submitted
                 submitted += 1
             try:
