@@ -8,11 +8,12 @@ task, block 16, no sensitivities or plots (those run in the client in every mode
 2. `--workers 2` as the command does it: a fresh LocalCluster of 2 single-threaded workers,
    each tracing and compiling once (the persistent cache of JAXACC_CACHE_DIR is warm from
    step 1), so the wall time includes the cluster start;
-3. the same on a warm cluster (workers already compiled): the steady-state rate;
+3. the same run again on that cluster (workers compiled): the steady-state rate;
 4. the per-chunk overhead: one task at a time on the warm cluster, the client's round trip
    minus the time `Batch.run_chunk` takes inside the worker (scheduling, moving the rows in and
    the results, trajectories included, out).
 
+Also prints the checkpoint bytes written per chunk against a rewrite of the sketch's counts.
 The files of runs 1-3 are checked to be byte-identical. Prints samples per second of each.
 
     PYTHONPATH=. python experiments/bench_cluster.py [--samples 128 --duration 10 --rate 50]
@@ -29,7 +30,7 @@ from pathlib import Path
 
 import jaxacc
 from jaxacc import cluster, montecarlo, sampling
-from jaxacc.sketch import TRACKED
+from jaxacc.sketch import BINS, TRACKED
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -77,15 +78,18 @@ def main():
         montecarlo.run(cfg, args.samples, out=tmp / "a", **kw)
         inproc = time.perf_counter() - t
         print(f"in-process:            {inproc:7.1f} s, {args.samples / inproc:6.2f} samples/s")
-
-        t = time.perf_counter()
-        montecarlo.run(cfg, args.samples, out=tmp / "b", workers=args.workers, **kw)
-        cold = time.perf_counter() - t
+        chunks = sorted((tmp / "a" / "checkpoint").glob("chunk_*.npz"))
+        sizes = [p.stat().st_size for p in chunks]
+        sketch = len(TRACKED) * settings.n_samples * (BINS + 2) * 4  # int32 counts
         print(
-            f"--workers {args.workers} (fresh):    {cold:7.1f} s, {args.samples / cold:6.2f} "
-            "samples/s (cluster start and worker compiles included)"
+            f"checkpoint: {len(chunks)} chunk files, {sum(sizes) / 1e6:.2f} MB in all, "
+            f"{sorted(sizes)[len(sizes) // 2] / 1e3:.0f} kB median per chunk of {args.chunk} "
+            "samples; rewriting "
+            f"the sketch counts after every chunk (the old design) wrote {sketch / 1e6:.2f} MB "
+            f"each time, {len(chunks) * sketch / 1e6:.1f} MB in all"
         )
 
+        t = time.perf_counter()
         with (
             distributed.LocalCluster(
                 n_workers=args.workers,
@@ -95,7 +99,14 @@ def main():
             ) as lc,
             distributed.Client(lc) as client,
         ):
-            montecarlo.run(cfg, 16 * args.workers * 2, out=tmp / "warm", client=client, **kw)
+            start = time.perf_counter() - t
+            montecarlo.run(cfg, args.samples, out=tmp / "b", client=client, **kw)
+            cold = time.perf_counter() - t
+            print(
+                f"--workers {args.workers} (fresh):    {cold:7.1f} s, {args.samples / cold:6.2f} "
+                f"samples/s (what the command does: {start:.1f} s cluster start, then each "
+                "worker traces and compiles once)"
+            )
             t = time.perf_counter()
             montecarlo.run(cfg, args.samples, out=tmp / "c", client=client, **kw)
             warm = time.perf_counter() - t

@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+import distributed  # the [test] extra
 import pytest
 from helpers import CONFIGS, ROOT
 
@@ -20,8 +21,6 @@ import jaxacc
 from jaxacc import cli, cluster, montecarlo, sweep
 from jaxacc.checkpoint import OutLock
 from jaxacc.errors import LockError
-
-distributed = pytest.importorskip("distributed")
 
 N, SEED, BLOCK, CHUNK = 32, 3, 4, 4  # 8 chunks: enough in flight to kill a worker mid-run
 MC_FILES = ("samples.csv", "bands.csv")
@@ -284,3 +283,14 @@ def test_out_folder_lock(short_toml, tmp_path, capsys):
     with OutLock(tmp_path) as lock:  # the holder is gone: stale, taken over
         assert lock.path.read_text().split()[1] == str(os.getpid())
     assert not (tmp_path / ".jaxacc.lock").exists()
+
+
+def test_workers_option_starts_and_stops_a_local_cluster():
+    """`--workers N`: a LocalCluster of N single-threaded worker processes, closed afterwards."""
+    guard = cluster._client(2, None, None)
+    with guard as c:
+        c.wait_for_workers(2, timeout=120)
+        assert sorted(c.nthreads().values()) == [1, 1]
+        lc = guard.own[-1]
+        assert isinstance(lc, distributed.LocalCluster)
+    assert lc.status.name == "closed" and c.status == "closed"
