@@ -50,6 +50,7 @@ class Job:
     block: int
     chunk: int
     trajectories: tuple = ()
+    return_trajectories: bool = True  # False: computed (same program) but not sent back
 
     def batch(self):
         return Batch(
@@ -65,13 +66,18 @@ class Job:
 
 @functools.lru_cache(maxsize=4)
 def _worker_batch(blob):
-    """The `Batch` of a pickled `Job`, built once per worker process."""
-    return pickle.loads(blob).batch()
+    """`(Batch, return_trajectories)` of a pickled `Job`, built once per worker process."""
+    job = pickle.loads(blob)
+    return job.batch(), job.return_trajectories
 
 
 def run_chunk(blob, part):
     """The task: simulate the padded rows `part` (one chunk, whole blocks) of the pickled job."""
-    return _worker_batch(blob).run_chunk(part, 0)
+    batch, trajectories = _worker_batch(blob)
+    res = batch.run_chunk(part, 0)
+    if not trajectories:
+        res.pop("traj", None)
+    return res
 
 
 def chunk_results(

@@ -91,7 +91,17 @@ def run(
     with OutLock(out):
         # the tracked trajectories are dropped, but asking for them makes this the same compiled
         # program as montecarlo's (one compile serves both commands in a session)
-        job = Job(cfg.model, cfg.params, cfg.settings, keys, block, min(chunk, len(rows)), TRACKED)
+        # (not sent back from Dask workers)
+        job = Job(
+            cfg.model,
+            cfg.params,
+            cfg.settings,
+            keys,
+            block,
+            min(chunk, len(rows)),
+            TRACKED,
+            return_trajectories=False,
+        )
         fingerprint = dict(command="sweep", raw=cfg.raw, values=values, block=block)
         ck = Checkpoint(out / "checkpoint", fingerprint, resume)
         mat = np.zeros((len(rows), len(M.NAMES)))
@@ -118,6 +128,7 @@ def run(
         )
         with contextlib.closing(results):
             for lo, hi, r in results:
+                r.pop("traj", None)
                 rec = dict(
                     metrics=np.stack([r["metrics"][m] for m in M.NAMES], axis=1),
                     status=np.asarray(r["status"], np.int64),

@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -102,7 +103,11 @@ def _slow_down(seconds):
             time.sleep(seconds)
             return self.batch.run_chunk(part, lo)
 
-    cluster._worker_batch = lambda blob: Slow(real(blob))
+    def slow(blob):
+        batch, trajectories = real(blob)
+        return Slow(batch), trajectories
+
+    cluster._worker_batch = slow
 
 
 @pytest.mark.slow
@@ -294,3 +299,36 @@ def test_workers_option_starts_and_stops_a_local_cluster():
         lc = guard.own[-1]
         assert isinstance(lc, distributed.LocalCluster)
     assert lc.status.name == "closed" and c.status == "closed"
+
+
+def test_scheduler_gone_is_one_line_and_resumable(short_toml, tmp_path, capsys, monkeypatch):
+    """The scheduler stops while the command waits on it: exit 1, one line, checkpoint kept."""
+    import dask
+
+    monkeypatch.setattr(cluster, "NO_WORKER_TIMEOUT", 600.0)
+    lc = distributed.LocalCluster(n_workers=0, processes=False, dashboard_address=None)
+    stop = threading.Timer(3.0, lc.close)
+    stop.start()
+    try:
+        with dask.config.set({"distributed.comm.timeouts.connect": "5s"}):
+            rc = cli.main(
+                [
+                    "montecarlo",
+                    str(short_toml),
+                    "--samples",
+                    "8",
+                    "--chunk",
+                    "4",
+                    "--out",
+                    str(tmp_path),
+                    "--scheduler",
+                    lc.scheduler_address,
+                ]
+            )
+    finally:
+        stop.cancel()
+        lc.close()
+    said = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("jaxacc")]
+    assert rc == 1 and len(said) == 1 and "lost the Dask scheduler" in said[0], said
+    assert (tmp_path / "checkpoint" / "run.json").exists()
+    assert not (tmp_path / ".jaxacc.lock").exists()
