@@ -332,3 +332,22 @@ def test_scheduler_gone_is_one_line_and_resumable(short_toml, tmp_path, capsys, 
     assert rc == 1 and len(said) == 1 and "lost the Dask scheduler" in said[0], said
     assert (tmp_path / "checkpoint" / "run.json").exists()
     assert not (tmp_path / ".jaxacc.lock").exists()
+
+
+def test_sweep_resume_recomputes_only_missing_chunks(cfg, tmp_path):
+    """`sweep --resume` after a run lost its last chunk: the checkpointed chunk is read, not
+    rewritten, and the files equal those of an uninterrupted run."""
+    values = sweep.parse_sets(
+        ["geometry.piston_diameter=0.09,0.1", "friction.coulomb=150,160,170,180"], cfg
+    )
+    kw = dict(chunk=4, block=4, progress=False, plots=False)
+    sweep.run(cfg, values, tmp_path / "ref", **kw)
+    out = tmp_path / "run"
+    sweep.run(cfg, values, out, **kw)
+    first, last = sorted((out / "checkpoint").glob("chunk_*.npz"))
+    stamp = first.stat().st_mtime_ns
+    last.unlink()  # as if killed before its chunk was written
+    (out / "sweep.csv").unlink()
+    sweep.run(cfg, values, out, resume=True, **kw)
+    assert first.stat().st_mtime_ns == stamp and last.exists()
+    assert (out / "sweep.csv").read_bytes() == (tmp_path / "ref" / "sweep.csv").read_bytes()
