@@ -304,9 +304,7 @@ def monitor_scenario(
         raw["leakage"] = {"coefficient": float(k), "outside_pressure": 101325.0}
         base = cfg.path.parent if cfg.path is not None else Path(".")
         true_cfg = from_dict(raw, base)
-    model, params = with_input(
-        true_cfg, t, duty_cycle_flow(t, cfg, period), "flow", position=x0
-    )
+    model, params = with_input(true_cfg, t, duty_cycle_flow(t, cfg, period), "flow", position=x0)
     model = dataclasses.replace(model, energy=False)
     settings = _settings(cfg, duration, rate)
     d = model.derived(params)

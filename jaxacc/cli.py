@@ -5,6 +5,7 @@ that fails prints its cause and exits 1.
 """
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -96,6 +97,25 @@ def _montecarlo(args):
     return 0 if res["n_ok"] else 1
 
 
+def _monitor(args):
+    from .monitor import run_files
+
+    summary, paths = run_files(args.config, args.data, args.out, args.precharge_alarm)
+    for p in paths:
+        print(f"wrote {p}")
+    for name, why in summary["not_estimable"].items():
+        print(f"jaxacc: warning: cannot estimate {name}: {why}", file=sys.stderr)
+    f = summary["final"]
+    print(
+        f"precharge equivalent {f['precharge_equivalent'] / 1e6:.4f} +- "
+        f"{f['precharge_equivalent_std'] / 1e6:.4f} MPa at t = {f['t']:g} s; "
+        f"{len(json.loads(paths[1].read_text()))} alarms; "
+        f"{summary['sample_rate_sustained']:.0f} samples/s "
+        f"({summary['real_time_factor']:.1f}x real time)"
+    )
+    return 0
+
+
 def parser():
     ap = argparse.ArgumentParser(prog="jaxacc", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -131,6 +151,12 @@ def parser():
     m.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint/")
     m.add_argument("--out", help="output folder (default runs/montecarlo_<config name>)")
     m.set_defaults(func=_montecarlo)
+    c = sub.add_parser("monitor", help="condition monitoring of a measurement stream")
+    c.add_argument("config")
+    c.add_argument("--data", required=True, help="measurement CSV (SPEC section 3)")
+    c.add_argument("--precharge-alarm", type=float, default=0.95, help="fraction of precharge")
+    c.add_argument("--out", help="output folder (default runs/monitor_<data name>)")
+    c.set_defaults(func=_monitor)
     return ap
 
 

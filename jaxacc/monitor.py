@@ -1,28 +1,31 @@
 """Condition monitoring (SPEC section 6): track the gas mass, the seal friction and the thermal
 time constant online from a measurement stream, and raise an alarm when the precharge is low.
 
-Method: an extended Kalman filter on the accumulator's state augmented with slowly drifting
-parameters. The filter state (all scaled to order one) is
+Method (docs/monitor.md): an extended Kalman filter on the accumulator's state augmented with
+slowly drifting parameters. The filter state, each entry scaled to order one, is
 
-    x, v, z, T_gas, p_hyd (/ the model's state scales)    the base states, SPEC section 1
-    mu    = m_gas / m_nominal                             gas mass, relative
-    r     = d mu / dt  [1/s]                              its drift rate (a leak)
-    log F_C, log F_S, log tau                             friction, thermal time constant
+    x, v, z, T_gas, p_hyd, [T_wall], gas_mass      the model's states (/ `Accumulator` scales)
+    leak                                           k (p_pre - p_out) / m_0 [1/s]: the relative
+                                                   rate of gas loss at the precharge pressure
+    log F_C, log F_S, log tau                      friction and thermal time constant
 
-with the parameters as random walks (the gas mass as an integrated random walk, so a steady
-leak is tracked without lag). The transition over one sample interval is the project's own
-vector field (`Accumulator`, paper eqs. 1-15, one copy of the physics) integrated by diffrax's
-L-stable ESDIRK Kvaerno5 at a fixed step, with the input linear between the two samples exactly
+The gas mass is a state of the project's own vector field with the `[leakage]` extension on
+(SPEC section 5) and an unknown coefficient k that starts at zero, so a leak cools the gas as
+the physics says (the dm/dt term of dnu/dt) and a steady leak is tracked without lag; k, F_C,
+F_S and tau are random walks. The transition over one sample interval integrates
+`Accumulator` (paper eqs. 1-15, one copy of the physics) with diffrax's L-stable, stiffly
+accurate ESDIRK Kvaerno3 at one fixed step, the input linear between the two samples exactly
 as `fitting` and the rig tabulate it. At 50 Hz the piston-on-oil mode (~2 kHz) and the LuGre
-bristles (~100 Hz at sliding speed) are far faster than the sampling: an L-stable implicit
-step damps them to their quasi-static values (force balance, Stribeck friction) within the
-interval instead of resolving them, while the slow states (x, T) keep the method's order.
-Jacobians of the transition come from `jax.jacfwd`; predict and update are one compiled function.
+bristles (~100 Hz at sliding speed) are far faster than the sampling: the L-stable step damps
+them to their quasi-static values (force balance, Stribeck friction) within the interval
+instead of resolving them, while the slow states (x, T_gas, gas_mass) keep the method's order.
+The Jacobians of the transition and of the measurement come from `jax.jacfwd`; predict and
+update are one compiled function.
 
 The precharge equivalent is `eos.pressure(gas.precharge_temperature, V_g0 / m_gas)` with the
-config's EOS, its std by the delta method (`jax.grad`). A quantity whose posterior std has not
-fallen below `IDENTIFIED_RATIO` x its prior std is reported as not estimable (by name, with the
-reason); the precharge alarm then never fires.
+config's EOS, its std by the delta method (`jax.grad`). A quantity whose posterior std is still
+above `IDENTIFIED_RATIO` x its prior std is reported as not estimable, by name and reason; the
+precharge alarm never fires on a precharge that is not estimable.
 """
 
 import dataclasses
@@ -54,7 +57,7 @@ ESTIMATES = {
 }
 P_OUT = 101325.0  # [Pa] pressure outside the gas valve
 IDENTIFIED_RATIO = 0.5  # posterior/prior std above which a quantity counts as not estimable
-SOLVER = "Kvaerno5"  # diffrax ESDIRK of the transition (L-stable)
+SOLVER = "Kvaerno3"  # diffrax ESDIRK of the transition (L-stable)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,7 +65,7 @@ class Tuning:
     """Prior uncertainty and drift (process noise) of the filter.
 
     Priors are 1 sigma at the start, relative (or in log) for the parameters; drifts are random-
-    walk intensities per sqrt(second). `substeps` fixed Kvaerno5 steps per sample interval.
+    walk intensities per sqrt(second). `substeps` fixed implicit steps per sample interval.
     """
 
     mass_prior: float = 0.10  # relative std of the initial gas mass
@@ -73,10 +76,11 @@ class Tuning:
     position_prior: float = 0.1  # x std as a fraction of the stroke when x is not measured
     mass_drift: float = 2e-5  # relative gas mass per sqrt(s)
     rate_drift: float = 2e-6  # relative leak rate [1/s] per sqrt(s)
-    friction_drift: float = 3e-3  # log friction per sqrt(s)
+    friction_drift: float = 1e-2  # log friction per sqrt(s)
     tau_drift: float = 3e-3  # log tau per sqrt(s)
     state_noise: float = 1e-4  # scaled base states per sqrt(s): model and discretisation error
-    substeps: int = 2
+    input_error: float = 0.01  # relative error of a flow input: x is dead-reckoned from it
+    substeps: int = 1
 
 
 class Estimate(eqx.Module):
@@ -107,7 +111,9 @@ class Monitor:
     def __init__(self, cfg, channels, noise, quantity="flow", tuning=Tuning(), alarm=0.95):
         unknown = [c for c in channels if c not in MEASURABLE]
         if unknown or not channels:
-            raise DataError(f"monitor: measured channels must be among {MEASURABLE}, got {channels}")
+            raise DataError(
+                f"monitor: measured channels must be among {MEASURABLE}, got {channels}"
+            )
         if quantity == "pressure" and "orifice" not in cfg.raw:
             raise ConfigError("a line-pressure input ('p_line') needs an [orifice] table")
         self.cfg, self.tuning, self.quantity = cfg, tuning, quantity
@@ -124,8 +130,10 @@ class Monitor:
         # relative rate of gas loss at the precharge pressure [1/s]
         self.leak_scale = self.m0 / (float(self._nominal_precharge()) - P_OUT)
         self.alarm_threshold = alarm * float(self._nominal_precharge())
-        self._step = jax.jit(self._make_step())
-        self._summary = jax.jit(self._make_summary())
+        summary = self._make_summary()
+        step = self._make_step()
+        self._summary = jax.jit(summary)
+        self._step = jax.jit(lambda *a: (lambda s, P, nis: (s, P, nis, summary(s, P)))(*step(*a)))
         self.state = None
         self.prior_std = None
         self.alarms = []
@@ -136,7 +144,9 @@ class Monitor:
     def _nominal_precharge(self):
         p = self.cfg.params
         if self.model.mass_given:
-            return self.model.eos.pressure(p.gas.precharge_temperature, p.geometry.gas_volume / p.gas.mass)
+            return self.model.eos.pressure(
+                p.gas.precharge_temperature, p.geometry.gas_volume / p.gas.mass
+            )
         return p.gas.precharge_pressure
 
     def i(self, name):
@@ -193,9 +203,7 @@ class Monitor:
 
     def _make_step(self):
         tn = self.tuning
-        nb = self.n_base
         z_scale = np.array([self._channel_scale(c) for c in self.channels])
-        R = np.diag((self.noise / z_scale) ** 2)
         drift = dict(
             gas_mass=tn.mass_drift,
             leak=tn.rate_drift,
@@ -205,20 +213,32 @@ class Monitor:
         )
         q_diag = np.array([drift.get(n, tn.state_noise) ** 2 for n in self.names])
 
-        def step(s, P, t0, t1, u, ta, z):
+        ix = self.i("x")
+        area, x_scale = float(self.cfg.params.geometry.area), float(self.scales[ix])
+
+        def q_input(u, h):
+            """Process noise of x from the input's error: a flow known to `input_error`
+            moves the piston by an uncertain input_error |q| h / A in one interval."""
+            if self.quantity != "flow":
+                return jnp.zeros(len(self.names))
+            sx = tn.input_error * jnp.mean(jnp.abs(u)) * h / area / x_scale
+            return jnp.zeros(len(self.names)).at[ix].set(sx**2)
+
+        def step(s, P, t0, t1, u, ta, z, noise):
             """Predict from t0 to t1, update with the measurements z at t1 (NaN: missing)."""
+
             def F(s_):
                 s1 = self._transition(s_, t0, t1, u, ta)
                 return s1, s1
 
             Phi, s_pred = jax.jacfwd(F, has_aux=True)(s)
-            P_pred = Phi @ P @ Phi.T + jnp.diag(q_diag) * (t1 - t0)
+            P_pred = Phi @ P @ Phi.T + jnp.diag(q_diag) * (t1 - t0) + jnp.diag(q_input(u, t1 - t0))
             h = lambda s_: self._measure(s_, t1, u, ta)  # noqa: E731
             Hj = jax.jacfwd(h)(s_pred)
             zs = z / z_scale
             ok = jnp.isfinite(zs)
             innov = jnp.where(ok, zs - h(s_pred), 0.0)
-            Rm = jnp.asarray(R) + jnp.diag(jnp.where(ok, 0.0, 1e30))
+            Rm = jnp.diag(jnp.where(ok, (noise / z_scale) ** 2, 1e30))
             S = Hj @ P_pred @ Hj.T + Rm
             K = jnp.linalg.solve(S, Hj @ P_pred).T
             s_new = s_pred + K @ innov
@@ -329,23 +349,23 @@ class Monitor:
         if self.state is None:
             self.state = self._initial(t, u, z, T_amb)
             self.prior_std = np.sqrt(np.diag(np.asarray(self.state[1])))
-            nis = 0.0
+            nis, (values, stds) = 0.0, self._summary(*self.state)
         else:
             t0, u0, ta0 = self._last
             if not t > t0:
                 raise DataError(f"monitor: time {t:g} s does not follow {t0:g} s")
             ta = None if T_amb is None or ta0 is None else jnp.asarray([ta0, T_amb], float)
-            s, P, nis = self._step(
+            s, P, nis, (values, stds) = self._step(
                 *self.state,
                 jnp.asarray(t0, float),
                 jnp.asarray(t, float),
                 jnp.asarray([u0, u], float),
                 ta,
                 jnp.asarray(z),
+                jnp.asarray(self.noise),
             )
             self.state = (s, P)
         self._last = (float(t), float(u), None if T_amb is None else float(T_amb))
-        values, stds = self._summary(*self.state)
         est = {"t": float(t), "nis": float(nis)}
         for k in values:
             est[k] = float(values[k])
@@ -363,11 +383,13 @@ class Monitor:
         for name, n in ESTIMATES.items():
             ratio = std[self.i(n)] / self.prior_std[self.i(n)]
             if ratio > IDENTIFIED_RATIO:
-                out[name] = f"posterior std is {ratio:.0%} of the prior std: not informed by the data"
-        if "x" not in self.channels and "gas_mass" in out:
-            out["gas_mass"] = out["precharge_equivalent"] = (
-                "x is not measured: the gas volume (piston position) and the gas mass cannot be "
-                "told apart from the pressure alone"
+                out[name] = (
+                    f"posterior std is {ratio:.0%} of the prior std: not informed by the data"
+                )
+        if "x" not in self.channels:
+            out["x"] = (
+                "not measured: the piston position is dead-reckoned from the input, assumed "
+                f"exact to {self.tuning.input_error:.0%}; an input bias reads as a gas leak"
             )
         return out
 
@@ -394,3 +416,140 @@ class Monitor:
         self._alarm_on = low
         self.alarms += new
         return new
+
+
+# --- files (`jaxacc monitor`) ---------------------------------------------------------------
+COLUMNS = (
+    ("gas_mass", "gas_mass"),
+    ("precharge_equivalent", "precharge_equivalent"),
+    ("friction_coulomb", "coulomb"),
+    ("friction_static", "static"),
+    ("thermal_time_constant", "thermal_time_constant"),
+    ("gas_mass_rate", "gas_mass_rate"),
+    ("T_gas", "T_gas"),
+)
+
+
+def run_stream(cfg, measurement, alarm=0.95, noise=None, tuning=Tuning(), progress=None):
+    """Feed a measurement (`fitting.data.Measurement`) through a `Monitor`, one sample at a
+    time. The sensor noise of each channel is `noise[channel]` when given, else estimated from
+    the stream (`fitting.loss.estimate_noise`). Returns `(rows, monitor, noise)`."""
+    from fitting.loss import estimate_noise
+
+    m = measurement
+    noise = {c: (noise or {}).get(c) or estimate_noise(v) for c, v in m.channels.items()}
+    mon = Monitor(cfg, tuple(m.channels), noise, m.quantity, tuning, alarm)
+    rows = []
+    amb = m.ambient
+    for k in range(len(m.t)):
+        meas = {c: v[k] for c, v in m.channels.items()}
+        est, _ = mon.update(m.t[k], m.input[k], meas, None if amb is None else amb[k])
+        rows.append(est)
+        if progress is not None:
+            progress(k)
+    return rows, mon, noise
+
+
+def write_estimates(path, rows):
+    """`estimates.csv`: t, then each estimate and its std (SPEC section 6), then `nis`."""
+    names = ["t"] + [f"{c}{s}" for c, _ in COLUMNS for s in ("", "_std")] + ["nis"]
+    data = np.array(
+        [
+            [r["t"]] + [r[f"{k}{s}"] for _, k in COLUMNS for s in ("", "_std")] + [r["nis"]]
+            for r in rows
+        ]
+    )
+    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+    return path
+
+
+def plot_monitor(path, rows, alarms, threshold, not_estimable, title=""):
+    """`monitor.png`: precharge equivalent, friction, time constant with +-3 std bands and the
+    alarms marked; estimates the data do not inform are labelled so."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = np.array([r["t"] for r in rows])
+    panels = [
+        ("precharge equivalent [MPa]", [("precharge_equivalent", 1e-6)]),
+        ("friction [N]", [("coulomb", 1.0), ("static", 1.0)]),
+        ("thermal time constant [s]", [("thermal_time_constant", 1.0)]),
+        ("gas mass rate [g/min]", [("gas_mass_rate", 6e4)]),
+    ]
+    fig, axes = plt.subplots(len(panels), 1, figsize=(9, 10), sharex=True)
+    for ax, (label, series) in zip(axes, panels, strict=True):
+        for key, scale in series:
+            v = np.array([r[key] for r in rows]) * scale
+            s = np.array([r[key + "_std"] for r in rows]) * scale
+            name = {"coulomb": "Coulomb F_C", "static": "static F_S"}.get(key, key)
+            if key in not_estimable:
+                name += " (NOT ESTIMABLE)"
+            (line,) = ax.plot(t, v, lw=1.0, label=name)
+            ax.fill_between(t, v - 3 * s, v + 3 * s, color=line.get_color(), alpha=0.25, lw=0)
+        ax.set_ylabel(label)
+        ax.legend(loc="best", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0].axhline(threshold * 1e-6, color="k", ls="--", lw=0.8, label="alarm threshold")
+    for a in alarms:
+        for ax in axes:
+            ax.axvline(a["t"], color="r", lw=1.0)
+        axes[0].annotate(a["kind"], (a["t"], threshold * 1e-6), color="r", fontsize=8)
+    axes[0].legend(loc="best", fontsize=8)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(f"{title} (bands: +-3 std; red: alarms)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def run_files(config, data, out=None, alarm=0.95):
+    """The whole `jaxacc monitor` command: load, monitor the stream, write estimates.csv,
+    alarms.json, monitor.json and monitor.png. Returns `(summary, written paths)`."""
+    from pathlib import Path
+
+    from fitting.data import read_measurement
+
+    from .config import load
+    from .report import write_json
+
+    if not (0.0 < alarm < 10.0):
+        raise ConfigError(f"--precharge-alarm: {alarm:g} is not a fraction of the precharge")
+    cfg = load(config)
+    meas = read_measurement(data)
+    out = Path(out or Path("runs") / f"monitor_{Path(data).stem}")
+    out.mkdir(parents=True, exist_ok=True)
+    import time
+
+    start = time.perf_counter()
+    rows, mon, noise = run_stream(cfg, meas, alarm)
+    wall = time.perf_counter() - start
+    unknown = rows[-1]["unidentified"]
+    span = float(meas.t[-1] - meas.t[0])
+    summary = dict(
+        samples=len(rows),
+        duration=span,
+        wall_time=wall,
+        real_time_factor=span / wall,
+        sample_rate_sustained=len(rows) / wall,
+        channels=list(mon.channels),
+        noise=noise,
+        alarm_threshold=mon.alarm_threshold,
+        not_estimable=unknown,
+        final={k: rows[-1][k] for k in rows[-1] if k not in ("unidentified",)},
+    )
+    paths = [
+        write_estimates(out / "estimates.csv", rows),
+        out / "alarms.json",
+        out / "monitor.json",
+    ]
+    write_json(paths[1], mon.alarms)
+    write_json(paths[2], summary)
+    paths.append(
+        plot_monitor(
+            out / "monitor.png", rows, mon.alarms, mon.alarm_threshold, unknown, Path(data).name
+        )
+    )
+    return summary, paths

@@ -1,0 +1,143 @@
+"""Condition monitoring (`jaxacc.monitor`, `jaxacc monitor`) on virtual-rig streams.
+
+The rig (`fitting.rig.monitor_scenario`) simulates the true accumulator (which may leak gas or
+have its friction drift) and adds sensor noise; the monitor gets the nominal config only. The
+targets of issue 13 are checked on short runs here (the full 10-minute and 1-hour runs are in
+experiments/monitor_study.py): precharge-equivalent RMSE within 1 % of nominal, the truth inside
++-3 reported std at least 90 % of the time, a low precharge alarmed within 60 s of the true
+crossing, no alarm on a healthy run, a p_hyd-only stream, and bad input.
+"""
+
+import json
+
+import numpy as np
+import pytest
+from helpers import CONFIGS
+
+import jaxacc
+from fitting import rig
+from jaxacc import cli
+from jaxacc.monitor import Monitor
+
+NOISE = {"p_hyd": rig.MONITOR_SENSORS.pressure_noise, "x": rig.MONITOR_SENSORS.position_noise}
+# the rig's truth and the filter each compile for about a minute on 2 cores
+slow = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return jaxacc.load_config(CONFIGS / "piston_100mm.toml")
+
+
+def _run(cfg, cols, channels=("p_hyd", "x")):
+    mon = Monitor(cfg, channels, {c: NOISE[c] for c in channels})
+    rows = [
+        mon.update(cols["t"][k], cols["q"][k], {c: cols[c][k] for c in channels})[0]
+        for k in range(len(cols["t"]))
+    ]
+    return mon, {k: np.array([r[k] for r in rows]) for k in rows[0] if k != "unidentified"}
+
+
+@pytest.fixture(scope="module")
+def leak(cfg):
+    """A fast leak (about 10 % of the gas in 60 s), monitored for 60 s."""
+    cols, truth = rig.monitor_scenario(cfg, "leak", 60.0, seed=1, leak_time=60.0)
+    mon, est = _run(cfg, cols)
+    return mon, est, truth
+
+
+@pytest.fixture(scope="module")
+def healthy(cfg):
+    cols, truth = rig.monitor_scenario(cfg, "healthy", 60.0, seed=2)
+    mon, est = _run(cfg, cols)
+    return mon, est, truth
+
+
+def _rmse_cover(est, truth, key="precharge_equivalent", after=10.0):
+    sel = est["t"] >= after
+    err = est[key][sel] - truth[key][sel]
+    return np.sqrt(np.mean(err**2)), np.mean(np.abs(err) <= 3 * est[key + "_std"][sel])
+
+
+@slow
+@pytest.mark.parametrize("case", ["leak", "healthy"])
+def test_precharge_equivalent_accurate_and_covered(case, request, cfg):
+    mon, est, truth = request.getfixturevalue(case)
+    rmse, cover = _rmse_cover(est, truth)
+    nominal = float(cfg.params.gas.precharge_pressure)
+    assert rmse < 0.01 * nominal  # the issue's target: 1 % of nominal (here 50 kPa)
+    assert cover >= 0.9
+    assert rmse < 0.002 * nominal  # what the filter does on this rig (10 kPa sensor noise)
+
+
+@slow
+def test_leak_alarmed_within_60s_of_true_crossing(leak):
+    mon, est, truth = leak
+    t_cross = truth["t"][np.argmax(truth["precharge_equivalent"] < mon.alarm_threshold)]
+    kinds = [a["kind"] for a in mon.alarms]
+    assert kinds == ["precharge_low"]
+    a = mon.alarms[0]
+    assert t_cross <= a["t"] <= t_cross + 60.0
+    assert a["value"] < a["threshold"] == pytest.approx(0.95 * 5.0e6)
+
+
+@slow
+def test_friction_and_time_constant_estimated(leak):
+    mon, est, truth = leak
+    for key in ("coulomb", "static", "thermal_time_constant"):
+        err = est[key][-1] - truth[key][-1]
+        assert abs(err) <= 3 * est[key + "_std"][-1], key
+        assert est[key + "_std"][-1] < 0.1 * truth[key][-1], key
+    assert mon.not_estimable() == {}
+
+
+@slow
+def test_no_alarm_when_healthy(healthy):
+    mon, est, truth = healthy
+    assert mon.alarms == []
+    assert np.all(est["precharge_equivalent"] + 3 * est["precharge_equivalent_std"] > 4.75e6)
+
+
+@slow
+def test_cli_pressure_only_names_what_it_cannot_estimate(cfg, tmp_path, capsys):
+    cols, truth = rig.monitor_scenario(cfg, "healthy", 10.0, seed=3)
+    data = rig.write_csv(tmp_path / "stream.csv", {k: cols[k] for k in ("t", "q", "p_hyd")})
+    out = tmp_path / "out"
+    rc = cli.main(
+        ["monitor", str(CONFIGS / "piston_100mm.toml"), "--data", str(data), "--out", str(out)]
+    )
+    err = capsys.readouterr().err
+    assert rc == 0
+    summary = json.loads((out / "monitor.json").read_text())
+    assert "x" in summary["not_estimable"]
+    assert "cannot estimate x" in err
+    assert json.loads((out / "alarms.json").read_text()) == []
+    header = (out / "estimates.csv").read_text().splitlines()[0].split(",")
+    assert header[:5] == [
+        "t",
+        "gas_mass",
+        "gas_mass_std",
+        "precharge_equivalent",
+        "precharge_equivalent_std",
+    ]
+    assert (out / "monitor.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("t,q\n0,0\n0.02,0\n0.04,0\n", "no measured output"),
+        ("t,q,p_hyd,pgas\n0,0,5e6,1\n0.02,0,5e6,1\n0.04,0,5e6,1\n", "unknown column 'pgas'"),
+        ("t,q,p_hyd\n0,0,5e6\n0.04,0,5e6\n0.02,0,5e6\n", "row 4, column 't'"),
+        ("t,p_hyd\n0,5e6\n0.02,5e6\n0.04,5e6\n", "needs one of the columns q, p_line"),
+    ],
+)
+def test_cli_bad_stream_is_one_line_exit_2(tmp_path, capsys, text, message):
+    data = tmp_path / "bad.csv"
+    data.write_text(text)
+    config = str(CONFIGS / "piston_100mm.toml")
+    rc = cli.main(["monitor", config, "--data", str(data), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert len(err.splitlines()) == 1 and message in err and str(data) in err
+    assert not (tmp_path / "o").exists()
