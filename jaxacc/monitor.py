@@ -55,6 +55,7 @@ ESTIMATES = {
     "thermal_time_constant": "log_tau",
     "gas_mass_rate": "leak",
 }
+REPORTED = (*ESTIMATES, "T_gas", "x")  # in the order of `Monitor.update`'s packed output
 P_OUT = 101325.0  # [Pa] pressure outside the gas valve
 IDENTIFIED_RATIO = 0.5  # posterior/prior std above which a quantity counts as not estimable
 SOLVER = "Kvaerno3"  # diffrax ESDIRK of the transition (L-stable)
@@ -132,10 +133,17 @@ class Monitor:
         self.alarm_threshold = alarm * float(self._nominal_precharge())
         summary = self._make_summary()
         step = self._make_step()
-        self._summary = jax.jit(summary)
-        self._step = jax.jit(lambda *a: (lambda s, P, nis: (s, P, nis, summary(s, P)))(*step(*a)))
+
+        def packed(s, P, nis):
+            """Everything the host needs after an update, in one array (one transfer)."""
+            values, stds = summary(s, P)
+            flat = [values[k] for k in REPORTED] + [stds[k] for k in REPORTED] + [nis]
+            return s, P, jnp.concatenate([jnp.stack(flat), jnp.sqrt(jnp.diag(P))])
+
+        self._first = jax.jit(lambda s, P: packed(s, P, jnp.zeros(())))
+        self._step = jax.jit(lambda *a: packed(*step(*a)))
         self.state = None
-        self.prior_std = None
+        self.prior_std = self.std = None
         self.alarms = []
         self._alarm_on = False
         self._last = None
@@ -347,29 +355,26 @@ class Monitor:
         """
         z = np.array([float(measurements.get(c, np.nan)) for c in self.channels])
         if self.state is None:
-            self.state = self._initial(t, u, z, T_amb)
-            self.prior_std = np.sqrt(np.diag(np.asarray(self.state[1])))
-            nis, (values, stds) = 0.0, self._summary(*self.state)
+            s, P, out = self._first(*self._initial(t, u, z, T_amb))
         else:
             t0, u0, ta0 = self._last
             if not t > t0:
                 raise DataError(f"monitor: time {t:g} s does not follow {t0:g} s")
-            ta = None if T_amb is None or ta0 is None else jnp.asarray([ta0, T_amb], float)
-            s, P, nis, (values, stds) = self._step(
-                *self.state,
-                jnp.asarray(t0, float),
-                jnp.asarray(t, float),
-                jnp.asarray([u0, u], float),
-                ta,
-                jnp.asarray(z),
-                jnp.asarray(self.noise),
+            ta = None if T_amb is None or ta0 is None else np.array([ta0, T_amb], float)
+            s, P, out = self._step(
+                *self.state, float(t0), float(t), np.array([u0, u], float), ta, z, self.noise
             )
-            self.state = (s, P)
+        self.state = (s, P)
+        out = np.asarray(out)
+        n = len(REPORTED)
+        self.std = out[2 * n + 1 :]
+        if self.prior_std is None:
+            self.prior_std = self.std
         self._last = (float(t), float(u), None if T_amb is None else float(T_amb))
-        est = {"t": float(t), "nis": float(nis)}
-        for k in values:
-            est[k] = float(values[k])
-            est[k + "_std"] = float(stds[k])
+        est = {"t": float(t), "nis": float(out[2 * n])}
+        for i, k in enumerate(REPORTED):
+            est[k] = float(out[i])
+            est[k + "_std"] = float(out[n + i])
         est["unidentified"] = self.not_estimable()
         return est, self._check_alarms(est)
 
@@ -378,7 +383,7 @@ class Monitor:
         std above `IDENTIFIED_RATIO` x prior std (nothing said before the first update)."""
         if self.state is None:
             return {}
-        std = np.sqrt(np.diag(np.asarray(self.state[1])))
+        std = self.std
         out = {}
         for name, n in ESTIMATES.items():
             ratio = std[self.i(n)] / self.prior_std[self.i(n)]

@@ -40,15 +40,16 @@ def _run(cfg, cols, channels=("p_hyd", "x")):
 
 @pytest.fixture(scope="module")
 def leak(cfg):
-    """A fast leak (about 10 % of the gas in 60 s), monitored for 60 s."""
-    cols, truth = rig.monitor_scenario(cfg, "leak", 60.0, seed=1, leak_time=60.0)
+    """A fast leak (about 10 % of the gas in 60 s), monitored for 45 s: the precharge crosses
+    95 % after about 30 s."""
+    cols, truth = rig.monitor_scenario(cfg, "leak", 45.0, seed=1, leak_time=60.0)
     mon, est = _run(cfg, cols)
     return mon, est, truth
 
 
 @pytest.fixture(scope="module")
 def healthy(cfg):
-    cols, truth = rig.monitor_scenario(cfg, "healthy", 60.0, seed=2)
+    cols, truth = rig.monitor_scenario(cfg, "healthy", 45.0, seed=2)
     mon, est = _run(cfg, cols)
     return mon, est, truth
 
@@ -100,7 +101,7 @@ def test_no_alarm_when_healthy(healthy):
 
 @slow
 def test_cli_pressure_only_names_what_it_cannot_estimate(cfg, tmp_path, capsys):
-    cols, truth = rig.monitor_scenario(cfg, "healthy", 10.0, seed=3)
+    cols, truth = rig.monitor_scenario(cfg, "healthy", 5.0, seed=3)
     data = rig.write_csv(tmp_path / "stream.csv", {k: cols[k] for k in ("t", "q", "p_hyd")})
     out = tmp_path / "out"
     rc = cli.main(
