@@ -76,6 +76,7 @@ def scores(cfg, mon, est, truth, after=60.0):
     below = np.nonzero(p_true < mon.alarm_threshold)[0]
     out["true_crossing"] = float(est["t"][below[0]]) if below.size else None
     out["alarms"] = [(a["t"], a["kind"]) for a in mon.alarms]
+    out["gas_lost"] = float(1.0 - truth["gas_mass"][len(est["t"]) - 1] / truth["gas_mass"][0])
     out["not_estimable"] = mon.not_estimable()
     return out
 
@@ -91,6 +92,7 @@ def report(name, s, timing):
     for k in ("coulomb", "static", "thermal_time_constant"):
         print(f"  {k}: RMSE {s[k]['rmse']:.3g}, inside +-3 std {100 * s[k]['covered']:.1f} %")
     cross = s["true_crossing"]
+    print(f"  gas lost (truth): {100 * s['gas_lost']:.2f} %")
     print(f"  true crossing of the alarm threshold: {cross}; alarms: {s['alarms']}")
     if cross is not None and s["alarms"]:
         print(f"  alarm delay after the true crossing: {s['alarms'][0][0] - cross:.2f} s")

@@ -216,12 +216,13 @@ def precharge_equivalent(cfg, mass):
 
 def leak_coefficient(cfg, fraction, duration, mean_pressure=None):
     """[leakage] coefficient k [kg/(s Pa)] that loses about `fraction` of the gas in `duration`
-    [s] at the mean gas pressure `mean_pressure` (default: 1.4 x precharge, the duty cycle's)."""
+    [s] at the mean gas pressure `mean_pressure` (default 1.75 x precharge: with it the duty
+    cycle of `monitor_scenario` loses 8.0 % in 10 min, measured)."""
     from jaxacc.gas import gas_mass
 
     p = cfg.params
     m0 = float(gas_mass(cfg.model.eos, p.gas, p.geometry.gas_volume, cfg.model.mass_given))
-    pm = 1.4 * float(p.gas.precharge_pressure) if mean_pressure is None else mean_pressure
+    pm = 1.75 * float(p.gas.precharge_pressure) if mean_pressure is None else mean_pressure
     return -np.log1p(-fraction) * m0 / ((pm - 101325.0) * duration)
 
 

@@ -40,16 +40,16 @@ def _run(cfg, cols, channels=("p_hyd", "x")):
 
 @pytest.fixture(scope="module")
 def leak(cfg):
-    """A fast leak (about 10 % of the gas in 60 s), monitored for 45 s: the precharge crosses
-    95 % after about 30 s."""
-    cols, truth = rig.monitor_scenario(cfg, "leak", 45.0, seed=1, leak_time=60.0)
+    """A fast leak (8 % of the gas in 50 s), monitored for 50 s: the precharge crosses 95 %
+    after about 30 s."""
+    cols, truth = rig.monitor_scenario(cfg, "leak", 50.0, seed=1, leak_time=50.0)
     mon, est = _run(cfg, cols)
     return mon, est, truth
 
 
 @pytest.fixture(scope="module")
 def healthy(cfg):
-    cols, truth = rig.monitor_scenario(cfg, "healthy", 45.0, seed=2)
+    cols, truth = rig.monitor_scenario(cfg, "healthy", 50.0, seed=2)
     mon, est = _run(cfg, cols)
     return mon, est, truth
 
