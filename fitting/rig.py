@@ -205,19 +205,19 @@ def duty_cycle_flow(t, cfg, period=20.0, travel=0.5, ramp=1.0):
 
 
 def precharge_equivalent(cfg, mass):
-    """The precharge equivalent (SPEC section 6) of the gas mass `mass` [kg]: the config's EOS
-    pressure at geometry.gas_volume and gas.precharge_temperature [Pa]."""
+    """`jaxacc.monitor.precharge_equivalent` of the config `cfg` over an array of gas masses."""
     import jax
 
-    eos, p = cfg.model.eos, cfg.params
-    nu = p.geometry.gas_volume / np.asarray(mass, float)
-    return np.asarray(jax.vmap(eos.pressure, (None, 0))(p.gas.precharge_temperature, nu.ravel()))
+    from jaxacc.monitor import precharge_equivalent as peq
+
+    m = np.asarray(mass, float).ravel()
+    return np.asarray(jax.vmap(lambda x: peq(cfg.model.eos, cfg.params, x))(m))
 
 
 def leak_coefficient(cfg, fraction, duration, mean_pressure=None):
     """[leakage] coefficient k [kg/(s Pa)] that loses about `fraction` of the gas in `duration`
     [s] at the mean gas pressure `mean_pressure` (default 1.75 x precharge: with it the duty
-    cycle of `monitor_scenario` loses 8.0 % in 10 min, measured)."""
+    cycle of `monitor_scenario` loses 7.9 % in 10 min, measured)."""
     from jaxacc.gas import gas_mass
 
     p = cfg.params

@@ -98,9 +98,13 @@ def _montecarlo(args):
 
 
 def _monitor(args):
-    from .monitor import run_files
+    from .monitor import FilterDivergence, run_files
 
-    summary, paths = run_files(args.config, args.data, args.out, args.precharge_alarm)
+    try:
+        summary, paths = run_files(args.config, args.data, args.out, args.precharge_alarm)
+    except FilterDivergence as e:
+        print(f"jaxacc: {e}", file=sys.stderr)
+        return 1
     for p in paths:
         print(f"wrote {p}")
     for name, why in summary["not_estimable"].items():

@@ -84,13 +84,16 @@ class Tuning:
     substeps: int = 1
 
 
-class Estimate(eqx.Module):
-    """The filter's answer after one update (physical units; `*_std` are 1 sigma)."""
+class FilterDivergence(RuntimeError):
+    """The filter's prediction or update came out non-finite (Newton failure in the implicit
+    step, or a stream far outside the model); the state before that sample is kept."""
 
-    t: jax.Array
-    values: dict
-    stds: dict
-    innovation: jax.Array  # normalised innovation squared of this update
+
+def precharge_equivalent(eos, params, mass):
+    """The precharge equivalent of the gas mass `mass` [kg] (SPEC section 6): the pressure
+    [Pa] that this gas would have at `geometry.gas_volume` and `gas.precharge_temperature`,
+    with the config's equation of state `eos`."""
+    return eos.pressure(params.gas.precharge_temperature, params.geometry.gas_volume / mass)
 
 
 def _filter_model(model):
@@ -267,7 +270,7 @@ class Monitor:
             val = lambda n: s[self.i(n)] * scale.get(n, 1.0)  # noqa: E731
             sd = lambda n: std[self.i(n)] * scale.get(n, 1.0)  # noqa: E731
             mass = val("gas_mass")
-            peq = lambda m: eos.pressure(p.gas.precharge_temperature, p.geometry.gas_volume / m)  # noqa: E731
+            peq = lambda m: precharge_equivalent(eos, p, m)  # noqa: E731
             y, params, d = self._unpack(s, -1.0, 0.0, jnp.zeros(2), None)
             p_gas = self.model.evaluate(0.0, y, params, d)[1]["p_gas"]
             lost = self.leak_scale * (p_gas - P_OUT)  # d(gas mass rate)/d(leak state)
@@ -364,8 +367,13 @@ class Monitor:
             s, P, out = self._step(
                 *self.state, float(t0), float(t), np.array([u0, u], float), ta, z, self.noise
             )
-        self.state = (s, P)
         out = np.asarray(out)
+        if not np.all(np.isfinite(out)):
+            raise FilterDivergence(
+                f"monitor: the filter update at t = {t:g} s is not finite (implicit step failed "
+                "or the data are far outside the model); estimates end at the previous sample"
+            )
+        self.state = (s, P)
         n = len(REPORTED)
         self.std = out[2 * n + 1 :]
         if self.prior_std is None:
@@ -399,26 +407,31 @@ class Monitor:
         return out
 
     def _check_alarms(self, est):
-        """`precharge_low` when the upper 3-sigma bound of the precharge equivalent is below the
-        threshold (and the gas mass is estimable); `precharge_ok` when it recovers."""
+        """`precharge_low` when the upper 3-sigma bound of the precharge equivalent falls below
+        the threshold (the precharge is low with confidence) and the gas mass is estimable.
+        The alarm stays on until the lower 3-sigma bound is back above the threshold (the
+        precharge is fine with confidence), so an estimate that hovers at the threshold raises
+        it once."""
         new = []
-        upper = est["precharge_equivalent"] + 3.0 * est["precharge_equivalent_std"]
-        low = upper < self.alarm_threshold and "precharge_equivalent" not in est["unidentified"]
-        if low and not self._alarm_on:
+        p, s = est["precharge_equivalent"], est["precharge_equivalent_std"]
+        upper, lower = p + 3.0 * s, p - 3.0 * s
+        known = "precharge_equivalent" not in est["unidentified"]
+        if not self._alarm_on and known and upper < self.alarm_threshold:
+            self._alarm_on = True
             new.append(
                 dict(
                     t=est["t"],
                     kind="precharge_low",
                     message=(
-                        f"precharge equivalent {est['precharge_equivalent'] / 1e6:.4g} MPa "
-                        f"(+3 std {upper / 1e6:.4g} MPa) is below {self.alarm_threshold / 1e6:.4g}"
-                        " MPa"
+                        f"precharge equivalent {p / 1e6:.4g} MPa (+3 std {upper / 1e6:.4g} MPa) "
+                        f"is below {self.alarm_threshold / 1e6:.4g} MPa"
                     ),
-                    value=est["precharge_equivalent"],
+                    value=p,
                     threshold=self.alarm_threshold,
                 )
             )
-        self._alarm_on = low
+        elif self._alarm_on and lower > self.alarm_threshold:
+            self._alarm_on = False
         self.alarms += new
         return new
 

@@ -142,3 +142,47 @@ def test_cli_bad_stream_is_one_line_exit_2(tmp_path, capsys, text, message):
     assert rc == 2
     assert len(err.splitlines()) == 1 and message in err and str(data) in err
     assert not (tmp_path / "o").exists()
+
+
+@slow
+def test_one_step_transition_matches_a_tight_solve(cfg):
+    """The filter's transition (one L-stable Kvaerno3 step per 20 ms sample interval) against
+    `simulate` at rtol 1e-10 over the first 5 s of the duty cycle (start from rest, a ramp up
+    to full flow): the discretisation error must stay far below the sensor noise."""
+    import dataclasses
+
+    import jax
+
+    from fitting.data import with_input
+    from jaxacc.monitor import AUGMENTED
+
+    t = np.arange(251) / 50.0
+    q = rig.duty_cycle_flow(t, cfg)
+    x0 = 0.1 * float(cfg.params.geometry.stroke)
+    model, params = with_input(cfg, t, q, "flow", position=x0)
+    model = dataclasses.replace(model, energy=False, leakage=True)  # the filter's states
+    settings = jaxacc.Settings(duration=5.0, sample_rate=50.0, rtol=1e-10, atol=1e-12)
+    sol = jaxacc.simulate(model, params, settings)
+    assert int(sol.status) == 0
+    mon = Monitor(cfg, ("p_hyd", "x"), NOISE)
+    assert mon.names[: mon.n_base] == model.state_names
+    f = cfg.params.friction
+    aug = dict(
+        leak=0.0,
+        log_coulomb=np.log(float(f.coulomb)),
+        log_static=np.log(float(f.static)),
+        log_tau=np.log(float(cfg.params.gas.thermal_time_constant)),
+    )
+    y = np.stack([np.asarray(sol.states[n]) for n in model.state_names], axis=1) / mon.scales
+    s = np.concatenate([y[0], [aug[n] for n in AUGMENTED]])
+    step = jax.jit(mon._transition)
+    err = {n: 0.0 for n in ("x", "T_gas", "p_hyd")}
+    for k in range(len(t) - 1):
+        s = step(s, t[k], t[k + 1], q[k : k + 2], None)
+        for n in err:
+            i = mon.i(n)
+            err[n] = max(err[n], abs(float(s[i] - y[k + 1, i]) * mon.scales[i]))
+    assert err["p_hyd"] < 0.1 * NOISE["p_hyd"]
+    assert err["x"] < 0.1 * NOISE["x"]
+    assert err["T_gas"] < 0.01  # [K]
+    print(err)
