@@ -36,7 +36,7 @@ import equinox as eqx
 import numpy as np
 
 from fitting.data import with_input
-from jaxacc.solve import simulate
+from jaxacc.solve import STATUS, simulate
 
 RUNS = ("sine", "rise", "step")
 _simulate = eqx.filter_jit(simulate)
@@ -307,7 +307,10 @@ def monitor_scenario(
         true_cfg = from_dict(raw, base)
     model, params = with_input(true_cfg, t, duty_cycle_flow(t, cfg, period), "flow", position=x0)
     model = dataclasses.replace(model, energy=False)
-    settings = _settings(cfg, duration, rate)
+    settings = dataclasses.replace(
+        _settings(cfg, duration, rate),
+        max_steps=max(cfg.settings.max_steps, int(1000 * duration)),  # an hour takes > 200 000
+    )
     d = model.derived(params)
     fric = ("friction.coulomb", "friction.static")
     if kind == "friction":
@@ -318,7 +321,9 @@ def monitor_scenario(
     else:
         sol = _simulate(model, params, settings)
         if int(sol.status) != 0:
-            raise RuntimeError(f"monitor scenario {kind!r}: simulation failed")
+            raise RuntimeError(
+                f"monitor scenario {kind!r}: simulation failed: {STATUS[int(sol.status)]}"
+            )
         states, out = sol.states, sol.outputs
         factor = np.ones_like(t)
     mass = np.asarray(states["gas_mass"]) if model.leakage else np.full_like(t, float(d.gas_mass))

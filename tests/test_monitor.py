@@ -147,8 +147,10 @@ def test_cli_bad_stream_is_one_line_exit_2(tmp_path, capsys, text, message):
 @slow
 def test_one_step_transition_matches_a_tight_solve(cfg):
     """The filter's transition (one L-stable Kvaerno3 step per 20 ms sample interval) against
-    `simulate` at rtol 1e-10 over the first 5 s of the duty cycle (start from rest, a ramp up
-    to full flow): the discretisation error must stay far below the sensor noise."""
+    `simulate` at rtol 1e-9 over the first 2 s of the duty cycle (from rest through the 1 s
+    ramp to full flow: breakaway, sliding, gas compression), the filter's states chained from
+    step to step. The discretisation error must be far below the sensor noise (measured:
+    2.6 Pa, 5e-11 m, 4e-7 K over 5 s)."""
     import dataclasses
 
     import jax
@@ -156,12 +158,12 @@ def test_one_step_transition_matches_a_tight_solve(cfg):
     from fitting.data import with_input
     from jaxacc.monitor import AUGMENTED
 
-    t = np.arange(251) / 50.0
+    t = np.arange(101) / 50.0
     q = rig.duty_cycle_flow(t, cfg)
     x0 = 0.1 * float(cfg.params.geometry.stroke)
     model, params = with_input(cfg, t, q, "flow", position=x0)
     model = dataclasses.replace(model, energy=False, leakage=True)  # the filter's states
-    settings = jaxacc.Settings(duration=5.0, sample_rate=50.0, rtol=1e-10, atol=1e-12)
+    settings = jaxacc.Settings(duration=2.0, sample_rate=50.0, rtol=1e-9, atol=1e-11)
     sol = jaxacc.simulate(model, params, settings)
     assert int(sol.status) == 0
     mon = Monitor(cfg, ("p_hyd", "x"), NOISE)
@@ -182,7 +184,6 @@ def test_one_step_transition_matches_a_tight_solve(cfg):
         for n in err:
             i = mon.i(n)
             err[n] = max(err[n], abs(float(s[i] - y[k + 1, i]) * mon.scales[i]))
-    assert err["p_hyd"] < 0.1 * NOISE["p_hyd"]
-    assert err["x"] < 0.1 * NOISE["x"]
-    assert err["T_gas"] < 0.01  # [K]
-    print(err)
+    assert err["p_hyd"] < 0.01 * NOISE["p_hyd"]
+    assert err["x"] < 0.01 * NOISE["x"]
+    assert err["T_gas"] < 1e-3  # [K]
