@@ -27,6 +27,8 @@ if _cache and not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
 
 from . import parameters as parameters  # noqa: E402
 from .accumulator import Accumulator as Accumulator  # noqa: E402
+from .component import Component as Component  # noqa: E402
+from .component import PortResult as PortResult  # noqa: E402
 from .config import Config as Config  # noqa: E402
 from .config import load as load_config  # noqa: E402, F401 (public name)
 from .errors import ConfigError as ConfigError  # noqa: E402

@@ -126,16 +126,22 @@ class Accumulator(eqx.Module):
         return Derived(gas_mass=mass, scales=scales)
 
     def initial_state(self, p: Parameters, d: Derived):
-        """Physical initial state: piston at rest, z = 0, force balance without friction."""
+        """Physical initial state: piston at rest, z = 0, force balance without friction, for
+        the config's input at t = 0 (`initial_state_port`)."""
+        u0, t_amb0 = p.input(0.0), p.input.ambient_temperature(0.0, p.ambient)
+        return self.initial_state_port(p, d, u0, t_amb0, p.input.quantity)
+
+    def initial_state_port(self, p: Parameters, d: Derived, u0, t_amb, quantity: str):
+        """Physical initial state for the port input `u0` (line pressure [Pa] or flow [m^3/s],
+        by `quantity`) and ambient temperature `t_amb` [K] at the start (SPEC section 1)."""
         g = p.geometry
-        t_amb = p.input.ambient_temperature(0.0, p.ambient)
         T0 = p.initial.gas_temperature if self.gas_temperature_given else t_amb
         if self.position_given:
             x0 = p.initial.position
-        elif p.input.quantity == "flow":
+        elif quantity == "flow":
             x0 = jnp.zeros(())
         else:
-            target = jnp.maximum(p.input(0.0) - g.weight_pressure, 1.0)
+            target = jnp.maximum(u0 - g.weight_pressure, 1.0)
             nu = specific_volume(self.eos, T0, target)
             x0 = jnp.clip(g.gas_volume_at(0.0) / g.area - d.gas_mass * nu / g.area, 0.0, g.stroke)
         nu0 = g.gas_volume_at(x0) / d.gas_mass
@@ -145,14 +151,26 @@ class Accumulator(eqx.Module):
 
     # --- the model --------------------------------------------------------------------------
     def evaluate(self, t, y, p: Parameters, d: Derived):
-        """Rates of every state and the algebraic outputs, from one pass over the subsystems.
+        """Rates of every state and the algebraic outputs at time t, with the config's input
+        signal: the port function `evaluate_port` with u(t) and T_amb(t) evaluated here.
+
+        `y` is physical. Returns `(rates, outputs)`, both dicts keyed by name.
+        """
+        u, t_amb = p.input(t), p.input.ambient_temperature(t, p.ambient)
+        return self.evaluate_port(y, u, t_amb, p, d, p.input.quantity)
+
+    def evaluate_port(self, y, u, t_amb, p: Parameters, d: Derived, quantity: str):
+        """Rates of every state and the algebraic outputs, from one pass over the subsystems,
+        for a given port input: `u` is the line pressure before the orifice [Pa] when
+        `quantity` is "pressure", the flow into the accumulator [m^3/s] when it is "flow";
+        `t_amb` the ambient temperature [K]. No time dependence of its own: the one vector
+        field behind `simulate` (via `evaluate`) and `jaxacc.component` (a port in a circuit).
 
         `y` is physical. Returns `(rates, outputs)`, both dicts keyed by name.
         """
         s = dict(zip(self.state_names, y, strict=True))
         g = p.geometry
         x, v, z, T, p_hyd = (s[n] for n in BASE_STATES)
-        t_amb = p.input.ambient_temperature(t, p.ambient)
         T_wall = s["T_wall"] if self.wall else t_amb
         m = s["gas_mass"] if self.leakage else d.gas_mass
 
@@ -165,8 +183,7 @@ class Accumulator(eqx.Module):
         dT = temperature_rate(self.eos, T, nu, dnu, T_wall, p.gas.thermal_time_constant)
 
         # Orifice (eqs. 12-15) or flow input
-        u = p.input(t)
-        if p.input.quantity == "pressure":
+        if quantity == "pressure":
             p_line = u
             q = p.orifice.flow(p_line - p_hyd, p.fluid)
         else:
@@ -193,10 +210,10 @@ class Accumulator(eqx.Module):
         if self.energy:
             dstop_el = jax.grad(p.stops.elastic_energy)(x, g.stroke) * v
             rates.update(
-                E_in=(p_line if p.input.quantity == "pressure" else p_hyd) * q,
+                E_in=(p_line if quantity == "pressure" else p_hyd) * q,
                 Q_out=heat,
                 W_friction=f_mu * v,
-                W_orifice=(p_line - p_hyd) * q if p.input.quantity == "pressure" else 0.0,
+                W_orifice=(p_line - p_hyd) * q if quantity == "pressure" else 0.0,
                 W_stops=-f_stop * v - dstop_el,
                 W_leak=-p_gas * nu * dm,
                 U_gas=m * (self.eos.cv(T, nu) * dT + (T * self.eos.dp_dT(T, nu) - p_gas) * dnu),

@@ -96,6 +96,13 @@ def _montecarlo(args):
     return 0 if res["n_ok"] else 1
 
 
+def _export_fmu(args):
+    from .fmu import export_fmu
+
+    print(f"wrote {export_fmu(args.config, args.out)}")
+    return 0
+
+
 def parser():
     ap = argparse.ArgumentParser(prog="jaxacc", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -131,6 +138,10 @@ def parser():
     m.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint/")
     m.add_argument("--out", help="output folder (default runs/montecarlo_<config name>)")
     m.set_defaults(func=_montecarlo)
+    e = sub.add_parser("export-fmu", help="FMI 2.0 co-simulation FMU of the config (pythonfmu)")
+    e.add_argument("config")
+    e.add_argument("--out", help="FMU file (default <config name>.fmu)")
+    e.set_defaults(func=_export_fmu)
     return ap
 
 
