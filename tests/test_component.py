@@ -132,7 +132,8 @@ def test_component_needs_an_orifice_for_a_pressure_port():
     np.testing.assert_allclose(res.rates[4], expected, rtol=1e-12)
 
 
-@pytest.mark.slow  # compiles the reverse pass through diffrax: over a minute on a busy 2-core machine
+# compiles the reverse pass through diffrax: over a minute on a busy 2-core machine
+@pytest.mark.slow
 def test_grad_through_component_matches_finite_differences(solved):
     """d/dθ of the state at the end of the 1 s user solve, θ = precharge pressure and orifice
     area, by jax.grad (through diffrax and the precharge root solve) against central
