@@ -67,6 +67,7 @@ class Component(eqx.Module):
     diffrax implicit solver (the stiff piston-on-oil mode needs one)::
 
         import diffrax
+        import jax
         import jax.numpy as jnp
         import jaxacc
         from jaxacc.solve import implicit_solver
