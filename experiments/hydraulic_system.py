@@ -22,10 +22,15 @@ the periodic regime).
 
 Design: (1) a sweep under `jax.vmap` over the five piston diameters (configs/piston_060mm ...
 140mm: diameter, piston mass and seal friction change together; gas volume 2 L) and several
-precharges; (2) gradient-based design through the whole system with optax (Adam): precharge and
-nominal gas volume (size) of the 100 mm accumulator for the least pump energy per duty cycle
-subject to p_L >= p_min, as a quadratic exterior penalty (the constraint is satisfied to within
-the penalty's tolerance, which the script reports: min p_L at the optimum).
+precharges; (2) gradient-based design through the whole system with optax (Adam): the precharge
+of the 100 mm accumulator for the least pump energy per duty cycle subject to p_L >= p_min, for
+each of three sizes (nominal gas volume 1.5, 2, 3 L; one compiled gradient serves all). The
+constraint is a quadratic exterior penalty, so the optimum violates it slightly: the script
+prints min p_L at the optimum. The precharge and the size are optimised one at a time (the
+precharge by gradient, the size by comparing the three optima) because jointly they are close to
+degenerate here: with a slow heat exchange (tau = 10 s against a 1 s peak) the gas is near
+adiabatic, and the line pressure follows from the gas capacitance, which depends on about
+V0 p0^(1/gamma) only, so a joint descent drifts along that valley.
 
     python experiments/hydraulic_system.py [--quick] [--steps N] [--out docs/img]
 
@@ -53,7 +58,7 @@ DIAMETERS_MM = (60, 80, 100, 125, 140)
 P_SCALE = 1e7  # [Pa], scale of the line pressure state
 E_SCALE = 1e5  # [J], scale of the pump energy integral
 PEN_SCALE = 1e12  # [Pa^2 s], scale of the penalty integral
-MU = 1000.0  # weight of the pressure-deficit penalty in the design objective
+MU = 1.0e4  # weight of the pressure-deficit penalty in the design objective
 
 
 class Circuit(eqx.Module):
@@ -173,13 +178,12 @@ def design_ts(circuit, per_cycle=40):
     return jnp.linspace(0.0, 2 * circuit.period, 2 * per_cycle + 1)
 
 
-def objective(theta, model, params, circuit, ts, mu=MU):
-    """J = E / E_ref + mu * penalty / (p_ref^2 T): pump energy per cycle normalised by the
-    energy of pumping Q_p at p_min for one cycle, plus the exterior penalty of the pressure
-    deficit below p_min (relative to p_min, time-averaged). theta = (log precharge [MPa],
-    log gas volume [L])."""
+def objective(theta, model, params, circuit, ts, gas_volume, mu=MU):
+    """J = E / E_ref + mu * penalty / (p_min^2 T): the pump energy of the second cycle over the
+    energy of pumping Q_p at p_min for one cycle, plus the exterior (quadratic) penalty of the
+    line pressure's deficit below p_min, relative to p_min and time-averaged. theta = (log of
+    the precharge in MPa,); `gas_volume` [m^3] is the size, fixed per design run."""
     precharge = 1e6 * jnp.exp(theta[0])
-    gas_volume = 1e-3 * jnp.exp(theta[1])
     acc = accumulator_component(model, params, precharge, gas_volume)
     states, result = solve(acc, circuit, ts)
     energy, penalty, p_min = metrics(acc, circuit, states, ts)
@@ -207,40 +211,54 @@ def sweep(circuit, precharges, ts):
     return eqx.filter_jit(over_both)(stacked, jnp.asarray(precharges))
 
 
-def optimise(cfg, circuit, theta0, steps, lr=0.08):
-    """Adam (cosine-decayed step from `lr`) on `objective`; returns the history of (theta, J,
-    energy, p_min)."""
+def optimise(cfg, circuit, gas_volumes, steps, precharge0=5e6, lr=0.08):
+    """Adam (cosine-decayed step from `lr`) on `objective` over the precharge, one run per size
+    (nominal gas volume); one compiled value-and-gradient serves them all. Returns
+    `{gas_volume: [step records]}`."""
     import optax
 
     ts = design_ts(circuit)
     vg = eqx.filter_jit(jax.value_and_grad(objective, has_aux=True))
     opt = optax.adam(optax.cosine_decay_schedule(lr, max(steps, 1), alpha=0.05))
-    theta = jnp.asarray(theta0, float)
-    state = opt.init(theta)
-    history = []
-    for k in range(steps):
-        (j, (energy, penalty, p_min, result)), g = vg(theta, cfg.model, cfg.params, circuit, ts)
-        history.append(
-            dict(
-                step=k,
-                precharge=float(1e6 * jnp.exp(theta[0])),
-                gas_volume=float(1e-3 * jnp.exp(theta[1])),
-                J=float(j),
-                energy=float(energy),
-                p_min=float(p_min),
-                ok=bool(result == diffrax.RESULTS.successful),
+    runs = {}
+    for vol in gas_volumes:
+        theta = jnp.log(jnp.array([precharge0 / 1e6]))
+        state = opt.init(theta)
+        history = runs[vol] = []
+        for k in range(steps):
+            (j, (energy, _, p_min, result)), g = vg(
+                theta, cfg.model, cfg.params, circuit, ts, jnp.asarray(vol)
             )
-        )
-        h = history[-1]
-        print(
-            f"  step {k:2d}: precharge {h['precharge'] / 1e6:.3f} MPa, "
-            f"V0 {h['gas_volume'] * 1e3:.3f} L, E {h['energy'] / 1e3:.3f} kJ/cycle, "
-            f"min p_L {h['p_min'] / 1e6:.3f} MPa, J {h['J']:.5f}",
-            flush=True,
-        )
-        updates, state = opt.update(g, state)
-        theta = optax.apply_updates(theta, updates)
-    return history
+            history.append(
+                dict(
+                    step=k,
+                    precharge=float(1e6 * jnp.exp(theta[0])),
+                    gas_volume=vol,
+                    J=float(j),
+                    grad=float(g[0]),
+                    energy=float(energy),
+                    p_min=float(p_min),
+                    ok=bool(result == diffrax.RESULTS.successful),
+                )
+            )
+            h = history[-1]
+            print(
+                f"  V0 {vol * 1e3:.1f} L, step {k:2d}: precharge {h['precharge'] / 1e6:.3f} MPa, "
+                f"E {h['energy'] / 1e3:.4f} kJ/cycle, min p_L {h['p_min'] / 1e6:.4f} MPa, "
+                f"J {h['J']:.5f}, dJ/dtheta {h['grad']:+.3g}",
+                flush=True,
+            )
+            updates, state = opt.update(g, state)
+            theta = optax.apply_updates(theta, updates)
+    return runs
+
+
+def best_of(history, circuit, slack=0.005):
+    """The lowest-J step whose min p_L is within `slack` (relative) of p_min and solved ok."""
+    near = [
+        h for h in history if h["ok"] and h["p_min"] >= (1 - slack) * float(circuit.min_pressure)
+    ]
+    return min(near or history, key=lambda h: h["J"])
 
 
 def plot_traces(out, cfg, circuit, designs):
@@ -301,25 +319,27 @@ def plot_sweep(out, precharges, energy, p_min, ok, circuit):
     return path
 
 
-def plot_design(out, history, circuit):
+def plot_design(out, runs, circuit):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    k = [h["step"] for h in history]
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.5))
-    axes[0].plot(k, [h["energy"] / 1e3 for h in history], "-o", ms=3)
-    axes[0].set_ylabel("pump energy per cycle [kJ]")
-    axes[1].plot(k, [h["p_min"] / 1e6 for h in history], "-o", ms=3)
-    axes[1].axhline(float(circuit.min_pressure) / 1e6, color="k", ls="--", lw=0.8)
-    axes[1].set_ylabel("min line pressure [MPa]")
-    axes[2].plot(k, [h["precharge"] / 1e6 for h in history], "-o", ms=3, label="precharge [MPa]")
-    axes[2].plot(k, [h["gas_volume"] * 1e3 for h in history], "-s", ms=3, label="gas volume [L]")
-    axes[2].legend(fontsize=8)
+    for vol, history in runs.items():
+        k = [h["step"] for h in history]
+        label = f"V0 = {vol * 1e3:.1f} L"
+        axes[0].plot(k, [h["precharge"] / 1e6 for h in history], "-o", ms=3, label=label)
+        axes[1].plot(k, [h["energy"] / 1e3 for h in history], "-o", ms=3, label=label)
+        axes[2].plot(k, [h["p_min"] / 1e6 for h in history], "-o", ms=3, label=label)
+    axes[2].axhline(float(circuit.min_pressure) / 1e6, color="k", ls="--", lw=0.8, label="p_min")
+    axes[0].set_ylabel("precharge [MPa]")
+    axes[1].set_ylabel("pump energy per cycle [kJ]")
+    axes[2].set_ylabel("min line pressure [MPa]")
     for a in axes:
         a.set_xlabel("Adam step")
         a.grid(alpha=0.3)
+        a.legend(fontsize=8)
     fig.tight_layout()
     path = out / "system_design.png"
     fig.savefig(path, dpi=110)
@@ -355,28 +375,24 @@ def main():
     print(f"wrote {plot_sweep(out, precharges, energy, p_min, ok, circuit)}")
 
     steps = 3 if args.quick else args.steps
-    theta0 = np.log([5.0, 2.0])  # 5 MPa, 2 L: the config's accumulator
-    print(f"design (Adam, {steps} steps, penalty mu = {MU:g} on the deficit below p_min):")
+    volumes = (2e-3,) if args.quick else (1.5e-3, 2e-3, 3e-3)
+    print(f"design (Adam on the precharge, {steps} steps per size, exterior penalty mu = {MU:g}):")
     t0 = time.perf_counter()
-    history = optimise(cfg, circuit, theta0, steps)
+    runs = optimise(cfg, circuit, volumes, steps)
     print(f"  {time.perf_counter() - t0:.1f} s")
-    best_ok = [h for h in history if h["ok"] and h["p_min"] >= float(circuit.min_pressure) * 0.995]
-    best = min(best_ok or history, key=lambda h: h["J"])
-    first = history[0]
-    print(
-        f"result: precharge {best['precharge'] / 1e6:.3f} MPa, gas volume "
-        f"{best['gas_volume'] * 1e3:.3f} L: {best['energy'] / 1e3:.3f} kJ per cycle (start "
-        f"{first['energy'] / 1e3:.3f} kJ at 5 MPa, 2 L), min p_L {best['p_min'] / 1e6:.3f} MPa "
-        f"(required {float(circuit.min_pressure) / 1e6:.1f} MPa, penalty: exterior quadratic)"
-    )
-    print(f"wrote {plot_design(out, history, circuit)}")
-    designs = {
-        "config (5 MPa, 2 L)": (5e6, 2e-3),
-        f"optimised ({best['precharge'] / 1e6:.2f} MPa, {best['gas_volume'] * 1e3:.2f} L)": (
+    designs = {"config (5 MPa, 2 L)": (5e6, 2e-3)}
+    for vol, history in runs.items():
+        best = best_of(history, circuit)
+        print(
+            f"result V0 {vol * 1e3:.1f} L: precharge {best['precharge'] / 1e6:.3f} MPa, "
+            f"{best['energy'] / 1e3:.4f} kJ per cycle, min p_L {best['p_min'] / 1e6:.4f} MPa "
+            f"(required {float(circuit.min_pressure) / 1e6:.1f} MPa), step {best['step']}"
+        )
+        designs[f"V0 {vol * 1e3:.1f} L, optimal {best['precharge'] / 1e6:.2f} MPa"] = (
             best["precharge"],
-            best["gas_volume"],
-        ),
-    }
+            vol,
+        )
+    print(f"wrote {plot_design(out, runs, circuit)}")
     print(f"wrote {plot_traces(out, cfg, circuit, designs)}")
 
 

@@ -73,7 +73,7 @@ class Component(eqx.Module):
         from jaxacc.solve import implicit_solver
 
         cfg = jaxacc.load_config("configs/piston_100mm.toml")
-        acc = jaxacc.Component.from_config(cfg, energy=False)
+        acc = jaxacc.Component.from_config(cfg, energy=False, balanced=True)
         B, V_l, Q_p, T_amb = 1.5e9, 1e-3, 2e-4, 293.15
         n = len(acc.state_names)
 
@@ -117,14 +117,20 @@ class Component(eqx.Module):
         self.quantity = quantity
 
     @classmethod
-    def from_config(cls, cfg, quantity: str = "pressure", energy: bool = True):
+    def from_config(
+        cls, cfg, quantity: str = "pressure", energy: bool = True, balanced: bool = False
+    ):
         """The component of a loaded config (`jaxacc.load_config`). Its `[input]` is not used:
         the port takes its place. `energy=False` drops the energy-bookkeeping integrals from the
-        states (a circuit usually does its own bookkeeping). A pressure port needs the config's
-        `[orifice]` (the restriction between the line and the accumulator's fluid volume)."""
+        states (a circuit usually does its own bookkeeping). `balanced=True` ignores the config's
+        `initial.position`, so that `initial_state` puts the piston where the gas balances the
+        port pressure (SPEC section 1's default). A pressure port needs the config's `[orifice]`
+        (the restriction between the line and the accumulator's fluid volume)."""
         if quantity == "pressure" and "orifice" not in cfg.raw:
             _no_orifice(cfg.path)
-        model = cfg.model if energy == cfg.model.energy else replace(cfg.model, energy=energy)
+        model = replace(cfg.model, energy=energy, position_given=cfg.model.position_given)
+        if balanced:
+            model = replace(model, position_given=False)
         return cls(model, cfg.params, quantity)
 
     @property

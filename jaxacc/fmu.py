@@ -110,13 +110,13 @@ class Stepper:
         def advance(acc, y, t0, t1, u, t_amb):
             return _advance(acc, y, t0, t1, u, t_amb, solver, controller, s.max_steps)
 
-        args = (self.component, y, f(0.0), f(1e-3), f(self.u), f(self.t_amb))
-        self._advance = jax.jit(advance).lower(*args).compile()
-        self._outputs = jax.jit(_outputs).lower(*(args[:2] + args[4:])).compile()
-        self._initial = jax.jit(
-            lambda acc, u, t_amb: acc.initial_state(u, t_amb) / acc.scales
-        ).lower(self.component, f(self.u), f(self.t_amb))
-        self._initial = self._initial.compile()
+        def initial(acc, u, t_amb):
+            return acc.initial_state(u, t_amb) / acc.scales
+
+        acc, u, t_amb = self.component, f(self.u), f(self.t_amb)
+        self._advance = jax.jit(advance).lower(acc, y, f(0.0), f(1e-3), u, t_amb).compile()
+        self._outputs = jax.jit(_outputs).lower(acc, y, u, t_amb).compile()
+        self._initial = jax.jit(initial).lower(acc, u, t_amb).compile()
         self.reset()
 
     def reset(self, time=0.0):
