@@ -37,20 +37,29 @@ V0 p0^(1/gamma) only, so a joint descent drifts along that valley.
 Writes docs/img/system_traces.png, system_sweep.png, system_design.png and prints the results.
 """
 
-import argparse
-import time
-from dataclasses import replace
-from pathlib import Path
+import os
 
-import diffrax
-import equinox as eqx
-import jax
-import jax.numpy as jnp
-import numpy as np
+# Failed checks inside compiled code (e.g. the implicit-function linear solve of a Newton
+# iteration that diverged in a step the controller then rejects) give NaN instead of raising, as
+# in the rest of jaxacc (see jaxacc/__init__.py); `optimise` refuses non-finite gradients.
+os.environ.setdefault("EQX_ON_ERROR", "nan")
 
-import jaxacc
-from jaxacc import parameters as P
-from jaxacc.solve import implicit_solver
+import argparse  # noqa: E402
+import time  # noqa: E402
+from dataclasses import replace  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import diffrax  # noqa: E402
+import equinox as eqx  # noqa: E402
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import jaxacc  # noqa: E402
+from jaxacc import parameters as P  # noqa: E402
+from jaxacc.solve import implicit_solver  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
 
 ROOT = Path(__file__).resolve().parents[1]
 DIAMETERS_MM = (60, 80, 100, 125, 140)
@@ -131,7 +140,7 @@ def rhs(t, y, args):
     )
 
 
-def solve(acc, circuit, ts, rtol=1e-6, atol=1e-8, max_steps=50_000):
+def solve(acc, circuit, ts, rtol=1e-6, atol=1e-8, max_steps=50_000, dtmax=None):
     """Solve the circuit from rest, accumulator charged to the relief pressure; physical states
     at `ts` as a dict, and the diffrax result code."""
     p0 = circuit.relief_pressure - circuit.check_drop
@@ -150,7 +159,7 @@ def solve(acc, circuit, ts, rtol=1e-6, atol=1e-8, max_steps=50_000):
         y0,
         args=(acc, circuit),
         saveat=diffrax.SaveAt(ts=ts),
-        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol, dtmax=dtmax),
         max_steps=max_steps,
         throw=False,
     )
@@ -211,15 +220,16 @@ def sweep(circuit, precharges, ts):
     return eqx.filter_jit(over_both)(stacked, jnp.asarray(precharges))
 
 
-def optimise(cfg, circuit, gas_volumes, steps, precharge0=5e6, lr=0.08):
-    """Adam (cosine-decayed step from `lr`) on `objective` over the precharge, one run per size
-    (nominal gas volume); one compiled value-and-gradient serves them all. Returns
-    `{gas_volume: [step records]}`."""
+def optimise(cfg, circuit, gas_volumes, steps, precharge0=5e6, lr=0.05):
+    """Adam (cosine-decayed step from `lr`, first-moment decay 0.5: the gradient changes sign
+    and shrinks by two orders of magnitude where the penalty stops acting, and a long momentum
+    overshoots there) on `objective` over the precharge, one run per size (nominal gas volume);
+    one compiled value-and-gradient serves them all. Returns `{gas_volume: [step records]}`."""
     import optax
 
     ts = design_ts(circuit)
     vg = eqx.filter_jit(jax.value_and_grad(objective, has_aux=True))
-    opt = optax.adam(optax.cosine_decay_schedule(lr, max(steps, 1), alpha=0.05))
+    opt = optax.adam(optax.cosine_decay_schedule(lr, max(steps, 1), alpha=0.02), b1=0.5)
     runs = {}
     for vol in gas_volumes:
         theta = jnp.log(jnp.array([precharge0 / 1e6]))
@@ -248,6 +258,9 @@ def optimise(cfg, circuit, gas_volumes, steps, precharge0=5e6, lr=0.08):
                 f"J {h['J']:.5f}, dJ/dtheta {h['grad']:+.3g}",
                 flush=True,
             )
+            if not (np.isfinite(h["grad"]) and h["ok"]):
+                print(f"  V0 {vol * 1e3:.1f} L: non-finite gradient or failed solve; stopped")
+                break
             updates, state = opt.update(g, state)
             theta = optax.apply_updates(theta, updates)
     return runs
@@ -350,7 +363,7 @@ def plot_design(out, runs, circuit):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="3 precharges, 3 Adam steps")
-    ap.add_argument("--steps", type=int, default=25, help="Adam steps")
+    ap.add_argument("--steps", type=int, default=25, help="Adam steps per size")
     ap.add_argument("--out", default=str(ROOT / "docs/img"))
     args = ap.parse_args()
     out = Path(args.out)

@@ -6,9 +6,15 @@ Not imported by jaxacc itself (it needs pythonfmu at import).
 """
 
 import json
+import os
 from pathlib import Path
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+
+# The FMU is an application: it chooses the process-wide JAX settings jaxacc needs, as the CLI
+# does (float64; failed checks in compiled code as NaN, so that a failed step is a status, and
+# the compiled solve can enter JAX's persistent cache).
+os.environ.setdefault("EQX_ON_ERROR", "nan")
 
 DESCRIPTIONS = {
     "p_line": "line pressure before the orifice [Pa]",
@@ -29,6 +35,9 @@ class JaxaccAccumulator(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
         from jaxacc.config import from_dict
         from jaxacc.fmu import CONFIG_RESOURCE, OUTPUTS, Stepper, port_name
 
