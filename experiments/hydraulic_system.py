@@ -27,10 +27,11 @@ of the 100 mm accumulator for the least pump energy per duty cycle subject to p_
 each of three sizes (nominal gas volume 1.5, 2, 3 L; one compiled gradient serves all). The
 constraint is a quadratic exterior penalty, so the optimum violates it slightly: the script
 prints min p_L at the optimum. The precharge and the size are optimised one at a time (the
-precharge by gradient, the size by comparing the three optima) because jointly they are close to
-degenerate here: with a slow heat exchange (tau = 10 s against a 1 s peak) the gas is near
-adiabatic, and the line pressure follows from the gas capacitance, which depends on about
-V0 p0^(1/gamma) only, so a joint descent drifts along that valley.
+precharge by gradient, the size by comparing the three optima) because jointly they are
+degenerate: while the line pressure stays above the precharge, the gas does not know V0, only
+its mass (about p0 V0 / (R T)), so every size with the matching precharge gives the same
+pressure swing and energy, and a joint descent drifts along that valley (seen in a first try
+with both in the gradient). The three optima show it: p0 V0 is about 10 MPa L at each size.
 
     python experiments/hydraulic_system.py [--quick] [--steps N] [--out docs/img]
 
@@ -184,17 +185,20 @@ def metrics(acc, circuit, states, ts):
 
 
 def design_ts(circuit, per_cycle=40):
+    """Saved times for the design: two cycles, `per_cycle` intervals each (metrics take the
+    min p_L over these samples; the penalty integral sees the continuous trajectory)."""
     return jnp.linspace(0.0, 2 * circuit.period, 2 * per_cycle + 1)
 
 
-def objective(theta, model, params, circuit, ts, gas_volume, mu=MU):
+def objective(theta, model, params, circuit, ts, gas_volume, dtmax, mu=MU):
     """J = E / E_ref + mu * penalty / (p_min^2 T): the pump energy of the second cycle over the
     energy of pumping Q_p at p_min for one cycle, plus the exterior (quadratic) penalty of the
     line pressure's deficit below p_min, relative to p_min and time-averaged. theta = (log of
-    the precharge in MPa,); `gas_volume` [m^3] is the size, fixed per design run."""
+    the precharge in MPa,); `gas_volume` [m^3] is the size, fixed per design run; `dtmax` the
+    solver's largest step [s]."""
     precharge = 1e6 * jnp.exp(theta[0])
     acc = accumulator_component(model, params, precharge, gas_volume)
-    states, result = solve(acc, circuit, ts)
+    states, result = solve(acc, circuit, ts, dtmax=dtmax)
     energy, penalty, p_min = metrics(acc, circuit, states, ts)
     e_ref = circuit.min_pressure * circuit.pump_flow * circuit.period
     j = energy / e_ref + mu * penalty / (circuit.min_pressure**2 * circuit.period)
@@ -236,9 +240,14 @@ def optimise(cfg, circuit, gas_volumes, steps, precharge0=5e6, lr=0.05):
         state = opt.init(theta)
         history = runs[vol] = []
         for k in range(steps):
-            (j, (energy, _, p_min, result)), g = vg(
-                theta, cfg.model, cfg.params, circuit, ts, jnp.asarray(vol)
-            )
+            args = (cfg.model, cfg.params, circuit, ts, jnp.asarray(vol))
+            (j, (energy, _, p_min, result)), g = vg(theta, *args, jnp.asarray(1e3))
+            retried = not bool(jnp.all(jnp.isfinite(g)))
+            if retried:
+                # A NaN gradient with a finite objective: a Newton iteration that diverged in a
+                # step the controller rejected leaves NaN in the backward pass (0 * NaN through
+                # the accept/reject select). Another step sequence (dtmax) avoids that step.
+                (j, (energy, _, p_min, result)), g = vg(theta, *args, jnp.asarray(0.02))
             history.append(
                 dict(
                     step=k,
@@ -249,13 +258,15 @@ def optimise(cfg, circuit, gas_volumes, steps, precharge0=5e6, lr=0.05):
                     energy=float(energy),
                     p_min=float(p_min),
                     ok=bool(result == diffrax.RESULTS.successful),
+                    retried=retried,
                 )
             )
             h = history[-1]
+            note = " (dtmax 0.02 s)" if retried else ""
             print(
-                f"  V0 {vol * 1e3:.1f} L, step {k:2d}: precharge {h['precharge'] / 1e6:.3f} MPa, "
-                f"E {h['energy'] / 1e3:.4f} kJ/cycle, min p_L {h['p_min'] / 1e6:.4f} MPa, "
-                f"J {h['J']:.5f}, dJ/dtheta {h['grad']:+.3g}",
+                f"  V0 {vol * 1e3:.1f} L, step {k:2d}{note}: precharge "
+                f"{h['precharge'] / 1e6:.3f} MPa, E {h['energy'] / 1e3:.4f} kJ/cycle, "
+                f"min p_L {h['p_min'] / 1e6:.4f} MPa, J {h['J']:.5f}, dJ/dtheta {h['grad']:+.3g}",
                 flush=True,
             )
             if not (np.isfinite(h["grad"]) and h["ok"]):
@@ -285,13 +296,18 @@ def plot_traces(out, cfg, circuit, designs):
     for label, (pre, vol) in designs.items():
         acc = accumulator_component(cfg.model, cfg.params, pre, vol)
         states, _ = eqx.filter_jit(solve)(acc, circuit, ts)
+        energy, _, p_min = metrics(acc, circuit, states, ts)
+        print(
+            f"  {label}: every 10 ms: min p_L {float(p_min) / 1e6:.4f} MPa, "
+            f"E {float(energy) / 1e3:.4f} kJ/cycle"
+        )
         _, _, q_in, q_load = jax.vmap(circuit.flows)(ts, states["p_line"])
         axes[0].plot(ts, states["p_line"] / 1e6, label=label)
-        axes[1].plot(ts, (q_in - q_load) * 6e4, label=f"pump - load, {label}")
+        axes[1].plot(ts, (q_in - q_load) * 6e4, label=label)
         axes[2].plot(ts, states["x"] * 1e3, label=label)
     axes[0].axhline(circuit.min_pressure / 1e6, color="k", ls="--", lw=0.8, label="p_min")
     axes[0].set_ylabel("line pressure [MPa]")
-    axes[1].set_ylabel("net flow into node [L/min]")
+    axes[1].set_ylabel("pump after relief - load [L/min]")
     axes[2].set_ylabel("piston position x [mm]")
     axes[2].set_xlabel("t [s]")
     for a in axes:
