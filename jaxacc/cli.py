@@ -142,6 +142,13 @@ def _monitor(args):
     return 0
 
 
+def _export_fmu(args):
+    from .fmu import export_fmu
+
+    print(f"wrote {export_fmu(args.config, args.out)}")
+    return 0
+
+
 def parser():
     ap = argparse.ArgumentParser(prog="jaxacc", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -187,6 +194,10 @@ def parser():
     c.add_argument("--precharge-alarm", type=float, default=0.95, help="fraction of precharge")
     c.add_argument("--out", help="output folder (default runs/monitor_<data name>)")
     c.set_defaults(func=_monitor)
+    e = sub.add_parser("export-fmu", help="FMI 2.0 co-simulation FMU of the config (pythonfmu)")
+    e.add_argument("config")
+    e.add_argument("--out", help="FMU file (default <config name>.fmu)")
+    e.set_defaults(func=_export_fmu)
     return ap
 
 
