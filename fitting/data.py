@@ -37,6 +37,18 @@ from jaxacc.tables import read_input_table
 CHANNELS = ("p_gas", "p_hyd", "x")
 COLUMNS = ("t", *INPUTS, "T_amb", *CHANNELS)
 UNIFORM_RTOL = 1e-6  # relative spread of the sample spacing below which it counts as uniform
+MIN_ROWS = 20  # a fit estimates each channel's noise from the data: it needs some samples
+MAX_DURATION = 1e6  # [s] (11.6 days): a longer record is a unit error, not a rig run
+# Plausible ranges (SI) of the columns: far outside any hydraulic accumulator (ratings up to
+# ~70 MPa), so that only unit errors and garbage (1e300) are refused.
+PLAUSIBLE = {
+    "q": (-10.0, 10.0, "m^3/s"),
+    "p_line": (0.0, 1e9, "Pa"),
+    "p_gas": (0.0, 1e9, "Pa"),
+    "p_hyd": (0.0, 1e9, "Pa"),
+    "T_amb": (1.0, 2000.0, "K"),
+}
+X_MARGIN = 0.05  # measured x may lie this fraction of the stroke outside [0, stroke] (noise)
 
 
 @dataclass
@@ -149,6 +161,49 @@ def experiment(cfg, measurement: Measurement, sigma=None) -> Experiment:
         sigma=dict(sigma or {}),
         config=cfg,
     )
+
+
+def check_fittable(m: Measurement, cfg=None):
+    """Refuse (`DataError`, naming the file, row and column) a measurement that cannot be fitted
+    although it is well-formed: fewer than `MIN_ROWS` rows, a constant measured channel (no
+    information, no noise estimate), values outside `PLAUSIBLE` (or, with the config `cfg`, an
+    x outside the stroke by more than `X_MARGIN`), a record longer than `MAX_DURATION`."""
+    n = len(m.t)
+    if n < MIN_ROWS:
+        raise DataError(
+            f"{m.path}: {n} data rows; a fit needs at least {MIN_ROWS} (the noise level of each "
+            "channel is estimated from the data)"
+        )
+    span = float(m.t[-1] - m.t[0])
+    if not span <= MAX_DURATION:
+        raise DataError(
+            f"{m.path}: row {n + 1}, column 't': the record spans {span:g} s (more than "
+            f"{MAX_DURATION:g} s): is t in seconds?"
+        )
+    cols = {"p_line" if m.quantity == "pressure" else "q": m.input, **m.channels}
+    if m.ambient is not None:
+        cols["T_amb"] = m.ambient
+    stroke = None if cfg is None else float(cfg.params.geometry.stroke)
+    for c, v in cols.items():
+        v = np.asarray(v, float)
+        if c == "x":
+            if stroke is None:
+                continue
+            lo, hi, unit = -X_MARGIN * stroke, (1 + X_MARGIN) * stroke, "m (the config's stroke)"
+        else:
+            lo, hi, unit = PLAUSIBLE[c]
+        bad = np.nonzero((v < lo) | (v > hi))[0]
+        if bad.size:
+            raise DataError(
+                f"{m.path}: row {int(bad[0]) + 2}, column {c!r}: {v[bad[0]]:g} is outside the "
+                f"plausible range [{lo:g}, {hi:g}] {unit} (SI units expected)"
+            )
+    for c, v in m.channels.items():
+        if np.ptp(v) == 0.0:
+            raise DataError(
+                f"{m.path}: column {c!r} is constant ({v[0]:g}) in all {n} rows: it carries no "
+                "information and no noise estimate; drop the column"
+            )
 
 
 def load_experiment(cfg, path, sigma=None) -> Experiment:

@@ -66,69 +66,231 @@ def fitted_config(cfg, values):
     return raw
 
 
-def report_dict(free, result, std, corr, warnings_):
-    return {
+def report_dict(free, result, diag):
+    """report.json (SPEC sections 4 and 6) from the optimiser's `result` and the diagnostics
+    `diag` of `fitting.diagnostics.assess`; a std of NaN (parameter at a bound) is written null."""
+    rep = {
         "parameters": {
             k: {"initial": free.initial[k], "value": float(result["values"][k]), "std": float(s)}
-            for k, s in zip(free.keys, std, strict=True)
+            for k, s in zip(free.keys, diag["std"], strict=True)
         },
         "loss": float(result["loss"]),
+        "reduced_chi_square": float(diag["reduced_chi_square"]),
+        "degrees_of_freedom": int(diag["dof"]),
+        "chi_square": diag["chi_square"],
         "iterations": int(result["iterations"]),
         "converged": bool(result["converged"]),
-        "correlation": {"keys": free.keys, "matrix": np.round(np.asarray(corr), 6).tolist()},
-        "warnings": list(warnings_),
+        "warnings": list(diag["warnings"]),
+        "correlation": {
+            "keys": free.keys,
+            "matrix": np.round(np.asarray(diag["corr"]), 6).tolist(),
+        },
+        "weak_directions": diag["weak_directions"],
+        "whiteness": diag["whiteness"],
         "loss_history": [float(x) for x in result["history"]],
     }
+    for k, p in diag["profile"].items():
+        rep["parameters"][k]["profile_interval"] = [p["low"], p["high"]]
+    if diag["profile"]:
+        rep["profile"] = diag["profile"]
+    if result.get("minima") is not None:
+        rep["minima"] = [
+            {"loss": float(m["loss"]), "values": {k: float(v) for k, v in m["values"].items()}}
+            for m in result["minima"]
+        ]
+    return rep
 
 
-def plot_fit(path, problem, u, history):
-    """fit.png: measured (dots) against fitted (line) per experiment and channel, and the loss
-    history."""
+_UNIT = {"x": ("mm", 1e3), "p_gas": ("MPa", 1e-6), "p_hyd": ("MPa", 1e-6)}
+
+
+def plot_fit(path, problem, u, history, diag=None):
+    """fit.png: per experiment and channel, measured (dots) against fitted (line) and beneath
+    it the scaled residuals (sim - meas) / sigma with the +-1 and +-3 sigma bands (red when that
+    channel's chi2 / n is above the limit or its residuals are not white); then the correlation
+    matrix of the free parameters and the loss history."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from .diagnostics import CHI2_LIMIT, split_residuals
+
     sims = problem.simulated(u)
-    panels = [(e, c) for e in problem.experiments for c in e.channels]
-    fig, axes = plt.subplots(len(panels) + 1, 1, figsize=(9, 2.2 * (len(panels) + 1)))
-    axes = np.atleast_1d(axes)
-    unit = {"x": ("mm", 1e3), "p_gas": ("MPa", 1e-6), "p_hyd": ("MPa", 1e-6)}
-    for ax, (e, c) in zip(axes[:-1], panels, strict=True):
-        name, f = unit[c]
-        i = problem.experiments.index(e)
+    panels = [(i, e, c) for i, e in enumerate(problem.experiments) for c in e.channels]
+    r = np.asarray(problem.residuals(u)[0]) if diag is None else diag["r"]
+    blocks = split_residuals(problem, r)
+    n = len(panels)
+    fig = plt.figure(figsize=(10, 2.9 * n + 3.6))
+    gs = fig.add_gridspec(2 * n + 1, 2, height_ratios=[2, 1] * n + [2.6], hspace=0.1)
+    for p, (i, e, c) in enumerate(panels):
+        name, f = _UNIT[c]
+        ax = fig.add_subplot(gs[2 * p, :])
         ax.plot(e.t, e.data[c] * f, ".", ms=1.5, color="grey", label="measured")
         ax.plot(e.t, sims[i][c] * f, "-", lw=1.0, color="C0", label="fitted")
         ax.set_ylabel(f"{c} [{name}]")
-        ax.set_title(Path(e.name).name, fontsize=8)
+        ax.tick_params(labelbottom=False)
         ax.legend(fontsize=7, loc="best")
-    axes[-2].set_xlabel("t [s]")
-    axes[-1].semilogy(np.arange(1, len(history) + 1), history, "o-")
-    axes[-1].set_xlabel("iteration")
-    axes[-1].set_ylabel("loss")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
+        res = blocks[i][c]
+        chi = float(res @ res) / res.size
+        white = None if diag is None else diag["whiteness"][e.name][c]
+        bad = chi > CHI2_LIMIT or (white is not None and not white["white"])
+        lag = "" if white is None else f", lag-1 autocorrelation {white['lag1']:+.2f}"
+        ax.set_title(
+            f"{Path(e.name).name}: {c}, chi2/n = {chi:.3g}{lag}",
+            fontsize=8,
+            color="C3" if bad else "black",
+        )
+        ar = fig.add_subplot(gs[2 * p + 1, :], sharex=ax)
+        ar.axhspan(-1, 1, color="C2", alpha=0.15, lw=0)
+        for y in (-3, 3):
+            ar.axhline(y, color="grey", lw=0.6, ls="--")
+        ar.plot(e.t, res, ".", ms=1.2, color="C3" if bad else "C0")
+        ar.set_ylabel("(sim-meas)/sigma", fontsize=7)
+        lim = max(4.0, float(np.percentile(np.abs(res), 99.5)) * 1.1)
+        ar.set_ylim(-lim, lim)
+        if p == n - 1:
+            ar.set_xlabel("t [s]")
+        else:
+            ar.tick_params(labelbottom=False)
+    keys = problem.free.keys
+    ac = fig.add_subplot(gs[-1, 0])
+    corr = np.eye(len(keys)) if diag is None else np.nan_to_num(np.asarray(diag["corr"]), nan=0.0)
+    im = ac.imshow(corr, vmin=-1, vmax=1, cmap="RdBu_r")
+    short = [k.split(".")[-1] for k in keys]
+    ac.set_xticks(range(len(keys)), short, rotation=45, ha="right", fontsize=7)
+    ac.set_yticks(range(len(keys)), short, fontsize=7)
+    for a in range(len(keys)):
+        for b in range(len(keys)):
+            ac.text(b, a, f"{corr[a, b]:+.2f}", ha="center", va="center", fontsize=6)
+    ac.set_title("correlation of the estimates", fontsize=8)
+    fig.colorbar(im, ax=ac, fraction=0.046)
+    ah = fig.add_subplot(gs[-1, 1])
+    if history:
+        ah.semilogy(np.arange(1, len(history) + 1), history, "o-")
+    ah.set_xlabel("iteration")
+    ah.set_ylabel("loss")
+    if diag is not None:
+        ah.set_title(f"reduced chi-square {diag['reduced_chi_square']:.3g}", fontsize=8)
+    fig.subplots_adjust(left=0.09, right=0.97, top=0.98, bottom=0.06)
+    fig.savefig(path, dpi=90)
     plt.close(fig)
     return Path(path)
 
 
-def run_fit(config, data, free, out=None, resume=False, iterations=30, adam_steps=0, progress=True):
-    """The `jaxacc fit` command; returns the report dict and the paths written."""
-    import warnings
+INPUTS_FILE = "checkpoint.inputs.json"
+
+
+def _sha256(path):
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def fit_inputs(config, data, keys):
+    """What a checkpoint belongs to: the config's and every data file's sha256 (in order; the
+    order lays out the nuisance offsets) and the free keys (whose order lays out u)."""
+    return {
+        "config": {"path": str(config), "sha256": _sha256(config)},
+        "data": [{"path": str(p), "sha256": _sha256(p)} for p in data],
+        "free": list(keys),
+    }
+
+
+def check_resume(out, inputs):
+    """Refuse (`DataError`, one line) a `--resume` whose checkpoint in `out` was written for
+    another config, other data files or other free keys."""
+    from jaxacc.errors import DataError
+
+    ckpt, rec = Path(out) / "checkpoint.json", Path(out) / INPUTS_FILE
+    if not ckpt.exists():
+        raise DataError(f"--resume: no checkpoint at {ckpt}")
+    if not rec.exists():
+        raise DataError(f"--resume: {ckpt} has no record {rec.name} of the data it was fitted to")
+    old = json.loads(rec.read_text())
+    if old.get("free") != inputs["free"]:
+        raise DataError(
+            f"--resume: {ckpt} is for the free keys {','.join(old.get('free') or [])}, "
+            f"not {','.join(inputs['free'])}; run without --resume or use another --out"
+        )
+    if old.get("config", {}).get("sha256") != inputs["config"]["sha256"]:
+        raise DataError(
+            f"--resume: {ckpt} was written with another config than {inputs['config']['path']} "
+            "(its sha256 differs); run without --resume or use another --out"
+        )
+    a = [d["sha256"] for d in old.get("data", [])]
+    b = [d["sha256"] for d in inputs["data"]]
+    if a != b:
+        which = next(
+            (i for i in range(max(len(a), len(b))) if i >= len(a) or i >= len(b) or a[i] != b[i]),
+            0,
+        )
+        what = inputs["data"][which]["path"] if which < len(b) else f"{len(a)} data files"
+        raise DataError(
+            f"--resume: {ckpt} was fitted to other data ({what}: not the file, or not in the "
+            "place, it was fitted to); run without --resume or use another --out"
+        )
+
+
+def _count(name, value):
+    from jaxacc.errors import ConfigError
+
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ConfigError(f"{name}: {value!r} is not a non-negative whole number")
+    return value
+
+
+def run_fit(
+    config,
+    data,
+    free,
+    out=None,
+    resume=False,
+    iterations=30,
+    adam_steps=0,
+    progress=True,
+    profile=(),
+):
+    """The `jaxacc fit` command; returns the report dict and the paths written.
+
+    Checks in the order a user fixes them: the options, the config, the free keys, the data
+    files (`fitting.data.check_fittable`), the checkpoint (`check_resume`); then fits, assesses
+    (`fitting.diagnostics.assess`, profile intervals of the keys in `profile`, or all free keys
+    for `profile == "all"`), prints the warnings on stderr and writes fitted.toml, report.json
+    and fit.png."""
+    import sys
 
     from jaxacc.config import load
+    from jaxacc.errors import ConfigError
 
-    from .data import load_experiment
+    from .data import check_fittable, experiment, read_measurement
+    from .diagnostics import assess
     from .loss import Problem
     from .optimize import fit
-    from .uncertainty import IdentifiabilityWarning, check_correlations, covariance
+    from .transforms import FreeParameters
 
+    _count("--iterations", iterations)
+    _count("--adam", adam_steps)
     cfg = load(config)
     keys = [k.strip() for k in ",".join(free).split(",") if k.strip()]
-    experiments = [load_experiment(cfg, p) for p in data]
-    problem = Problem(experiments, keys)
+    FreeParameters(cfg.params, keys, cfg.model)
+    if profile == "all":
+        profile = keys
+    for k in profile:
+        if k not in keys:
+            raise ConfigError(f"--profile: {k} is not one of the free keys {','.join(keys)}")
+    measurements = [read_measurement(p) for p in data]
+    for m in measurements:
+        check_fittable(m, cfg)
     out = Path(out or Path("runs") / f"fit_{Path(config).stem}")
+    inputs = fit_inputs(config, data, keys)
+    if resume:
+        check_resume(out, inputs)
+    experiments = [experiment(cfg, m) for m in measurements]
+    problem = Problem(experiments, keys)
     out.mkdir(parents=True, exist_ok=True)
+    if not resume:
+        write_json(out / INPUTS_FILE, inputs)
     result = fit(
         problem,
         iterations=iterations,
@@ -137,19 +299,15 @@ def run_fit(config, data, free, out=None, resume=False, iterations=30, adam_step
         resume=resume,
         progress=progress,
     )
-    _, std, corr, problems = covariance(result["J"], result["r"], problem.dx_du(result["u"]))
-    n = len(problem.free)  # marginal over the nuisance initial positions
-    std, corr = std[:n], corr[:n, :n]
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", IdentifiabilityWarning)
-        msgs = check_correlations(problem.free.keys, corr, problems)
-    for w in caught:
-        print(f"jaxacc: warning: {w.message}")
-    rep = report_dict(problem.free, result, std, corr, msgs)
+    diag = assess(problem, result, profile_keys=profile)
+    diag["r"] = result["r"]
+    for w in diag["warnings"]:
+        print(f"jaxacc: warning: {w}", file=sys.stderr)
+    rep = report_dict(problem.free, result, diag)
     paths = [out / "fitted.toml", out / "report.json", out / "fit.png"]
     paths[0].write_text(dumps_toml(fitted_config(cfg, result["values"])))
     write_json(paths[1], _finite_or_null(rep))
-    plot_fit(paths[2], problem, result["u"], result["history"])
+    plot_fit(paths[2], problem, result["u"], result["history"], diag)
     return rep, paths
 
 

@@ -20,10 +20,11 @@ class IdentifiabilityWarning(UserWarning):
     """The data cannot separate some of the free parameters."""
 
 
-def covariance(J, r, dx_du, scale_by_fit=True):
+def covariance(J, r, dx_du, scale_by_fit=True, keys=()):
     """`(cov, std, corr, problems)` in natural units from the residual Jacobian J (N x n) at the
     optimum, the residuals r and the transform derivatives dx/du. `problems` lists the messages
-    of the identifiability check (also issued as `IdentifiabilityWarning`)."""
+    of the identifiability check; `keys` name the first columns of J in them (the others are
+    nuisance offsets)."""
     J = np.asarray(J, float)
     r = np.asarray(r, float)
     n_res, n = J.shape
@@ -49,7 +50,8 @@ def covariance(J, r, dx_du, scale_by_fit=True):
     undetermined = np.sqrt(np.diag(jtj)) == 0.0
     std = np.where(undetermined, np.inf, std)
     for i in np.nonzero(undetermined)[0]:
-        problems.append(f"free parameter {i} has no effect on the residuals: not determined")
+        name = keys[i] if i < len(keys) else f"nuisance parameter {i - len(keys)}"
+        problems.append(f"{name} has no effect on the residuals: not determined")
     with np.errstate(invalid="ignore", divide="ignore"):
         su = np.sqrt(np.maximum(np.diag(cov_u), 0.0))
         corr = cov_u / np.outer(su, su)

@@ -48,8 +48,13 @@ def _simulate(args):
 
 
 def _fit(args):
+    import math
+
     from fitting.report import run_fit
 
+    profile = ()
+    if args.profile is not None:
+        profile = "all" if args.profile == "all" else [k.strip() for k in args.profile.split(",")]
     rep, paths = run_fit(
         args.config,
         args.data,
@@ -58,12 +63,21 @@ def _fit(args):
         resume=args.resume,
         iterations=args.iterations,
         adam_steps=args.adam,
+        profile=profile,
     )
     for p in paths:
         print(f"wrote {p}")
     for k, v in rep["parameters"].items():
-        print(f"{k} = {v['value']:.6g} +- {v['std']:.3g} (initial {v['initial']:.6g})")
-    print(f"loss {rep['loss']:.6g} after {rep['iterations']} iterations")
+        std = "std undefined (at a bound)" if math.isnan(v["std"]) else f"+- {v['std']:.3g}"
+        line = f"{k} = {v['value']:.6g} {std} (initial {v['initial']:.6g})"
+        if "profile_interval" in v:
+            lo, hi = (f"{x:.6g}" if x is not None else "unbounded" for x in v["profile_interval"])
+            line += f", {rep['profile'][k]['level']:.0%} profile interval [{lo}, {hi}]"
+        print(line)
+    print(
+        f"loss {rep['loss']:.6g} (reduced chi-square {rep['reduced_chi_square']:.3g}) after "
+        f"{rep['iterations']} iterations, {len(rep['warnings'])} warnings"
+    )
     return 0
 
 
@@ -111,6 +125,13 @@ def parser():
     f.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.json")
     f.add_argument("--iterations", type=int, default=30, help="Levenberg-Marquardt iterations")
     f.add_argument("--adam", type=int, default=0, help="Adam steps before Levenberg-Marquardt")
+    f.add_argument(
+        "--profile",
+        nargs="?",
+        const="all",
+        metavar="KEY,KEY,...",
+        help="profile-likelihood intervals of these free keys (all without a value)",
+    )
     f.set_defaults(func=_fit)
     w = sub.add_parser("sweep", help="design metrics over a cartesian product of values")
     w.add_argument("config")
