@@ -17,6 +17,9 @@ An `Experiment` is such a measurement turned into a simulation that can be compa
   them (`Settings(duration, sample_rate)`); with non-uniform spacing it saves on a uniform grid
   twice as dense as the mean spacing and the outputs are interpolated linearly onto the measured
   times (an interpolation error of order (dt^2/8) |y''|, far below sensor noise at rig rates).
+
+`check_fittable` refuses well-formed data that cannot be fitted (too few rows, a constant
+channel, implausible magnitudes such as 1e300), before anything is compiled.
 """
 
 import dataclasses

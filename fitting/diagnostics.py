@@ -94,7 +94,7 @@ def runs_z(r):
     return runs, (runs - mu) / math.sqrt(var) if var > 0 else 0.0
 
 
-def goodness(problem, r, name=str):
+def goodness(problem, r, name=lambda e: e.name):
     """Chi-square per experiment and channel (chi2 / n), reduced chi-square, whiteness, and
     their warnings: `dict(reduced_chi_square, dof, chi_square, whiteness, warnings)`.
 
@@ -319,7 +319,8 @@ def assess(problem, result, profile_keys=(), profile_iterations=10):
     cov, std, corr, problems = covariance(
         result["J"], result["r"], problem.dx_du(u), keys=problem.free.keys
     )
-    std_u = std / np.abs(problem.dx_du(u))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        std_u = std / np.abs(problem.dx_du(u))
     std, corr, cov = std[:n], corr[:n, :n], cov[:n, :n]
     std, bound_msgs = bounds_check(problem.free, u[:n], std)
     skip = [i for i in range(n) if np.isnan(std[i])]

@@ -121,11 +121,12 @@ def plot_fit(path, problem, u, history, diag=None):
     r = np.asarray(problem.residuals(u)[0]) if diag is None else diag["r"]
     blocks = split_residuals(problem, r)
     n = len(panels)
-    fig = plt.figure(figsize=(10, 2.9 * n + 3.6))
-    gs = fig.add_gridspec(2 * n + 1, 2, height_ratios=[2, 1] * n + [2.6], hspace=0.1)
+    fig = plt.figure(figsize=(10, 3.1 * n + 3.8))
+    outer = fig.add_gridspec(n + 1, 1, height_ratios=[3] * n + [3.2], hspace=0.45)
     for p, (i, e, c) in enumerate(panels):
         name, f = _UNIT[c]
-        ax = fig.add_subplot(gs[2 * p, :])
+        inner = outer[p].subgridspec(2, 1, height_ratios=[2, 1], hspace=0.06)
+        ax = fig.add_subplot(inner[0])
         ax.plot(e.t, e.data[c] * f, ".", ms=1.5, color="grey", label="measured")
         ax.plot(e.t, sims[i][c] * f, "-", lw=1.0, color="C0", label="fitted")
         ax.set_ylabel(f"{c} [{name}]")
@@ -141,7 +142,7 @@ def plot_fit(path, problem, u, history, diag=None):
             fontsize=8,
             color="C3" if bad else "black",
         )
-        ar = fig.add_subplot(gs[2 * p + 1, :], sharex=ax)
+        ar = fig.add_subplot(inner[1], sharex=ax)
         ar.axhspan(-1, 1, color="C2", alpha=0.15, lw=0)
         for y in (-3, 3):
             ar.axhline(y, color="grey", lw=0.6, ls="--")
@@ -149,12 +150,11 @@ def plot_fit(path, problem, u, history, diag=None):
         ar.set_ylabel("(sim-meas)/sigma", fontsize=7)
         lim = max(4.0, float(np.percentile(np.abs(res), 99.5)) * 1.1)
         ar.set_ylim(-lim, lim)
-        if p == n - 1:
-            ar.set_xlabel("t [s]")
-        else:
-            ar.tick_params(labelbottom=False)
+        ar.set_xlabel("t [s]", fontsize=7, labelpad=1)
+        ar.tick_params(labelsize=7)
+    bottom = outer[n].subgridspec(1, 2, wspace=0.35)
     keys = problem.free.keys
-    ac = fig.add_subplot(gs[-1, 0])
+    ac = fig.add_subplot(bottom[0])
     corr = np.eye(len(keys)) if diag is None else np.nan_to_num(np.asarray(diag["corr"]), nan=0.0)
     im = ac.imshow(corr, vmin=-1, vmax=1, cmap="RdBu_r")
     short = [k.split(".")[-1] for k in keys]
@@ -165,14 +165,16 @@ def plot_fit(path, problem, u, history, diag=None):
             ac.text(b, a, f"{corr[a, b]:+.2f}", ha="center", va="center", fontsize=6)
     ac.set_title("correlation of the estimates", fontsize=8)
     fig.colorbar(im, ax=ac, fraction=0.046)
-    ah = fig.add_subplot(gs[-1, 1])
+    ah = fig.add_subplot(bottom[1])
     if history:
-        ah.semilogy(np.arange(1, len(history) + 1), history, "o-")
+        ah.plot(np.arange(1, len(history) + 1), history, "o-")
+        ah.set_yscale("log")
+        ah.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ah.set_xlabel("iteration")
     ah.set_ylabel("loss")
     if diag is not None:
         ah.set_title(f"reduced chi-square {diag['reduced_chi_square']:.3g}", fontsize=8)
-    fig.subplots_adjust(left=0.09, right=0.97, top=0.98, bottom=0.06)
+    fig.subplots_adjust(left=0.09, right=0.97, top=0.985, bottom=0.05)
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return Path(path)
@@ -273,7 +275,7 @@ def run_fit(
     _count("--adam", adam_steps)
     cfg = load(config)
     keys = [k.strip() for k in ",".join(free).split(",") if k.strip()]
-    FreeParameters(cfg.params, keys, cfg.model)
+    FreeParameters(cfg.params, keys)  # names an unknown key before the data are read
     if profile == "all":
         profile = keys
     for k in profile:

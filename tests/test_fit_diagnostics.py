@@ -156,6 +156,21 @@ def test_wrong_gas_model_is_flagged(config_100mm, rig_data):
     assert g["chi_square"]["sine.csv"]["p_gas"] > diagnostics.CHI2_LIMIT
 
 
+def test_bounds_of_transforms(config_100mm):
+    """A log-transformed parameter more than BOUND_DECADES from its start, or a logit one within
+    LOGIT_EDGE of an end, is at a bound: std NaN (null in report.json) and a warning naming it;
+    inside, nothing changes."""
+    from fitting.transforms import FreeParameters
+
+    free = FreeParameters(config_100mm.params, ["friction.viscous", "geometry.inclination"])
+    std, msgs = diagnostics.bounds_check(free, np.array([math.log(1e-4), 20.0]), [1.0, 2.0])
+    assert np.all(np.isnan(std)) and len(msgs) == 2
+    assert "friction.viscous" in msgs[0] and "lower bound (0)" in msgs[0]
+    assert "geometry.inclination" in msgs[1] and "upper bound (1.5708)" in msgs[1]
+    std, msgs = diagnostics.bounds_check(free, np.array([math.log(1e-2), 5.0]), [1.0, 2.0])
+    assert list(std) == [1.0, 2.0] and msgs == []
+
+
 def test_whiteness_statistics():
     """The lag-1 and runs z-scores: N(0, 1) on white noise (|z| < 4), far out on a random walk."""
     rng = np.random.default_rng(3)
@@ -184,15 +199,16 @@ def test_chi2_threshold_small_samples():
 
 @pytest.fixture(scope="module")
 def files(tmp_path_factory, config_100mm, rig_data):
-    """The rig runs as measurement CSVs, and configs: `start` (START values) and `high` (friction
-    far above the truth, F_C 600 N, F_S 650 N: the best viscous coefficient is negative)."""
+    """Measurement CSVs: the rig runs of the truth, and as `low_precharge` the pressures of the
+    sine run of an accumulator with a 3.5 MPa precharge (the config says 5 MPa); configs: `start`
+    (START values) and `start2` (F_C 146 N)."""
     d = tmp_path_factory.mktemp("fitcli")
     csv = {r: rig.write_csv(d / f"{r}.csv", c) for r, c in rig_data.items()}
+    low = _with(config_100mm, {**TRUTH, "gas.precharge_pressure": 3.5e6})
+    cols = rig.truth(low, "sine", RUNS["sine"], frequency=0.5, channels=("p_gas", "p_hyd"))
+    csv["low_precharge"] = rig.write_csv(d / "low_precharge.csv", rig.add_noise(cols, "sine"))
     cfgs = {}
-    for name, values in {
-        "start": START,
-        "high": {"friction.coulomb": 600.0, "friction.static": 650.0},
-    }.items():
+    for name, values in {"start": START, "start2": {**START, "friction.coulomb": 146.0}}.items():
         cfgs[name] = d / f"{name}.toml"
         cfgs[name].write_text(dumps_toml(fitted_config(config_100mm, values)))
     return d, csv, cfgs
@@ -200,32 +216,36 @@ def files(tmp_path_factory, config_100mm, rig_data):
 
 @pytest.fixture(scope="module")
 def bound_fit(files):
-    """`jaxacc fit` of friction.viscous alone with the `high` config: (exit code, stderr, out)."""
+    """`jaxacc fit` of initial.position alone (logit transform on [0, stroke], from 10 % of the
+    stroke) to the `low_precharge` pressures: with the config's 5 MPa precharge every simulated
+    pressure is above the data for any x0 > 0 and falls with x0, so the estimate runs to the
+    lower end x0 = 0. Returns (exit code, stderr, out dir, data args)."""
     d, csv, cfgs = files
     out = d / "bound"
-    args = ["fit", str(cfgs["high"]), "--data", str(csv["sine"]), "--data", str(csv["step"])]
-    args += ["--free", "friction.viscous", "--out", str(out), "--iterations", "8"]
+    data_args = ["--data", str(csv["low_precharge"])]
+    args = ["fit", str(cfgs["start"]), *data_args, "--free", "initial.position"]
+    args += ["--out", str(out), "--iterations", "12"]
     import contextlib
     import io
 
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
         code = main(args)
-    return code, err.getvalue(), out
+    return code, err.getvalue(), out, data_args
 
 
 def test_parameter_at_bound_std_null(bound_fit):
-    code, err, out = bound_fit
+    code, err, out, _ = bound_fit
     assert code == 0
     rep = json.loads((out / "report.json").read_text())
-    p = rep["parameters"]["friction.viscous"]
-    assert p["value"] < 400.0 * 10**-diagnostics.BOUND_DECADES
+    p = rep["parameters"]["initial.position"]
+    assert p["value"] < diagnostics.LOGIT_EDGE * 0.242
     assert p["std"] is None
-    assert any("friction.viscous" in w and "lower bound" in w for w in rep["warnings"])
+    assert any("initial.position" in w and "lower bound (0)" in w for w in rep["warnings"])
     assert "ran to the lower bound" in err
     # the misfit that drives it there is flagged too
     assert rep["reduced_chi_square"] > diagnostics.CHI2_LIMIT
-    assert rep["chi_square"].keys() == {str(Path(out).parent / f"{r}.csv") for r in RUNS}
+    assert rep["chi_square"].keys() == {str(Path(out).parent / "low_precharge.csv")}
     assert (out / "fit.png").stat().st_size > 10_000
 
 
@@ -239,18 +259,16 @@ def _one_line_error(capsys, argv, *words):
 
 def test_resume_with_other_data_or_keys_refused(files, bound_fit, capsys):
     d, csv, cfgs = files
-    out = str(bound_fit[2])
-    base = ["fit", str(cfgs["high"]), "--out", out, "--resume"]
-    swapped = ["--data", str(csv["step"]), "--data", str(csv["sine"])]
-    same = ["--data", str(csv["sine"]), "--data", str(csv["step"])]
-    _one_line_error(capsys, base + swapped + ["--free", "friction.viscous"], "other data")
+    out, same = str(bound_fit[2]), bound_fit[3]
+    base = ["fit", str(cfgs["start"]), "--out", out, "--resume"]
+    other_data = ["--data", str(csv["sine"])]
+    free = ["--free", "initial.position"]
+    _one_line_error(capsys, base + other_data + free, "other data")
     _one_line_error(
-        capsys, base + same + ["--free", "friction.coulomb"], "free keys", "friction.viscous"
+        capsys, base + same + ["--free", "friction.coulomb"], "free keys", "initial.position"
     )
-    other = d / "other.toml"
-    other.write_text(cfgs["high"].read_text().replace("650.0", "640.0"))
-    args = ["fit", str(other), "--out", out, "--resume", *same, "--free", "friction.viscous"]
-    _one_line_error(capsys, args, "another config")
+    argv = ["fit", str(cfgs["start2"]), "--out", out, "--resume", *same, *free]
+    _one_line_error(capsys, argv, "another config")
 
 
 def _table(n, const=False, big=False):
