@@ -74,10 +74,7 @@ def fitted(config_100mm, rig_data):
     cfg = _with(config_100mm, START)
     pr = loss.Problem([data.experiment(cfg, m) for m in _measurements(rig_data)], FREE)
     res = optimize.fit(pr, iterations=12, progress=False)
-    diag = diagnostics.assess(
-        pr, res, profile_keys=["friction.static", "gas.thermal_time_constant"]
-    )
-    return pr, res, diag
+    return pr, res, diagnostics.assess(pr, res)
 
 
 def _true_u(pr):
@@ -127,21 +124,26 @@ def test_fit_at_noise_level_is_not_flagged(fitted):
     assert np.all(np.isfinite(diag["std"]))
 
 
+@pytest.mark.slow
 def test_profile_intervals_cover_truth(fitted):
     """Profile-likelihood 95 % intervals (the other parameters re-optimised) contain both the
     estimate and the truth, and are of the width the Gauss-Newton std implies (1.96 std each
     side for a quadratic loss) within a factor 3."""
     pr, res, diag = fitted
+    keys = ["friction.static", "gas.thermal_time_constant"]
+    diag = diagnostics.assess(pr, res, profile_keys=keys)
+    assert diag["profile"].keys() == set(keys)
     for k, p in diag["profile"].items():
         i = FREE.index(k)
         assert p["low"] is not None and p["high"] is not None, (k, p)
         assert p["low"] < res["values"][k] < p["high"], (k, p)
         assert p["low"] < TRUTH[k] < p["high"], (k, p, res["values"][k])
         half = 0.5 * (p["high"] - p["low"])
-        gn = 1.96 * diag["std"][i] * math.sqrt(max(diag["reduced_chi_square"], 1.0))
+        gn = 1.96 * diag["std"][i]  # the std is scaled by the reduced chi-square already
         assert gn / 3 < half < 3 * gn, (k, half, gn)
 
 
+@pytest.mark.slow
 def test_wrong_gas_model_is_flagged(config_100mm, rig_data):
     """BWR data fitted with the ideal-gas model: the pressure level cannot be matched by the
     friction and heat-transfer parameters, so the reduced chi-square is far above 1.5, the
