@@ -7,7 +7,10 @@ from a start 3-5 % off: the ideal gas cannot reproduce the pressure level, the f
 reduced chi-square far above 1.5, non-white residuals and the warnings, and fit.png shows the
 structured residuals. `--good` fits the right (BWR) model instead, for comparison.
 
-    python experiments/fit_diagnostics_example.py [--good] [--out runs/fit_example]
+    python experiments/fit_diagnostics_example.py [--good] [--out runs/fit_example] [--resume]
+
+(the misfit's Levenberg-Marquardt run creeps: 14 iterations, the default, stop it well before
+convergence at a loss that no longer changes the picture).
 
 Writes docs/img/fit-misfit.png (or docs/img/fit-good.png) and prints the report's numbers.
 """
@@ -38,6 +41,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--good", action="store_true", help="fit the right (BWR) gas model")
     ap.add_argument("--out", default="runs/fit_example")
+    ap.add_argument("--iterations", type=int, default=14, help="Levenberg-Marquardt iterations")
+    ap.add_argument("--resume", action="store_true", help="continue from OUT/fit/checkpoint.json")
     args = ap.parse_args(argv)
 
     import dataclasses
@@ -61,7 +66,15 @@ def main(argv=None):
     config = out / "start.toml"
     config.write_text(dumps_toml(raw))
     start = time.perf_counter()
-    rep, written = run_fit(config, paths, [",".join(START)], out=out / "fit", progress=False)
+    rep, written = run_fit(
+        config,
+        paths,
+        [",".join(START)],
+        out=out / "fit",
+        resume=args.resume,
+        iterations=args.iterations,
+        progress=False,
+    )
     wall = time.perf_counter() - start
     name = "fit-good.png" if args.good else "fit-misfit.png"
     img = ROOT / "docs" / "img" / name
@@ -70,6 +83,7 @@ def main(argv=None):
     print(f"machine: {platform.machine()} {platform.processor()} python {sys.version.split()[0]}")
     print(f"gas model fitted: {'bwr' if args.good else 'ideal'} (data: bwr), {wall:.0f} s")
     print(f"reduced chi-square {rep['reduced_chi_square']:.4g}, {rep['iterations']} iterations")
+    print(f"loss history: {', '.join(f'{x:.4g}' for x in rep['loss_history'])}")
     for f, chans in rep["chi_square"].items():
         print(f"  {Path(f).name}: " + ", ".join(f"{c} {v:.3g}" for c, v in chans.items()))
     for k, v in rep["parameters"].items():
