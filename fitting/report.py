@@ -168,8 +168,9 @@ def plot_fit(path, problem, u, history, diag=None):
     ah = fig.add_subplot(bottom[1])
     if history:
         ah.plot(np.arange(1, len(history) + 1), history, "o-")
-        ah.set_yscale("log")
-        ah.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        if max(history) > 10 * min(history) > 0:  # log scale only over more than a decade
+            ah.set_yscale("log")
+            ah.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ah.set_xlabel("iteration")
     ah.set_ylabel("loss")
     if diag is not None:
