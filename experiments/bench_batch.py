@@ -1,30 +1,32 @@
-"""Cost of the batched engine against scipy's Radau on the same model, and Monte Carlo memory.
+"""Batched cost per sample of jaxacc against the plain-numpy baselines, and Monte Carlo memory.
 
-What it shows (issue 3, "Figures to report"):
-
-1. Marginal cost per sample of `jaxacc.batch.Batch` at batch 1024 on configs/piston_100mm.toml
-   (62.5 s at its rtol 1e-6, atol 1e-9, saved at 50 Hz; metrics only), after compilation,
-   with the draws of its `[uncertainty]` table; and the cost of one scipy Radau simulation of
-   the same vector field on the same scaled states, same rtol/atol (`radau_baseline`), in the
-   same process. Prints the machine (platform, CPU count, JAX devices) and the ratio.
+1. (default) `configs/piston_100mm.toml`, 62.5 s saved at 50 Hz, the draws of its
+   `[uncertainty]` table, row 0 set to the nominal values: marginal cost per sample of
+   `jaxacc.batch.Batch` for each vmap block size in `--blocks` (wall of one compiled block call
+   / block: blocks are independent sequential calls, so each further block costs the same; min
+   of `--reps` interleaved repetitions), the sample
+   error of the nominal member against the rtol 1e-10 Radau solve of the numpy model, and, in
+   the same process and interleaved, one simulation of the plain-numpy baselines
+   (`baseline_numpy.py`: CVODE BDF order <= 2 and scipy Radau, one core each) at `--base-rtol`.
+   Prints the machine and the ratios (baseline s/simulation over jaxacc s/sample).
 2. `--montecarlo N [--duration D]`: peak resident memory (`resource.getrusage` maxrss) of an
    N-sample `montecarlo.run` (default chunk 256), with its wall time and rate.
 
-    /work/venv/bin/python experiments/bench_batch.py                  # part 1
-    /work/venv/bin/python experiments/bench_batch.py --montecarlo 100000 --duration 62.5
+    PYTHONPATH=. python experiments/bench_batch.py [--blocks 16 64 256] [--rtol 1e-5]
+    PYTHONPATH=. python experiments/bench_batch.py --montecarlo 100000 --duration 62.5
+
+(The JAX-RHS Radau of `radau_baseline.py`, the comparison of issue 3, is not used here: it
+pays ~100 us of JAX dispatch per RHS call, which no user writing a numpy RHS would.)
 """
 
 import argparse
 import dataclasses
-import os
-import platform
 import resource
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 
 import jaxacc
@@ -32,86 +34,89 @@ from jaxacc import montecarlo, sampling
 from jaxacc.batch import Batch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from radau_baseline import radau_simulate  # noqa: E402
+import baseline_numpy as bn  # noqa: E402
+from work_precision import machine, reference  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "piston_100mm.toml"
 
 
-def machine():
-    return (
-        f"{platform.platform()}, {platform.processor() or platform.machine()}, "
-        f"{os.cpu_count()} CPUs, JAX {jax.__version__} devices {jax.devices()}"
-    )
-
-
-def settings(cfg, duration, rate=50.0):
+def settings(cfg, duration, rate=50.0, rtol=None):
     s = cfg.settings
+    rtol = s.rtol if rtol is None else rtol
     return jaxacc.Settings(
         duration=duration,
         sample_rate=rate,
         solver=s.solver,
-        rtol=s.rtol,
-        atol=s.atol,
+        rtol=rtol,
+        atol=rtol * s.atol / s.rtol,
         max_steps=s.max_steps,
     )
 
 
-def bench_batch(n=1024, block=16, radau_runs=3):
+def bench_batch(blocks, rtol, base_rtol, reps):
     cfg = jaxacc.load_config(CONFIG)
-    cfg = dataclasses.replace(cfg, settings=settings(cfg, 62.5))
+    cfg = dataclasses.replace(cfg, settings=settings(cfg, 62.5, rtol=rtol))
     s = cfg.settings
     print(f"machine: {machine()}")
-    print(
-        f"config: {CONFIG.name}, {s.duration} s, {s.sample_rate} Hz saved, rtol {s.rtol}, "
-        f"atol {s.atol}, solver {s.solver}"
-    )
-    keys, rows = sampling.sample(cfg.params, cfg.uncertainty, n, seed=0)
-    eng = Batch(cfg.model, cfg.params, cfg.settings, keys, block=block, chunk=n)
-    t = time.perf_counter()
-    eng.run(rows[:block])
-    compile_s = time.perf_counter() - t
-    t = time.perf_counter()
-    res = eng.run(rows)
-    wall = time.perf_counter() - t
-    ok = int(np.sum(res["status"] == 0))
-    per = wall / n
-    print(
-        f"batch: {n} samples (block {block}) in {wall:.2f} s after a {compile_s:.1f} s "
-        f"compile+first block: {per * 1e3:.2f} ms/sample, {ok}/{n} ok, "
-        f"steps {int(res['steps'].min())}..{int(res['steps'].max())}"
-    )
-    walls = []
-    for _ in range(radau_runs):
-        _, states, nfev, nsteps, w = radau_simulate(cfg, s.rtol, s.atol)
-        walls.append(w)
-    radau = float(np.median(walls))
-    print(
-        f"scipy Radau (same RHS, jitted RHS + jacfwd Jacobian): {nsteps} steps, {nfev} RHS "
-        f"evaluations, median {radau:.3f} s/simulation over {radau_runs} runs"
-    )
-    print(f"ratio Radau / batched per sample: {radau / per:.1f}x")
+    print(f"config: {CONFIG.name}, {s.duration} s, {s.sample_rate} Hz, rtol {s.rtol}, {s.solver}")
+    model = bn.Model(cfg)
+    ts = bn.settings_of(cfg, 50.0)
+    ref = reference(cfg, model, ts)
+    keys, rows = sampling.sample(cfg.params, cfg.uncertainty, max(blocks), seed=0)
+    rows[0] = [float(np.asarray(jaxacc.parameters.get(cfg.params, k))) for k in keys]
+    engines = {}
+    for b in blocks:
+        eng = Batch(cfg.model, cfg.params, s, keys, block=b, chunk=b, trajectories=bn.STATES)
+        t = time.perf_counter()
+        res = eng.run(rows[:b])
+        tc = time.perf_counter() - t
+        traj = {n: res["traj"][n][0] for n in bn.STATES}
+        err = bn.sample_errors(traj, ref)["err"]
+        ok = int(np.sum(res["status"] == 0))
+        print(
+            f"block {b}: compile + first block {tc:.1f} s; nominal member error {err:.2e}; "
+            f"{ok}/{b} ok; steps {int(res['steps'].min())}..{int(res['steps'].max())}",
+            flush=True,
+        )
+        engines[b] = eng
+    base = {"CVODE BDF order<=2": "CVODE2", "scipy Radau": "Radau"}
+    if not bn.cvode_available():
+        base.pop("CVODE BDF order<=2")
+    bt = {k: [] for k in base}
+    one = {b: [] for b in blocks}
+    berr = {}
+    for _ in range(reps):  # interleaved
+        for b, eng in engines.items():
+            t = time.perf_counter()
+            eng.run(rows[:b])
+            one[b].append(time.perf_counter() - t)
+        for label, kind in base.items():
+            ys, info = bn.run(model, ts, kind, base_rtol, base_rtol * 1e-3)
+            bt[label].append(info["wall"])
+            berr[label] = bn.sample_errors(ys, ref)["err"]
+    for label in base:
+        print(
+            f"{label} rtol {base_rtol:g}: {min(bt[label]) * 1e3:.1f} ms/simulation (min of "
+            f"{reps}, median {np.median(bt[label]) * 1e3:.1f}), sample error {berr[label]:.2e}"
+        )
+    best = min(base, key=lambda k: min(bt[k]))
+    for b in blocks:
+        marg = min(one[b]) / b
+        print(
+            f"block {b}: {marg * 1e3:.2f} ms/sample (one block min {min(one[b]):.2f} s, median "
+            f"{np.median(one[b]):.2f} s); {best} / this: {min(bt[best]) / marg:.1f}x"
+        )
 
 
-def bench_montecarlo(n, duration, chunk=256, block=16, out=None):
+def bench_montecarlo(n, duration, chunk=256, out=None):
     cfg = jaxacc.load_config(CONFIG)
     cfg = dataclasses.replace(cfg, settings=settings(cfg, duration))
     out = Path(out or tempfile.mkdtemp(prefix="mc_bench_"))
     print(f"machine: {machine()}")
-    print(
-        f"montecarlo: {n} samples, {duration} s at 50 Hz, chunk {chunk}, block {block}, out {out}",
-        flush=True,
-    )
+    print(f"montecarlo: {n} samples, {duration} s at 50 Hz, chunk {chunk}, out {out}", flush=True)
     t = time.perf_counter()
     res = montecarlo.run(
-        cfg,
-        n,
-        seed=0,
-        out=out,
-        chunk=chunk,
-        block=block,
-        resume=True,
-        sensitivity=False,
-        plots=False,
+        cfg, n, seed=0, out=out, chunk=chunk, resume=True, sensitivity=False, plots=False
     )
     wall = time.perf_counter() - t
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # kB -> MiB on Linux
@@ -127,8 +132,12 @@ if __name__ == "__main__":
     ap.add_argument("--duration", type=float, default=62.5)
     ap.add_argument("--chunk", type=int, default=256)
     ap.add_argument("--out")
+    ap.add_argument("--blocks", type=int, nargs="+", default=[16, 64, 256])
+    ap.add_argument("--rtol", type=float, default=None, help="jaxacc rtol (default: config's)")
+    ap.add_argument("--base-rtol", type=float, default=1e-6)
+    ap.add_argument("--reps", type=int, default=3)
     a = ap.parse_args()
     if a.montecarlo:
         bench_montecarlo(a.montecarlo, a.duration, a.chunk, out=a.out)
     else:
-        bench_batch()
+        bench_batch(a.blocks, a.rtol, a.base_rtol, a.reps)
