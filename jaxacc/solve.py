@@ -111,17 +111,26 @@ class QuadratureLU(lx.AbstractLinearSolver):
         return True
 
 
-def implicit_solver(name, rtol=1e-6, n_quadratures=0):
-    """The diffrax implicit solver `name`, with an exact Newton root finder.
+# Default root finder of the implicit stages, in one place (`implicit_solver`,
+# docs/performance.md): "chord" took the same steps to the same accuracy as "newton" in about
+# half the time (experiments/work_precision.py).
+ROOT_FINDER = "chord"
 
-    A full Newton (Jacobian each iteration) converges where diffrax's default VeryChord stalls on
-    this stiff model (a ~2 kHz piston-on-oil mode and friction switching at every reversal).
-    Its tolerance is 0.1 sqrt(rtol) on the scaled states: Newton converges quadratically, so the
-    error left after the last iterate is far below the step's error tolerance, whereas a Newton
-    tolerance as tight as the controller's (diffrax's default) cannot be met in floating point
-    here and turns every step into a rejection (measured: 20 000 steps instead of 750).
+
+def implicit_solver(name, rtol=1e-6, n_quadratures=0, root_finder=None):
+    """The diffrax implicit solver `name`, with a Newton-type root finder that converges here.
+
+    `root_finder`: "newton" (Jacobian and LU at every iteration) or "chord" (one Jacobian and LU
+    per step, at the first implicit stage as diffrax's ESDIRKs arrange it, reused over all the
+    stages' iterations). Both use the same tolerance 0.1 sqrt(rtol) on the scaled states:
+    the error left after the last iterate is then far below the step's error tolerance, whereas
+    a tolerance as tight as the controller's (diffrax's default) cannot be met in floating point
+    here and turns every step into a rejection (measured: 20 000 steps instead of 750). diffrax's
+    default VeryChord stalls on this stiff model (a ~2 kHz piston-on-oil mode and friction
+    switching at every reversal).
     The trailing `n_quadratures` states are solved as quadratures (`QuadratureLU`).
     """
+    root_finder = ROOT_FINDER if root_finder is None else root_finder
     cls = getattr(diffrax, name, None)
     usable = (
         isinstance(cls, type)
@@ -134,9 +143,12 @@ def implicit_solver(name, rtol=1e-6, n_quadratures=0):
         raise ValueError(
             f"{name!r} is not a usable implicit diffrax solver (e.g. {', '.join(names)})"
         )
+    if root_finder not in ("newton", "chord"):
+        raise ValueError(f"unknown root finder {root_finder!r} (newton, chord)")
     tol = 0.1 * rtol**0.5
     linear = QuadratureLU(n_quadratures) if n_quadratures else lx.AutoLinearSolver(well_posed=None)
-    return cls(root_finder=optx.Newton(rtol=tol, atol=tol, linear_solver=linear))
+    finder = optx.Newton if root_finder == "newton" else optx.Chord
+    return cls(root_finder=finder(rtol=tol, atol=tol, linear_solver=linear))
 
 
 def _status(result, states):
