@@ -383,6 +383,13 @@ def main():
     ap.add_argument("--rtol", type=float, default=1e-6)
     ap.add_argument("--atol", type=float, default=1e-9, help="on jaxacc's scaled states")
     ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument(
+        "--solvers",
+        nargs="+",
+        default=["Radau", "CVODE2"],
+        choices=SOLVERS,
+        help="BDF, LSODA and CVODE (order <= 5) take minutes at rtol 1e-6 (see solve_cvode)",
+    )
     args = ap.parse_args()
     cfg = jaxacc.load_config(args.config)
     model = Model(cfg)
@@ -398,8 +405,8 @@ def main():
         "jaxacc Kvaerno5 rtol 1e-10 vs this reference: "
         + ", ".join(f"{k} {v:.1e}" for k, v in e.items())
     )
-    names = [n for n in SOLVERS if not n.startswith("CVODE") or cvode_available()]
-    if "CVODE" not in names:
+    names = [n for n in args.solvers if not n.startswith("CVODE") or cvode_available()]
+    if len(names) < len(args.solvers):
         print("CVODE: scikit-sundae is not installed; skipped")
     for name in names:
         walls = []
