@@ -107,8 +107,10 @@ def with_input(cfg, t, value, quantity, ambient=None, position=None):
     params = eqx.tree_at(lambda p: p.input, cfg.params, inp)
     model = cfg.model
     if position is not None:
-        params = P.set(params, "initial.position", position)
-        model = dataclasses.replace(model, position_given=True)
+        at = lambda p: p.initial.position  # noqa: E731 - may be None (not given in the config)
+        value = jnp.asarray(position, float)
+        params = eqx.tree_at(at, params, value, is_leaf=lambda x: x is None)
+        model = dataclasses.replace(model, position_given=True)  # = Accumulator.for_parameters
     return model, params
 
 
@@ -116,7 +118,7 @@ def experiment(cfg, measurement: Measurement, sigma=None) -> Experiment:
     """The `Experiment` of `measurement` under the config `cfg` (a `jaxacc.Config`)."""
     m = measurement
     t = m.t - m.t[0]
-    if m.quantity == "pressure" and "orifice" not in cfg.raw:
+    if m.quantity == "pressure" and cfg.params.orifice is None:
         raise ConfigError(
             f"{m.path}: a line-pressure input ('p_line') needs an [orifice] table in the config"
         )

@@ -1,43 +1,76 @@
 """jaxacc: a differentiable, batched simulator of piston-type hydro-pneumatic accumulators.
 
 The model of Kinnunen et al. (piston accumulator: real-gas nitrogen, LuGre seal friction,
-compressible fluid, two-regime orifice) on JAX, diffrax and equinox. float64 is switched on
-when jaxacc is imported.
+compressible fluid, two-regime orifice) on JAX, diffrax and equinox.
+
+Importing jaxacc changes no process-wide setting. It needs float64: call
+`jaxacc.enable_float64()` first (`simulate` and `load_config` raise with this fix otherwise);
+`jaxacc.enable_compilation_cache()` opts in to the persistent compilation cache (see
+`jaxacc.setup`, which also says why the `jaxacc` command sets `EQX_ON_ERROR=nan`).
+
+The public names below are imported on first use (PEP 562), so that `jaxacc.cli` can set
+`EQX_ON_ERROR` before anything imports equinox: `import jaxacc` alone imports only `jax`.
 """
 
-import os
+import importlib
+from typing import TYPE_CHECKING
 
-# diffrax checks its save times with `eqx.error_if`, which by default lowers to a host callback,
-# and JAX never writes an executable with host callbacks to the persistent cache: the solve would
-# recompile in every process. "nan" turns those checks into NaN poisoning (no callback). Set
-# before equinox is imported; a value the user chose wins.
-os.environ.setdefault("EQX_ON_ERROR", "nan")
+from .setup import enable_compilation_cache as enable_compilation_cache
+from .setup import enable_float64 as enable_float64
 
-import jax  # noqa: E402
+# public name -> (module, attribute); the module of a submodule name is itself
+_PUBLIC = {
+    "parameters": (".parameters", None),
+    "Accumulator": (".accumulator", "Accumulator"),
+    "Config": (".config", "Config"),
+    "load_config": (".config", "load"),
+    "ConfigError": (".errors", "ConfigError"),
+    "DataError": (".errors", "DataError"),
+    "JaxaccError": (".errors", "JaxaccError"),
+    "BWR": (".gas", "BWR"),
+    "AbstractEquationOfState": (".gas", "AbstractEquationOfState"),
+    "IdealGas": (".gas", "IdealGas"),
+    "Parameters": (".parameters", "Parameters"),
+    "STATUS": (".solve", "STATUS"),
+    "Status": (".solve", "Status"),
+    "Settings": (".solve", "Settings"),
+    "Solution": (".solve", "Solution"),
+    "energy_balance": (".solve", "energy_balance"),
+    "simulate": (".solve", "simulate"),
+}
 
-jax.config.update("jax_enable_x64", True)
-# JAX's persistent compilation cache, on by default in a user cache folder (JAXACC_CACHE_DIR to
-# move it, JAXACC_CACHE_DIR="" to switch it off; JAX's own JAX_COMPILATION_CACHE_DIR wins).
-_cache = os.environ.get(
-    "JAXACC_CACHE_DIR", os.path.join(os.path.expanduser("~"), ".cache", "jaxacc", "jax")
-)
-if _cache and not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
-    jax.config.update("jax_compilation_cache_dir", _cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+__all__ = ["enable_compilation_cache", "enable_float64", *_PUBLIC]
 
-from . import parameters as parameters  # noqa: E402
-from .accumulator import Accumulator as Accumulator  # noqa: E402
-from .config import Config as Config  # noqa: E402
-from .config import load as load_config  # noqa: E402, F401 (public name)
-from .errors import ConfigError as ConfigError  # noqa: E402
-from .errors import DataError as DataError  # noqa: E402
-from .errors import JaxaccError as JaxaccError  # noqa: E402
-from .gas import BWR as BWR  # noqa: E402
-from .gas import AbstractEquationOfState as AbstractEquationOfState  # noqa: E402
-from .gas import IdealGas as IdealGas  # noqa: E402
-from .parameters import Parameters as Parameters  # noqa: E402
-from .solve import STATUS as STATUS  # noqa: E402
-from .solve import Settings as Settings  # noqa: E402
-from .solve import Solution as Solution  # noqa: E402
-from .solve import energy_balance as energy_balance  # noqa: E402
-from .solve import simulate as simulate  # noqa: E402
+
+def __getattr__(name):
+    if name not in _PUBLIC:
+        raise AttributeError(f"module 'jaxacc' has no attribute {name!r}")
+    module, attr = _PUBLIC[name]
+    mod = importlib.import_module(module, __name__)
+    value = mod if attr is None else getattr(mod, attr)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_PUBLIC))
+
+
+if TYPE_CHECKING:  # static analysers see the names as plain imports
+    from . import parameters as parameters
+    from .accumulator import Accumulator as Accumulator
+    from .config import Config as Config
+    from .config import load as load_config  # noqa: F401 (public name)
+    from .errors import ConfigError as ConfigError
+    from .errors import DataError as DataError
+    from .errors import JaxaccError as JaxaccError
+    from .gas import BWR as BWR
+    from .gas import AbstractEquationOfState as AbstractEquationOfState
+    from .gas import IdealGas as IdealGas
+    from .parameters import Parameters as Parameters
+    from .solve import STATUS as STATUS
+    from .solve import Settings as Settings
+    from .solve import Solution as Solution
+    from .solve import Status as Status
+    from .solve import energy_balance as energy_balance
+    from .solve import simulate as simulate

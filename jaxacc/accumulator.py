@@ -36,6 +36,17 @@ ENERGY_STATES = (
 WALL_ENERGY_STATES = ("Q_ambient",)  # heat from the wall to the ambient (with [wall])
 
 
+def _flags(p: Parameters):
+    """The static flags of `Accumulator` that follow from which parameters are None."""
+    return dict(
+        wall=p.wall is not None,
+        leakage=p.leakage is not None,
+        mass_given=p.gas.mass is not None,
+        position_given=p.initial.position is not None,
+        gas_temperature_given=p.initial.gas_temperature is not None,
+    )
+
+
 class Derived(eqx.Module):
     """Quantities computed once per simulation from the parameters (traced, differentiable)."""
 
@@ -76,34 +87,24 @@ class Accumulator(eqx.Module):
     def index(self, name):
         return self.state_names.index(name)
 
-    def inactive_keys(self, p: Parameters):
-        """`{dotted key: reason}` for the leaves this model ignores (an extension that is off,
-        the orifice of a flow input, the default that a given value replaces). Sweeping,
-        sampling or fitting one of them would silently change nothing, so callers refuse them."""
-        off = {}
-        tables = {
-            "wall": (self.wall, "[wall] is off"),
-            "leakage": (self.leakage, "[leakage] is off"),
-            "orifice": (p.input.quantity == "pressure", "a flow input bypasses the orifice"),
-        }
-        for table, (on, why) in tables.items():
-            if not on:
-                for name in getattr(p, table).__dataclass_fields__:
-                    off[f"{table}.{name}"] = why
-        if self.mass_given:
-            off["gas.precharge_pressure"] = off["gas.precharge_temperature"] = "gas.mass is given"
-        else:
-            off["gas.mass"] = "the gas mass follows from the precharge"
-        if not self.position_given:
-            off["initial.position"] = "initial.position is not set in the config"
-        if not self.gas_temperature_given:
-            off["initial.gas_temperature"] = "initial.gas_temperature is not set in the config"
-        if getattr(p.input, "ambient", None) is not None:
-            off["ambient.temperature"] = "the input's T_amb column gives the ambient temperature"
-        return off
+    @classmethod
+    def for_parameters(cls, eos, p: Parameters, energy=True):
+        """The model whose flags match `p`: an extension is on when its table is present, a
+        value is given when it is not None (`config.from_dict`, `fitting.data`)."""
+        return cls(eos=eos, energy=energy, **_flags(p))
+
+    def _check(self, p: Parameters):
+        """Raise (at trace time) when the flags disagree with the parameters' None values."""
+        flags = _flags(p)
+        if any(getattr(self, k) != v for k, v in flags.items()):
+            raise ValueError(
+                f"model flags disagree with the parameters ({flags}): build the "
+                "model with Accumulator.for_parameters(eos, params)"
+            )
 
     # --- set-up -----------------------------------------------------------------------------
     def derived(self, p: Parameters) -> Derived:
+        self._check(p)
         g = p.geometry
         mass = gas_mass(self.eos, p.gas, g.gas_volume, self.mass_given)
         t_ref = p.ambient.temperature

@@ -69,8 +69,9 @@ import numpy as np
 
 from . import metrics as M
 from . import parameters
+from .config import member_errors
 from .errors import ConfigError
-from .solve import NONFINITE, OK, simulate
+from .solve import Status, simulate
 
 TRACKED = ("p_gas", "p_hyd", "x", "T_gas")  # trajectories the Monte Carlo bands follow
 
@@ -83,10 +84,6 @@ def cartesian(values):
     return keys, rows.reshape(-1, len(keys))
 
 
-def _trajectory(sol, name):
-    return sol.states[name] if name in sol.states else sol.outputs[name]
-
-
 def member(model, settings, keys, trajectories=()):
     """`f(params, row) -> {status, steps, metrics: {...}, traj: {...}}` for one row."""
 
@@ -97,10 +94,10 @@ def member(model, settings, keys, trajectories=()):
         out = dict(steps=sol.steps, metrics=metrics)
         finite = jnp.all(jnp.stack([jnp.isfinite(v) for v in metrics.values()]))
         if trajectories:
-            out["traj"] = {n: _trajectory(sol, n) for n in trajectories}
+            out["traj"] = {n: sol.series(n) for n in trajectories}
             finite &= jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in out["traj"].values()]))
         # a solve that reports success but yields a non-finite metric or trajectory is a failure
-        out["status"] = jnp.where((sol.status == OK) & ~finite, NONFINITE, sol.status)
+        out["status"] = jnp.where((sol.status == Status.OK) & ~finite, Status.NONFINITE, sol.status)
         return out
 
     return f
@@ -135,8 +132,9 @@ class Batch:
     ):
         for k in keys:
             parameters.get(params, k)  # ConfigError naming a bad key
-        if block < 1 or chunk < 1:
-            raise ConfigError(f"block and chunk must be >= 1 (got {block}, {chunk})")
+        for name, v in (("chunk", chunk), ("block", block)):
+            if v < 1:
+                raise ConfigError(f"{name} must be >= 1, got {v}")
         self.model, self.params, self.settings = model, params, settings
         self.keys = tuple(keys)
         self.block = int(block)
@@ -151,6 +149,12 @@ class Batch:
         self._call = _compiled_block(model, settings, self._all, self.trajectories)
         self._params = [jax.device_put(params, d) for d in self.devices]
 
+    def invalid(self, rows):
+        """Per row, why its parameter set breaks a config rule (`config.member_errors`: the
+        same schema bounds and rules as a config file), or "". Such rows are not simulated:
+        `run_chunk` runs the nominal values in their place and gives them `Status.INVALID`."""
+        return member_errors(self.params, self.keys, rows)
+
     def padded(self, rows):
         """`rows` padded to whole blocks with copies of the last row (padding is part of the
         run's definition, so it is the same whatever the chunk size)."""
@@ -163,6 +167,8 @@ class Batch:
         if lo % self.block:
             raise ValueError("a chunk must start on a block boundary")
         part = padded_rows[lo : lo + self.chunk]
+        bad = self.invalid(part) != ""
+        part = np.where(bad[:, None], self._nominal[self._cols], part)
         full = np.tile(self._nominal, (len(part), 1))
         full[:, self._cols] = part
         blocks = full.reshape(-1, self.block, len(self._all))
@@ -171,7 +177,9 @@ class Batch:
             self._call(self._params[i % n_dev], jax.device_put(b, self.devices[i % n_dev]))
             for i, b in enumerate(blocks)
         ]  # dispatched asynchronously
-        return jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a]), *outs)
+        res = jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a]), *outs)
+        res["status"] = np.where(bad, int(Status.INVALID), res["status"])
+        return res
 
     def chunks(self, rows, start=0, process_index=0, process_count=1, skip=()):
         """Yield `(lo, hi, result)` for the chunks of `rows` from row `start` on (a block

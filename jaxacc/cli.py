@@ -2,6 +2,10 @@
 
 User mistakes (`JaxaccError`) are printed as one line on stderr with exit code 2; a simulation
 that fails prints its cause and exits 1.
+
+The command, not the library, makes the process-wide settings (`jaxacc.setup.configure_process`:
+`EQX_ON_ERROR=nan` before equinox is imported, float64, the persistent compilation cache): this
+module imports nothing that imports equinox before `main` has made them.
 """
 
 import argparse
@@ -136,6 +140,9 @@ def parser():
 
 def main(argv=None):
     args = parser().parse_args(argv)
+    from .setup import configure_process
+
+    configure_process()
     try:
         return args.func(args)
     except JaxaccError as e:

@@ -1,7 +1,14 @@
 """TOML config (SPEC section 2) -> `Config(model, params, settings, ...)`.
 
 Every check names the file and the dotted key and says what is wrong; nothing runs on a bad
-config. The schema below is the single list of keys, their types, bounds and defaults.
+config. The schema below is the single list of keys, their types, bounds and defaults, and
+`RULES` the single list of rules between keys. A member of a batch (`sweep`, `montecarlo`)
+passes the same checks through `member_errors`: one source of truth for what a valid
+parameter set is (docs/errors.md).
+
+An absent table (`[wall]`, `[leakage]`, `[orifice]`) or a value the config does not give
+(`gas.mass`, `initial.position`, ...) is None in the parameter pytree; the model's flags are
+derived from that (`Accumulator.for_parameters`).
 """
 
 import math
@@ -10,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import jax.numpy as jnp
+import numpy as np
 
 from . import parameters as P
 from .accumulator import Accumulator
@@ -20,6 +28,7 @@ from .gas import BWR, Gas, IdealGas
 from .inputs import Ambient, Sine, Step, Table
 from .orifice import Orifice
 from .piston import EndStops, Geometry
+from .setup import require_float64
 from .solve import Settings, implicit_solver
 from .tables import read_input_table
 
@@ -98,7 +107,7 @@ SCHEMA = {
         "solver": Key("str", "Kvaerno5"),
         "rtol": Key(default=1e-6, **POS),
         "atol": Key(default=1e-9, **POS),
-        "max_steps": Key("int", 200_000, low=0.0),
+        "max_steps": Key("int", 200_000, low=0.0, high_inclusive=2**31 - 1),
     },
     "wall": {
         "heat_capacity": Key(**POS, doc="C_w [J/K]"),
@@ -119,15 +128,119 @@ OPTIONAL_TABLES = ("stops", "initial", "wall", "leakage", "orifice", "uncertaint
 # Tables whose absence switches something off (the orifice is bypassed by a flow input).
 EXTENSION_TABLES = ("wall", "leakage", "orifice")
 DISTRIBUTIONS = {"normal": ("std",), "lognormal": ("sigma",), "uniform": ("low", "high")}
-# Placeholder orifice for flow inputs, where the orifice is bypassed (SPEC section 1).
-UNUSED_ORIFICE = {"discharge_coefficient": 0.7, "area": 1e-5, "transition_reynolds": 100.0}
+# The numeric input keys, whatever the input kind (their names do not clash between kinds).
+INPUT_KEYS = {n: k for shape in INPUT_SCHEMA.values() for n, k in shape.items() if k.kind != "str"}
+# Saved samples of one run at most (SPEC section 3): ~20 series of 8 bytes per sample is ~0.8 GB
+# in memory and ~2 GB of trajectory.csv; refused before anything is allocated.
+MAX_SAMPLES = 5_000_000
 
 
 def key_spec(key):
-    """The schema entry (`Key`: kind, bounds, default) of a dotted table key, or None (input
-    keys, unknown keys)."""
+    """The schema entry (`Key`: kind, bounds, default) of a dotted key (`input.frequency`
+    included), or None (unknown keys)."""
     table, _, name = key.partition(".")
+    if table == "input":
+        return INPUT_KEYS.get(name)
     return SCHEMA.get(table, {}).get(name)
+
+
+def bound_error(key, spec: Key, v):
+    """Why the number `v` breaks the schema bounds of `key`, or None. The one check of a value
+    against its bounds, for config files, `--set` values and Monte Carlo draws alike."""
+    if not math.isfinite(v):
+        return f"{key}: value {v} is not finite"
+    if spec.low is not None and not v > spec.low:
+        return f"{key}: must be > {spec.low:g}, got {v:g}"
+    if spec.low_inclusive is not None and not v >= spec.low_inclusive:
+        return f"{key}: must be >= {spec.low_inclusive:g}, got {v:g}"
+    if spec.high_inclusive is not None and not v <= spec.high_inclusive:
+        return f"{key}: must be <= {spec.high_inclusive:g}, got {v:g}"
+    return None
+
+
+def _stroke(v):
+    geo = {n: v[f"geometry.{n}"] for n in ("piston_diameter", "gas_volume", "gas_dead_volume")}
+    return Geometry(**geo, fluid_dead_volume=None, piston_mass=None, inclination=None).stroke
+
+
+@dataclass(frozen=True)
+class Rule:
+    """A rule between keys: `ok(values)` (vectorised: each value a scalar or an array over the
+    members of a batch) and the message for one parameter set that breaks it."""
+
+    keys: tuple
+    ok: object
+    message: object
+
+
+RULES = (
+    Rule(
+        ("geometry.gas_dead_volume", "geometry.gas_volume"),
+        lambda v: v["geometry.gas_dead_volume"] < v["geometry.gas_volume"],
+        lambda v: (
+            f"geometry.gas_dead_volume ({v['geometry.gas_dead_volume']:g}) must be smaller than "
+            f"geometry.gas_volume ({v['geometry.gas_volume']:g}): it leaves no stroke"
+        ),
+    ),
+    Rule(
+        (
+            "initial.position",
+            "geometry.piston_diameter",
+            "geometry.gas_volume",
+            "geometry.gas_dead_volume",
+        ),
+        lambda v: v["initial.position"] <= _stroke(v),
+        lambda v: (
+            f"initial.position: {v['initial.position']:g} m is beyond the stroke {_stroke(v):g} m"
+        ),
+    ),
+)
+
+
+def rule_errors(values):
+    """Per member, the message of the first rule of `RULES` that `values` (`{dotted key:
+    array[n]}`) breaks, or "" (object array [n]). Rules whose keys are absent are skipped."""
+    n = len(next(iter(values.values())))
+    out = np.full(n, "", dtype=object)
+    for rule in RULES:
+        if not all(k in values for k in rule.keys):
+            continue
+        with np.errstate(all="ignore"):
+            bad = ~np.asarray(rule.ok(values), bool) & (out == "")
+        for i in np.nonzero(bad)[0]:
+            out[i] = rule.message({k: float(a[i]) for k, a in values.items()})
+    return out
+
+
+def bound_errors(keys, rows):
+    """Per row of `rows[n, K]`, the first schema-bound message of its values, or ""."""
+    rows = np.asarray(rows, float).reshape(-1, len(keys))
+    out = np.full(len(rows), "", dtype=object)
+    for j, key in enumerate(keys):
+        spec = key_spec(key)
+        if spec is None:
+            continue
+        for i in range(len(rows)):
+            if out[i] == "":
+                out[i] = bound_error(key, spec, float(rows[i, j])) or ""
+    return out
+
+
+def member_errors(params, keys, rows):
+    """Per row of `rows[n, K]` (values of the dotted `keys`, the other keys at their values in
+    `params`), why the parameter set is not a valid config, or "": the schema bounds of each
+    key (`bound_error`), then the rules between keys (`RULES`), exactly as `from_dict` checks
+    a file. Batch members that fail are not simulated (status `Status.INVALID`)."""
+    rows = np.asarray(rows, float).reshape(-1, len(keys))
+    out = bound_errors(keys, rows)
+    given = set(P.keys(params))
+    values = {k: rows[:, j] for j, k in enumerate(keys)}
+    for rule in RULES:
+        for k in rule.keys:
+            if k not in values and k in given:
+                values[k] = np.full(len(rows), float(P.get(params, k)))
+    rules = rule_errors(values) if len(rows) else out
+    return np.where(out == "", rules, out)
 
 
 @dataclass
@@ -144,21 +257,56 @@ class Config:
 
     def require_active(self, key, origin):
         """Raise a ConfigError naming `origin` (e.g. "--set") if `key` is not a numeric
-        parameter of this config or has no effect in it (see `Accumulator.inactive_keys`)."""
+        parameter of this config or has no effect in it (see `inactive_keys`)."""
         require_active(self.model, self.params, key, origin)
+
+
+ABSENT = {
+    "wall": "[wall] is off",
+    "leakage": "[leakage] is off",
+    "orifice": "the config has no [orifice] table",
+    "gas.mass": "the gas mass follows from the precharge",
+    "gas.precharge_pressure": "gas.mass is given",
+    "gas.precharge_temperature": "gas.mass is given",
+    "initial.position": "initial.position is not set in the config",
+    "initial.gas_temperature": "initial.gas_temperature is not set in the config",
+}
+
+
+def inactive_keys(model, p: P.Parameters):
+    """`{dotted key: reason}` for the schema keys that have no effect on `(model, p)`: absent
+    (None in `p`: a table that is off, a value the config does not give) or ignored (the orifice
+    of a flow input, the ambient temperature when the input table gives T_amb). Sweeping,
+    sampling or fitting one of them would silently change nothing, so callers refuse them."""
+    del model  # every reason follows from the parameters
+    present = set(P.keys(p))
+    off = {}
+    for table, names in SCHEMA.items():
+        if table not in P.Parameters.__dataclass_fields__:
+            continue
+        for name in names:
+            key = f"{table}.{name}"
+            if key not in present and names[name].kind == "float":
+                off[key] = ABSENT.get(key) or ABSENT.get(table) or "not given"
+    if p.orifice is not None and p.input.quantity == "flow":
+        bypassed = "a flow input bypasses the orifice"
+        off.update({f"orifice.{n}": bypassed for n in SCHEMA["orifice"]})
+    if getattr(p.input, "ambient", None) is not None:
+        off["ambient.temperature"] = "the input's T_amb column gives the ambient temperature"
+    return off
 
 
 def require_active(model, params, key, origin):
     """Raise a ConfigError naming `origin` if `key` is not a numeric parameter of `params` or
     has no effect under `model`."""
+    why = inactive_keys(model, params).get(key)
+    if why is not None:
+        raise ConfigError(f"{origin} {key!r}: has no effect in this config ({why})")
     if key not in P.keys(params):
         raise ConfigError(
             f"{origin} {key!r}: not a numeric parameter (known: "
             f"{', '.join(k for k in P.keys(params))})"
         )
-    why = model.inactive_keys(params).get(key)
-    if why is not None:
-        raise ConfigError(f"{origin} {key!r}: has no effect in this config ({why})")
 
 
 def _value(where, name, spec: Key, table):
@@ -179,15 +327,21 @@ def _value(where, name, spec: Key, table):
     if spec.kind == "int":
         if not isinstance(v, int):
             raise ConfigError(f"{key}: expected an integer, got {v!r}")
-    elif not math.isfinite(v):
-        raise ConfigError(f"{key}: value {v} is not finite")
-    if spec.low is not None and not v > spec.low:
-        raise ConfigError(f"{key}: must be > {spec.low:g}, got {v:g}")
-    if spec.low_inclusive is not None and not v >= spec.low_inclusive:
-        raise ConfigError(f"{key}: must be >= {spec.low_inclusive:g}, got {v:g}")
-    if spec.high_inclusive is not None and not v <= spec.high_inclusive:
-        raise ConfigError(f"{key}: must be <= {spec.high_inclusive:g}, got {v:g}")
-    return float(v) if spec.kind == "float" else v
+    try:
+        number = float(v)
+    except OverflowError:  # an integer literal beyond float range (hundreds of digits)
+        raise ConfigError(f"{key}: the integer {str(v)[:12]}... is too large") from None
+    why = bound_error(key, spec, number)
+    if why:
+        raise ConfigError(why)
+    return number if spec.kind == "float" else v
+
+
+def _not_a_table(where, value):
+    return ConfigError(
+        f"{where} = {str(value)[:40]}: must be a table ([{where}] with its keys), "
+        f"got {type(value).__name__}"
+    )
 
 
 def _table(raw, where, schema, required=True):
@@ -197,7 +351,7 @@ def _table(raw, where, schema, required=True):
             raise ConfigError(f"[{where}]: missing required table")
         table = {}
     if not isinstance(table, dict):
-        raise ConfigError(f"{where}: expected a table")
+        raise _not_a_table(where, table)
     for name in table:
         if name not in schema:
             raise ConfigError(f"{where}.{name}: unknown key (known: {', '.join(schema)})")
@@ -206,8 +360,10 @@ def _table(raw, where, schema, required=True):
 
 def _input(raw, base_dir):
     table = raw.get("input")
-    if not isinstance(table, dict):
+    if table is None:
         raise ConfigError("[input]: missing required table")
+    if not isinstance(table, dict):
+        raise _not_a_table("input", table)
     kind = table.get("kind")
     if kind not in INPUT_KINDS:
         raise ConfigError(f"input.kind: {kind!r} is not one of {', '.join(INPUT_KINDS)}")
@@ -254,6 +410,7 @@ def _uncertainty(raw, model, params, where="uncertainty"):
 
 def from_dict(raw, base_dir=Path("."), path=None) -> Config:
     """Build a `Config` from parsed TOML (`raw`); file paths are relative to `base_dir`."""
+    require_float64("jaxacc.load_config")
     known = set(SCHEMA) | {"input"} | set(OPTIONAL_TABLES)
     for name in raw:
         if name not in known:
@@ -265,12 +422,7 @@ def from_dict(raw, base_dir=Path("."), path=None) -> Config:
         else:
             t[name] = _table(raw, name, schema, required=name not in OPTIONAL_TABLES)
     inp = _input(raw, base_dir)
-    geo, gas = t["geometry"], t["gas"]
-    if not geo["gas_dead_volume"] < geo["gas_volume"]:
-        raise ConfigError(
-            f"geometry.gas_dead_volume ({geo['gas_dead_volume']:g}) must be smaller than "
-            f"geometry.gas_volume ({geo['gas_volume']:g}): it leaves no stroke"
-        )
+    gas = t["gas"]
     mass_given = gas["mass"] is not None
     pre = [gas["precharge_pressure"] is not None, gas["precharge_temperature"] is not None]
     if mass_given and any(pre):
@@ -280,13 +432,24 @@ def from_dict(raw, base_dir=Path("."), path=None) -> Config:
         raise ConfigError(f"{missing}: missing required key (or give gas.mass)")
     if inp.quantity == "pressure" and t["orifice"] is None:
         raise ConfigError("[orifice]: required for a pressure input")
-    stroke = float(Geometry(**geo).stroke)
-    initial = t["initial"]
-    if initial["position"] is not None and initial["position"] > stroke:
-        raise ConfigError(
-            f"initial.position: {initial['position']:g} m is beyond the stroke {stroke:g} m"
-        )
+    given = {
+        f"{table}.{name}": np.array([v])
+        for table, vals in t.items()
+        if vals is not None
+        for name, v in vals.items()
+        if isinstance(v, float)
+    }
+    broken = rule_errors(given)[0]
+    if broken:
+        raise ConfigError(broken)
     sim = t["simulation"]
+    n_samples = sim["duration"] * sim["sample_rate"]
+    if not n_samples <= MAX_SAMPLES:
+        raise ConfigError(
+            f"simulation.sample_rate: {sim['sample_rate']:g} Hz over simulation.duration "
+            f"{sim['duration']:g} s is {n_samples:.3g} saved samples (~{n_samples * 160 / 1e9:.3g}"
+            f" GB); at most {MAX_SAMPLES:.0e} per run: lower the sample rate or the duration"
+        )
     try:
         implicit_solver(sim["solver"])
     except ValueError as e:
@@ -299,33 +462,26 @@ def from_dict(raw, base_dir=Path("."), path=None) -> Config:
         eos = IdealGas()
     else:
         eos = BWR(real_cv=gas["cv_model"] == "real")
-    a = lambda v: jnp.asarray(jnp.nan if v is None else v, float)  # noqa: E731
-    block = lambda cls, vals: cls(**{k: a(v) for k, v in vals.items()})  # noqa: E731
+    a = lambda v: None if v is None else jnp.asarray(v, float)  # noqa: E731
+    block = lambda cls, vals: None if vals is None else cls(**{k: a(v) for k, v in vals.items()})  # noqa: E731
     gas_vals = {
         k: gas[k]
         for k in ("precharge_pressure", "precharge_temperature", "thermal_time_constant", "mass")
     }
     params = P.Parameters(
-        geometry=block(Geometry, geo),
+        geometry=block(Geometry, t["geometry"]),
         gas=block(Gas, gas_vals),
         friction=block(LuGre, t["friction"]),
         fluid=block(Fluid, t["fluid"]),
-        orifice=block(Orifice, t["orifice"] or UNUSED_ORIFICE),
+        orifice=block(Orifice, t["orifice"]),
         stops=block(EndStops, t["stops"]),
         ambient=block(Ambient, t["ambient"]),
-        initial=block(P.Initial, initial),
+        initial=block(P.Initial, t["initial"]),
         input=inp,
-        wall=block(P.Wall, t["wall"] or {"heat_capacity": 1.0, "ambient_conductance": 0.0}),
-        leakage=block(P.Leakage, t["leakage"] or {"coefficient": 0.0, "outside_pressure": 0.0}),
+        wall=block(P.Wall, t["wall"]),
+        leakage=block(P.Leakage, t["leakage"]),
     )
-    model = Accumulator(
-        eos=eos,
-        wall=t["wall"] is not None,
-        leakage=t["leakage"] is not None,
-        mass_given=mass_given,
-        position_given=initial["position"] is not None,
-        gas_temperature_given=initial["gas_temperature"] is not None,
-    )
+    model = Accumulator.for_parameters(eos, params)
     settings = Settings(**sim)
     return Config(model, params, settings, _uncertainty(raw, model, params), raw, path)
 
@@ -334,7 +490,7 @@ def load(path) -> Config:
     """Read and validate a TOML config file."""
     path = Path(path)
     try:
-        raw = tomllib.loads(path.read_text())
+        raw = tomllib.loads(path.read_text(encoding="utf-8-sig"))  # a BOM is accepted
     except OSError as e:
         raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
     except UnicodeDecodeError:

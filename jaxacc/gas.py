@@ -162,13 +162,13 @@ def temperature_rate(eos, T, nu, dnu_dt, T_wall, tau):
 
 
 class Gas(eqx.Module):
-    """`[gas]` parameters. `mass` is used only when the config gives it
-    (`Accumulator.mass_given`); otherwise the precharge keys define the gas mass."""
+    """`[gas]` parameters. Either `mass` or the two precharge values is given, the other is
+    None (`Accumulator.mass_given` follows from that); the precharge defines the gas mass."""
 
-    precharge_pressure: jax.Array
-    precharge_temperature: jax.Array
+    precharge_pressure: jax.Array | None
+    precharge_temperature: jax.Array | None
     thermal_time_constant: jax.Array
-    mass: jax.Array
+    mass: jax.Array | None
 
 
 def gas_mass(eos, gas: Gas, gas_volume, mass_given: bool):

@@ -3,8 +3,11 @@
 Writes into DIR (SPEC section 4):
 
 - `samples.csv`: `sample`, the sampled keys, the design metrics (`metrics`), `steps`, `status`
-  (code of `solve.STATUS`, 6 for an invalid draw) and `cause` ("ok" or why it failed). A failed
-  sample's metric cells are empty, never NaN.
+  (code of `solve.Status`) and `cause` ("ok" or why it failed). A failed sample's metric cells
+  are empty, never NaN. A draw that breaks a config bound or rule (`config.member_errors`: the
+  checks of a config file, e.g. a dead volume drawn above the gas volume) is not simulated:
+  status `invalid` (6), cause "invalid draw: <the rule's message>", excluded from bands and
+  sensitivities.
 - `bands.csv`: `t` and the 5/50/95 % quantiles over the successful samples of `p_gas`,
   `p_hyd`, `x`, `T_gas` at each saved time (`p_gas_q05`, ...), and `n_samples`, how many
   samples the quantiles hold.
@@ -36,10 +39,12 @@ from . import metrics as M
 from . import parameters, sampling
 from .batch import TRACKED, Batch
 from .errors import ConfigError
-from .solve import OK, STATUS
+from .solve import Status
 
+OK = Status.OK
 QUANTILES = (0.05, 0.50, 0.95)
-INVALID = 6  # status of a draw outside the config bounds (not simulated)
+INVALID = Status.INVALID  # a draw that breaks a config bound or rule (not simulated)
+MAX_SEED = 2**63 - 1
 PILOT = 64  # samples whose range fixes the sketch grid
 BINS = 256  # bins per time sample inside the grid
 
@@ -253,15 +258,27 @@ def run(
         raise ConfigError(f"{cfg.path or 'config'}: [uncertainty] is empty: nothing to sample")
     if n < 1:
         raise ConfigError(f"--samples must be >= 1, got {n}")
+    if not 0 <= seed <= MAX_SEED:
+        raise ConfigError(f"--seed must be an integer in [0, 2**63 - 1], got {seed}")
+    if chunk < 1:
+        raise ConfigError(f"--chunk must be >= 1, got {chunk}")
+    # everything that can refuse the run does so before a file or folder is created
+    eng = Batch(
+        cfg.model,
+        cfg.params,
+        cfg.settings,
+        tuple(cfg.uncertainty),
+        block=block,
+        chunk=chunk,
+        trajectories=TRACKED,
+    )
+    keys, rows = sampling.sample(cfg.params, cfg.uncertainty, n, seed)
+    bad = eng.invalid(rows)
+    bad = np.where(bad != "", np.array(["invalid draw: "], object) + bad, bad)
     out = Path(out)
     ckdir = out / "checkpoint"
     ckdir.mkdir(parents=True, exist_ok=True)
     ck = ckdir / "state.npz"
-    keys, rows = sampling.sample(cfg.params, cfg.uncertainty, n, seed)
-    bad = sampling.invalid(keys, rows)
-    eng = Batch(
-        cfg.model, cfg.params, cfg.settings, keys, block=block, chunk=chunk, trajectories=TRACKED
-    )
     fp = _fingerprint(cfg, n, seed, block)
     state = _State(n, len(M.NAMES))
     if resume and ck.exists():
@@ -271,12 +288,8 @@ def run(
                 f"{ck}: checkpoint of a different run (config, --samples, --seed "
                 "or block differ); remove it or drop --resume"
             )
-    # invalid draws are simulated with the nominal values (kept in the batch so that blocks stay
-    # the same) and reported as invalid
-    sim_rows = rows.copy()
-    if (bad != "").any():
-        nominal = np.array([float(parameters.get(cfg.params, k)) for k in keys])
-        sim_rows[bad != ""] = nominal
+    # invalid draws are simulated with the nominal values by the batch (kept in it so that the
+    # blocks stay the same) and come back with status INVALID
     ran = 0
     with tqdm(
         total=n,
@@ -286,9 +299,8 @@ def run(
         disable=not progress,
         smoothing=0.1,
     ) as bar:
-        for lo, hi, res in eng.chunks(sim_rows, start=state.done):
-            ok = (res["status"] == OK) & (bad[lo:hi] == "")  # non-finite results: see batch
-            res["status"] = np.where(bad[lo:hi] != "", INVALID, res["status"])
+        for lo, hi, res in eng.chunks(rows, start=state.done):
+            ok = res["status"] == OK  # INVALID for invalid draws, non-finite results: see batch
             state.absorb(lo, hi, res, ok)
             state.save(ck, fp)
             bar.update(hi - lo)
@@ -301,7 +313,7 @@ def run(
 def _cause(code, bad):
     if bad:
         return bad
-    return "ok" if code == OK else STATUS.get(int(code), "failed")
+    return "ok" if code == OK else Status(int(code)).message
 
 
 def _fmt(v):
@@ -395,7 +407,7 @@ def _sensitivity(cfg, out, keys, rows_ok, metrics_ok):
     x0, val, jac, status = local_sensitivities(cfg, keys)
     # Cells that cannot be computed stay empty, with the cause in the last column (never NaN,
     # never a made-up 0).
-    nominal_cause = "" if status == OK else f"nominal run failed: {STATUS[status]}"
+    nominal_cause = "" if status == OK else f"nominal run failed: {Status(status).message}"
     p = out / "sensitivity.csv"
     with p.open("w", newline="") as f:
         w = csv.writer(f)

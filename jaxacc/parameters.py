@@ -1,9 +1,11 @@
 """The one parameter pytree shared by simulate, sweep, Monte Carlo and fit.
 
 Every number a user may sweep, sample or fit is a leaf, named by its dotted config key
-(`friction.coulomb`); `get` and `set` are the only ways code reaches a leaf by name. Choices
-that change the shape of the computation (gas model, input kind, which extensions are on) live in
-the static `Accumulator` instead.
+(`friction.coulomb`); `get` and `set` are the only ways code reaches a leaf by name. A table the
+config leaves out (`[wall]`, `[leakage]`, `[orifice]`) or a value it does not give (`gas.mass`,
+`initial.position`, ...) is None, as equinox does for an optional bias: it is no leaf and no key.
+Choices that change the shape of the computation (gas model, input kind) live in the static
+`Accumulator`, whose extension flags follow from the None values (`Accumulator.for_parameters`).
 """
 
 import equinox as eqx
@@ -20,11 +22,11 @@ from .piston import EndStops, Geometry
 
 
 class Initial(eqx.Module):
-    """`[initial]`: piston position [m] and gas temperature [K], used when the config gives
-    them (else the defaults of SPEC section 1, see `Accumulator`)."""
+    """`[initial]`: piston position [m] and gas temperature [K], each None unless the config
+    gives it (then the defaults of SPEC section 1 apply, see `Accumulator`)."""
 
-    position: jax.Array
-    gas_temperature: jax.Array
+    position: jax.Array | None
+    gas_temperature: jax.Array | None
 
 
 class Wall(eqx.Module):
@@ -48,13 +50,13 @@ class Parameters(eqx.Module):
     gas: Gas
     friction: LuGre
     fluid: Fluid
-    orifice: Orifice
+    orifice: Orifice | None  # None: no [orifice] table (a flow input needs none)
     stops: EndStops
     ambient: Ambient
     initial: Initial
     input: AbstractInput
-    wall: Wall
-    leakage: Leakage
+    wall: Wall | None  # None: [wall] is off
+    leakage: Leakage | None  # None: [leakage] is off
 
 
 def _split(params, key):
@@ -68,10 +70,13 @@ def _split(params, key):
 
 
 def keys(params):
-    """Every dotted key of a numeric leaf (scalars only: tabulated inputs are not keys)."""
+    """Every dotted key of a numeric leaf (scalars only: tabulated inputs are not keys; None
+    values and absent tables are not keys)."""
     out = []
     for table in Parameters.__dataclass_fields__:
         block = getattr(params, table)
+        if block is None:
+            continue
         for name, field in block.__dataclass_fields__.items():
             value = getattr(block, name)
             if field.metadata.get("static", False) or value is None:

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import parameters
-from .config import key_spec
+from .config import bound_errors
 
 BLOCK = 1024
 
@@ -50,22 +50,9 @@ def sample(params, uncertainty, n, seed=0):
 
 
 def invalid(keys, rows):
-    """Per row, the first reason it breaks a config bound (e.g. a negative friction force drawn
-    from a normal distribution), or "" when it is valid. Uses the config schema's bounds."""
-    out = np.full(len(rows), "", dtype=object)
-    for j, key in enumerate(keys):
-        spec = key_spec(key)
-        if spec is None:
-            continue
-        v = rows[:, j]
-        for bound, bad, op in (
-            (spec.low, lambda v, b: ~(v > b), ">"),
-            (spec.low_inclusive, lambda v, b: ~(v >= b), ">="),
-            (spec.high_inclusive, lambda v, b: ~(v <= b), "<="),
-        ):
-            if bound is None:
-                continue
-            hit = bad(v, bound) & (out == "")
-            for i in np.nonzero(hit)[0]:
-                out[i] = f"invalid draw: {key} = {v[i]:.6g} (must be {op} {bound:g})"
-    return out
+    """Per row, "invalid draw: <why>" for the first value that breaks its key's schema bound
+    (e.g. a negative friction force drawn from a normal distribution), or "" when all are within
+    bounds (`config.bound_errors`). Rules between keys need the whole parameter set: see
+    `config.member_errors`, which `batch.Batch.invalid` applies to every member."""
+    out = bound_errors(keys, rows)
+    return np.where(out != "", np.array(["invalid draw: "], object) + out, out)

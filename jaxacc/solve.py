@@ -2,10 +2,12 @@
 
 `simulate` is a pure function of `(model, params, settings)`: jit it, vmap it (see `batch`),
 differentiate it (see `fitting`). It never raises on a failed solve; the result carries a status
-code instead (`STATUS`), so one bad member of a batch does not hide the others.
+code instead (`Status`), so one bad member of a batch does not hide the others.
 """
 
+import enum
 import inspect
+import math
 
 import diffrax
 import equinox as eqx
@@ -18,17 +20,46 @@ import optimistix as optx
 
 from .accumulator import Accumulator
 from .parameters import Parameters
+from .setup import require_float64
 
-# Status codes of a simulation (per member of a batch).
-STATUS = {
-    0: "ok",
-    1: "step limit reached (simulation.max_steps)",
-    2: "Newton divergence in the implicit solver",
-    3: "cavitation: p_hyd fell below zero",
-    4: "non-finite state",
-    5: "solver failure",
-}
-OK, STEP_LIMIT, NEWTON, CAVITATION, NONFINITE, FAILURE = range(6)
+
+class Status(enum.IntEnum):
+    """Status code of a simulation (per member of a batch), each with its message.
+
+    In the manner of `diffrax.RESULTS`: one enumeration, a message per code (`Status(c).message`),
+    compared and stored as plain integers (`jnp.where(..., Status.OK, ...)`, CSV `status`
+    columns). The codes before the first step (`PRECHARGE`, `INITIAL_STATE`, `FIRST_NEWTON`)
+    name what failed when the solver never took a step, instead of the diffrax result that
+    follows from it. `INVALID` marks a batch member that breaks a config rule and was not
+    simulated (its message is the rule's, see `config.member_errors`). docs/errors.md lists them.
+    """
+
+    def __new__(cls, value, message):
+        obj = int.__new__(cls, value)
+        obj._value_ = value
+        obj.message = message
+        return obj
+
+    OK = 0, "ok"
+    STEP_LIMIT = 1, "step limit reached (simulation.max_steps)"
+    NEWTON = 2, "Newton divergence in the implicit solver"
+    CAVITATION = 3, "cavitation: p_hyd fell below zero"
+    NONFINITE = 4, "non-finite state"
+    FAILURE = 5, "solver failure"
+    INVALID = 6, "invalid parameters (breaks a config rule; not simulated)"
+    PRECHARGE = 7, "precharge solve failed: no gas mass for this precharge pressure and temperature"
+    INITIAL_STATE = (
+        8,
+        (
+            "invalid initial state: position outside the stroke, or a non-finite or non-positive "
+            "pressure at t = 0"
+        ),
+    )
+    FIRST_NEWTON = 9, "first Newton solve failed: the solver could not take a first step"
+
+
+# Derived view for callers that index by integer code (`STATUS[3]`); `Status` is the source.
+STATUS = {int(s): s.message for s in Status}
 
 
 class Settings(eqx.Module):
@@ -43,16 +74,36 @@ class Settings(eqx.Module):
 
     @property
     def n_samples(self):
-        return int(round(self.duration * self.sample_rate)) + 1
+        """Number of saved samples: every 1/sample_rate from 0, and a last one at `duration`."""
+        whole, extra = _intervals(self.duration, self.sample_rate)
+        return whole + 1 + extra
 
     @property
     def ts(self):
-        return jnp.arange(self.n_samples) / self.sample_rate
+        """Save times [s]: k / sample_rate from 0, the last one at `duration`.
+
+        When `duration` is not a whole number of sample intervals, the samples at k / sample_rate
+        are followed by one at `duration` itself (a shorter last interval): the run covers the
+        horizon that was asked for, never less (docs/errors.md, "Horizon").
+        """
+        whole, extra = _intervals(self.duration, self.sample_rate)
+        ts = jnp.arange(whole + 1) / self.sample_rate
+        return jnp.append(ts, self.duration) if extra else ts
+
+
+def _intervals(duration, sample_rate):
+    """`(whole, extra)`: the number of whole sample intervals in `duration`, and 1 when a
+    shorter interval is left over (0 when duration x sample_rate is whole to 1e-9)."""
+    k = duration * sample_rate
+    n = round(k)
+    if abs(k - n) <= 1e-9 * max(1.0, k):
+        return int(n), 0
+    return int(math.floor(k)), 1
 
 
 class Solution(eqx.Module):
     """A simulation result: saved states and outputs (physical units), solver statistics and a
-    status code (see `STATUS`)."""
+    status code (see `Status`). `series(name)` reads any named series."""
 
     ts: jax.Array
     states: dict
@@ -60,6 +111,24 @@ class Solution(eqx.Module):
     status: jax.Array
     steps: jax.Array
     rejected_steps: jax.Array
+
+    @property
+    def names(self):
+        """Every series name `series` accepts: "t", the states, then the outputs."""
+        return ("t", *self.states, *self.outputs)
+
+    def series(self, name):
+        """The saved series `name`: "t", a state (`x`, `p_hyd`, ...) or an output (`p_gas`,
+        `q`, ...), in physical units, shape `[n_t]` (`[..., n_t]` for a batch)."""
+        if name == "t":
+            return self.ts
+        if name in self.states:
+            return self.states[name]
+        if name in self.outputs:
+            return self.outputs[name]
+        raise KeyError(
+            f"{name!r} is not a series of this solution (known: {', '.join(self.names)})"
+        )
 
 
 class QuadratureLU(lx.AbstractLinearSolver):
@@ -139,13 +208,16 @@ def implicit_solver(name, rtol=1e-6, n_quadratures=0):
     return cls(root_finder=optx.Newton(rtol=tol, atol=tol, linear_solver=linear))
 
 
-def _status(result, states):
-    """Map diffrax's result and the saved states to a `STATUS` code."""
+def _status(result, states, steps, before):
+    """Map diffrax's result, the saved states and the pre-step code `before` to a `Status`."""
     R = diffrax.RESULTS
+    S = Status
     p_hyd = states["p_hyd"]
     finite = jnp.all(jnp.isfinite(p_hyd))
     cavitated = jnp.any(jnp.where(jnp.isfinite(p_hyd), p_hyd, 1.0) < 0.0)
     conditions = [
+        before != S.OK,
+        (steps == 0) & (result != R.successful) & (result != R.event_occurred),
         result == R.event_occurred,
         result == R.max_steps_reached,
         (result == R.nonlinear_divergence) | (result == R.nonlinear_max_steps_reached),
@@ -153,8 +225,26 @@ def _status(result, states):
         cavitated,
         ~finite,
     ]
-    codes = [CAVITATION, STEP_LIMIT, NEWTON, FAILURE, CAVITATION, NONFINITE]
-    return jnp.select(conditions, codes, OK)
+    codes = [before, S.FIRST_NEWTON, S.CAVITATION, S.STEP_LIMIT, S.NEWTON, S.FAILURE]
+    codes += [S.CAVITATION, S.NONFINITE]
+    return jnp.select(conditions, codes, S.OK)
+
+
+def _before_first_step(model, params, derived, y0):
+    """`Status` of what precedes the first step: the precharge solve (a finite, positive gas
+    mass) and the initial state (finite, position within [0, stroke], positive pressures)."""
+    S = Status
+    mass_ok = jnp.isfinite(derived.gas_mass) & (derived.gas_mass > 0)
+    x0 = y0[model.index("x")]
+    stroke = params.geometry.stroke
+    state_ok = (
+        jnp.all(jnp.isfinite(y0))
+        & (x0 >= 0.0)
+        & (x0 <= stroke * (1 + 1e-12))
+        & (y0[model.index("p_hyd")] > 0.0)
+        & (y0[model.index("T_gas")] > 0.0)
+    )
+    return jnp.where(~mass_ok, S.PRECHARGE, jnp.where(state_ok, S.OK, S.INITIAL_STATE))
 
 
 def _cavitation_event(model):
@@ -170,16 +260,25 @@ def _cavitation_event(model):
 
 
 def simulate(model: Accumulator, params: Parameters, settings: Settings, adjoint=None) -> Solution:
-    """Solve the accumulator ODE over `settings.duration` and save at `settings.ts`."""
+    """Solve the accumulator ODE over `settings.duration` and save at `settings.ts`.
+
+    Needs float64 (`jaxacc.enable_float64()`); raises a RuntimeError naming the fix otherwise.
+    """
+    require_float64("jaxacc.simulate")
     derived = model.derived(params)
-    y0 = model.initial_state(params, derived) / derived.scales
+    y0_phys = model.initial_state(params, derived)
+    before = _before_first_step(model, params, derived, y0_phys)
+    # A member that fails before its first step is solved as dy/dt = 0 from a finite state, so
+    # it costs a few steps (not max_steps of rejections) and its status names the cause.
+    go = before == Status.OK
+    y0 = jnp.where(go, y0_phys / derived.scales, 1.0)
     ts = settings.ts
     jumps = params.input.jump_times()
     controller = diffrax.PIDController(rtol=settings.rtol, atol=settings.atol)
     if jumps is not None:
         controller = diffrax.ClipStepSizeController(controller, jump_ts=jumps)
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(model),
+        diffrax.ODETerm(lambda t, y, args: jnp.where(go, model(t, y, args), 0.0)),
         implicit_solver(settings.solver, settings.rtol, model.n_quadratures),
         t0=0.0,
         t1=ts[-1],
@@ -193,7 +292,7 @@ def simulate(model: Accumulator, params: Parameters, settings: Settings, adjoint
         throw=False,
         adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
     )
-    ys = sol.ys * derived.scales
+    ys = jnp.where(go, sol.ys * derived.scales, jnp.nan)
     states = {n: ys[:, i] for i, n in enumerate(model.state_names)}
     _, outputs = jax.vmap(lambda t, y: model.evaluate(t, y, params, derived))(ts, ys)
     outputs = {k: jnp.broadcast_to(v, ts.shape) for k, v in outputs.items()}
@@ -201,7 +300,7 @@ def simulate(model: Accumulator, params: Parameters, settings: Settings, adjoint
         ts=ts,
         states=states,
         outputs=outputs,
-        status=_status(sol.result, states),
+        status=_status(sol.result, states, sol.stats["num_accepted_steps"], before),
         steps=sol.stats["num_accepted_steps"],
         rejected_steps=sol.stats["num_rejected_steps"],
     )

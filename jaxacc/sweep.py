@@ -4,8 +4,14 @@
 `gas.precharge_pressure`, `input.amplitude`, ...). Writes into DIR (SPEC section 4):
 
 - `sweep.csv`: one row per case, the swept keys, then the metrics of `metrics` (definitions
-  there), `steps`, `status` (code of `solve.STATUS`) and `cause` ("ok" or why it failed); a
+  there), `steps`, `status` (code of `solve.Status`) and `cause` ("ok" or why it failed); a
   failed case's metric cells are empty, never NaN.
+
+Validation (docs/errors.md): a `--set` value outside its key's schema bounds is a typo and a
+one-line error, as in a config file. A case whose combination of values breaks a rule between
+keys (`config.RULES`, e.g. a dead volume larger than the gas volume) is not simulated: status
+`invalid` (6), cause "invalid: <the rule's message>", excluded from the plots. When every case is
+invalid the sweep is a one-line error and writes nothing.
 - `sweep_<metric>.png`: each metric against each swept key (one line per combination of the
   other keys).
 """
@@ -18,8 +24,9 @@ import numpy as np
 
 from . import metrics as M
 from .batch import TRACKED, Batch, cartesian
+from .config import bound_errors
 from .errors import ConfigError
-from .solve import OK, STATUS
+from .solve import Status
 
 
 def parse_sets(items, cfg):
@@ -51,12 +58,9 @@ def parse_sets(items, cfg):
 
 
 def _check_bounds(keys, rows):
-    from .sampling import invalid
-
-    bad = invalid(keys, rows)
-    for reason in bad:
+    for reason in bound_errors(keys, rows):
         if reason:
-            raise ConfigError("--set " + reason.removeprefix("invalid draw: "))
+            raise ConfigError("--set " + reason)
 
 
 def run(cfg, values, out="runs/sweep", chunk=64, block=8, progress=True, plots=True):
@@ -76,6 +80,9 @@ def run(cfg, values, out="runs/sweep", chunk=64, block=8, progress=True, plots=T
         chunk=min(chunk, len(rows)),
         trajectories=TRACKED,
     )
+    invalid = eng.invalid(rows)
+    if (invalid != "").all():
+        raise ConfigError(f"--set: every case breaks a config rule, e.g. {invalid[0]}")
     parts = []
     from tqdm import tqdm
 
@@ -88,7 +95,7 @@ def run(cfg, values, out="runs/sweep", chunk=64, block=8, progress=True, plots=T
     res["metrics"] = {m: np.concatenate([r["metrics"][m] for r in parts]) for m in M.NAMES}
     mat = np.stack([res["metrics"][k] for k in M.NAMES], axis=1)
     status = np.asarray(res["status"])
-    ok = status == OK
+    ok = status == Status.OK
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     p = out / "sweep.csv"
@@ -103,7 +110,7 @@ def run(cfg, values, out="runs/sweep", chunk=64, block=8, progress=True, plots=T
                     *mvals,
                     int(res["steps"][i]),
                     int(status[i]),
-                    "ok" if ok[i] else STATUS[int(status[i])],
+                    _cause(status[i], invalid[i]),
                 ]
             )
     written = [p]
@@ -115,6 +122,13 @@ def run(cfg, values, out="runs/sweep", chunk=64, block=8, progress=True, plots=T
         n_failed=int((~ok).sum()),
         result=dict(keys=keys, rows=rows, metrics=mat, status=status),
     )
+
+
+def _cause(code, invalid):
+    """The `cause` cell: "ok", "invalid: <rule>" or the status message."""
+    if invalid:
+        return f"invalid: {invalid}"
+    return "ok" if code == Status.OK else Status(int(code)).message
 
 
 def _plots(out, keys, rows, mat, ok):

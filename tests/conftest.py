@@ -8,17 +8,18 @@ from pathlib import Path
 
 os.environ.setdefault("JAXACC_CACHE_DIR", str(Path(__file__).resolve().parents[1] / ".jax-cache"))
 
-# jaxacc first: it switches float64 on and sets EQX_ON_ERROR before equinox is imported, so
-# that compiled solves can enter the persistent compilation cache (see jaxacc/__init__.py).
-import jaxacc  # noqa: E402, I001
+# What the `jaxacc` command does at start-up, before equinox is imported (importing jaxacc sets
+# nothing): EQX_ON_ERROR=nan, so that compiled solves can enter the persistent compilation cache,
+# float64 and the cache itself (see jaxacc/setup.py).
+from jaxacc.setup import configure_process  # noqa: E402, I001
+
+configure_process()
 
 import equinox as eqx  # noqa: E402
-import jax  # noqa: E402
 import pytest  # noqa: E402
-
-jax.config.update("jax_enable_x64", True)
-
 from helpers import CONFIGS, REFERENCE_CASES, short  # noqa: E402
+
+import jaxacc  # noqa: E402
 
 
 @pytest.fixture(scope="session")
