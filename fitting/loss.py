@@ -125,8 +125,7 @@ class Problem:
                     x0 = params.initial.position + POSITION_SCALE * u_ext[k]
                     params = P.set(params, "initial.position", x0)
                 sol = simulate(model, params, settings, adjoint=adjoint)
-                series = {**sol.states, **sol.outputs}
-                ys = [series[c] for c in channels]
+                ys = [sol.series(c) for c in channels]
                 if not uniform:
                     ys = [jnp.interp(t, sol.ts, y) for y in ys]
                 return jnp.stack(ys), sol.status

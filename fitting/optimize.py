@@ -28,6 +28,7 @@ import numpy as np
 import optax
 
 from jaxacc.errors import DataError
+from jaxacc.solve import Status
 
 LAMBDA0 = 1e-2  # initial damping: a cautious first step (a failed trial costs a solve)
 MAX_TRIES = 12
@@ -46,8 +47,8 @@ def _evaluate(problem, u):
     except Exception as e:  # noqa: BLE001 - XlaRuntimeError or ValueError from eqx checks
         if isinstance(e, KeyboardInterrupt):
             raise
-        return dict(r=None, J=None, loss=np.inf, status=5)
-    ok = int(status) == 0 and np.all(np.isfinite(r)) and np.all(np.isfinite(J))
+        return dict(r=None, J=None, loss=np.inf, status=int(Status.FAILURE))
+    ok = int(status) == Status.OK and np.all(np.isfinite(r)) and np.all(np.isfinite(J))
     return dict(r=r, J=J, loss=float(r @ r) if ok else np.inf, status=int(status))
 
 
@@ -105,7 +106,10 @@ def fit(
     u = np.asarray(state["u"], float)
     cur = _evaluate(problem, u)
     if not np.isfinite(cur["loss"]):
-        raise DataError(f"the simulation fails at the starting point (status {cur['status']})")
+        raise DataError(
+            "the simulation fails at the starting point "
+            f"(status {cur['status']}: {Status(cur['status']).message})"
+        )
     total = adam_steps + iterations
     bar = None
     if progress:

@@ -36,7 +36,7 @@ import equinox as eqx
 import numpy as np
 
 from fitting.data import with_input
-from jaxacc.solve import simulate
+from jaxacc.solve import Status, simulate
 
 RUNS = ("sine", "rise", "step")
 _simulate = eqx.filter_jit(simulate)
@@ -105,14 +105,15 @@ def truth(cfg, run, duration, rate=250.0, channels=Sensors.channels, **kw):
     """`{column: array}` of one run without sensor noise: t, the input, the true channels."""
     model, params, t = run_inputs(cfg, run, duration, rate, **kw)
     sol = _simulate(model, params, _settings(cfg, duration, rate))
-    if int(sol.status) != 0:
-        raise RuntimeError(f"rig run {run!r}: simulation failed (status {int(sol.status)})")
-    series = {**sol.states, **sol.outputs}
+    if int(sol.status) != Status.OK:
+        raise RuntimeError(
+            f"rig run {run!r}: simulation failed ({Status(int(sol.status)).message})"
+        )
     inp = "q" if params.input.quantity == "flow" else "p_line"
     return {
         "t": t,
         inp: np.asarray(params.input.value),
-        **{c: np.asarray(series[c]) for c in channels},
+        **{c: np.asarray(sol.series(c)) for c in channels},
     }
 
 

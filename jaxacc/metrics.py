@@ -88,22 +88,22 @@ def cycles(params, ts):
 def design_metrics(model, params, sol):
     """The metrics of the module docstring, `{name: scalar}` (traced; no Python control flow on
     values)."""
-    s, o = sol.states, sol.outputs
-    p_hyd, x = s["p_hyd"], s["x"]
+    s = sol.series
+    p_hyd, x = s("p_hyd"), s("x")
     e = energy_balance(model, params, sol)
-    e_in = s["E_in"]
+    e_in = s("E_in")
     n = cycles(params, sol.ts)
     moved, net = e["energy_moved"], e["energy_in"]
     taken = jnp.maximum(0.5 * (moved + net), 0.0)
     given = jnp.maximum(0.5 * (moved - net), 0.0)  # >= 0 up to round-off
     stroke_used = jnp.max(x) - jnp.min(x)
     return dict(
-        p_gas_max=jnp.max(o["p_gas"]),
-        p_gas_min=jnp.min(o["p_gas"]),
+        p_gas_max=jnp.max(s("p_gas")),
+        p_gas_min=jnp.min(s("p_gas")),
         p_hyd_max=jnp.max(p_hyd),
         p_hyd_min=jnp.min(p_hyd),
-        T_gas_max=jnp.max(s["T_gas"]),
-        T_gas_min=jnp.min(s["T_gas"]),
+        T_gas_max=jnp.max(s("T_gas")),
+        T_gas_min=jnp.min(s("T_gas")),
         x_max=jnp.max(x),
         x_min=jnp.min(x),
         stroke_used=stroke_used,

@@ -8,7 +8,7 @@ import equinox as eqx
 import jax
 import numpy as np
 
-from .solve import STATUS, energy_balance
+from .solve import Status, energy_balance
 
 TRAJECTORY_COLUMNS = (
     "t",
@@ -33,12 +33,11 @@ def columns(model, sol):
     Only the samples the solver reached are kept: after a failure (step limit, cavitation, ...)
     the trajectory ends at the last computed sample instead of carrying non-finite rows.
     """
-    data = {"t": sol.ts, **sol.states, **sol.outputs}
     names = TRAJECTORY_COLUMNS + tuple(c for c in EXTENSION_COLUMNS if c in model.state_names)
     states = np.stack([np.asarray(v) for v in sol.states.values()], axis=-1)
     bad = np.nonzero(~np.all(np.isfinite(states), axis=-1))[0]
     n = int(bad[0]) if bad.size else len(states)
-    return {name: np.asarray(data[name], float)[:n] for name in names}
+    return {name: np.asarray(sol.series(name), float)[:n] for name in names}
 
 
 def summary(model, params, sol, wall_time=None):
@@ -50,7 +49,7 @@ def summary(model, params, sol, wall_time=None):
         out[f"{name}_max"] = float(np.max(cols[name])) if len(cols["t"]) else None
         out[f"{name}_min"] = float(np.min(cols[name])) if len(cols["t"]) else None
     n = len(cols["t"])
-    if code != 0:
+    if code != Status.OK:
         out["computed_until"] = float(cols["t"][-1]) if n else 0.0
     if model.energy and n:
         # Up to the last computed sample (the whole run unless it failed).
@@ -61,7 +60,7 @@ def summary(model, params, sol, wall_time=None):
         out.update(dict.fromkeys(ENERGY_KEYS))
     if model.wall and "wall_heat_out" not in out:
         # Without the energy integrals: trapezoid of G_a (T_wall - T_amb) over the samples.
-        t_amb = np.asarray(sol.outputs["T_amb"])[: len(cols["t"])]
+        t_amb = np.asarray(sol.series("T_amb"))[: len(cols["t"])]
         out["wall_heat_out"] = float(
             np.sum(
                 params.wall.ambient_conductance
@@ -75,7 +74,7 @@ def summary(model, params, sol, wall_time=None):
     out.update(
         steps=int(sol.steps),
         rejected_steps=int(sol.rejected_steps),
-        status="ok" if code == 0 else STATUS[code],
+        status=Status(code).message,
         status_code=code,
         wall_time=wall_time,
     )
