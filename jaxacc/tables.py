@@ -18,7 +18,7 @@ def read_table(path, allowed, required=("t",), need_one_of=()):
     """
     path = Path(path)
     try:
-        with path.open(newline="", encoding="utf-8-sig")  # a BOM is accepted as f:
+        with path.open(newline="", encoding="utf-8-sig") as f:  # a BOM is accepted
             rows = list(csv.reader(f))
     except OSError as e:
         raise DataError(f"{path}: cannot read: {e.strerror}") from None
