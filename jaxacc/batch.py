@@ -179,6 +179,7 @@ class Batch:
         ]  # dispatched asynchronously
         res = jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a]), *outs)
         res["status"] = np.where(bad, int(Status.INVALID), res["status"])
+        res["steps"] = np.where(bad, 0, res["steps"])  # not simulated
         return res
 
     def chunks(self, rows, start=0, process_index=0, process_count=1, skip=()):

@@ -301,8 +301,8 @@ def simulate(model: Accumulator, params: Parameters, settings: Settings, adjoint
         states=states,
         outputs=outputs,
         status=_status(sol.result, states, sol.stats["num_accepted_steps"], before),
-        steps=sol.stats["num_accepted_steps"],
-        rejected_steps=sol.stats["num_rejected_steps"],
+        steps=jnp.where(go, sol.stats["num_accepted_steps"], 0),  # no step of the model
+        rejected_steps=jnp.where(go, sol.stats["num_rejected_steps"], 0),
     )
 
 

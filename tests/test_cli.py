@@ -3,11 +3,12 @@ exit code 2 and no traceback; a simulation that fails (cavitation, step limit) s
 summary.json and on stderr, with exit code 1."""
 
 import json
+import os
 import subprocess
 import sys
 
 import pytest
-from helpers import BAD_CONFIGS, BAD_CSVS, BASE_TEXT, CSV_INPUT, write_config
+from helpers import BAD_CONFIGS, BAD_CSVS, BASE_TEXT, CONFIGS, CSV_INPUT, write_config
 
 from jaxacc import cli
 
@@ -96,3 +97,93 @@ def test_failed_simulation_is_reported(tmp_path, capsys, case):
     assert "Traceback" not in err and word in err, err
     summary = json.loads((out / "summary.json").read_text())
     assert word in summary["status"] and summary["status_code"] != 0
+
+
+# --- issue 12 items 4, 6: one line, exit 2, no traceback, nothing left in --out ---------------
+BAD_INPUTS = {
+    "400_digit_integer": (
+        ["simulate"],
+        ("gas_volume = 2.0e-3", "gas_volume = " + "7" * 400),
+        ("geometry.gas_volume", "too large"),
+    ),
+    "output_too_large": (
+        ["simulate"],
+        ("sample_rate = 100.0", "sample_rate = 1e7"),
+        ("simulation.sample_rate", "6.25e+08 saved samples"),
+    ),
+    "input_not_a_table": (
+        ["simulate"],
+        ("[input]\nkind", "[inputs]\nkind"),  # replaced below by a top-level `input = 5`
+        ("input = 5", "must be a table"),
+    ),
+    "seed_overflow": (
+        ["montecarlo", "--samples", "4", "--seed", "1180591620717411303424"],
+        None,
+        ("--seed", "1180591620717411303424"),
+    ),
+    "chunk_zero": (["montecarlo", "--samples", "4", "--chunk", "0"], None, ("--chunk", ">= 1")),
+    "frequency_negative": (
+        ["sweep", "--set", "input.frequency=-1"],
+        None,
+        ("input.frequency", "must be > 0"),
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_INPUTS))
+def test_bad_input_is_one_line_and_leaves_nothing(tmp_path, capsys, case):
+    command, edit, words = BAD_INPUTS[case]
+    path = tmp_path / "case.toml"
+    text = BASE_TEXT if edit is None else BASE_TEXT.replace(*edit)
+    if case == "input_not_a_table":
+        text = "input = 5\n" + text.split("[inputs]")[0] + "[simulation]"
+        text += BASE_TEXT.split("[simulation]")[1]
+    path.write_text(text)
+    out = tmp_path / "out"
+    _one_line_error(capsys, [command[0], str(path), *command[1:], "--out", str(out)], *words)
+    assert not out.exists()  # no empty folder, no checkpoint/
+
+
+def test_import_changes_no_process_setting_and_the_cli_makes_them(tmp_path):
+    """`import jaxacc` leaves EQX_ON_ERROR, float64 and the compilation cache alone (and does
+    not import equinox); loading a config then names the fix; `jaxacc.cli.main` sets all three."""
+    script = f"""
+import os, sys, jax
+import jaxacc
+assert "EQX_ON_ERROR" not in os.environ and "equinox" not in sys.modules
+assert not jax.config.jax_enable_x64 and not jax.config.jax_compilation_cache_dir
+try:
+    jaxacc.load_config({str(CONFIGS / "piston_100mm.toml")!r})
+    raise SystemExit("float32 accepted")
+except RuntimeError as e:
+    assert "jaxacc.enable_float64()" in str(e), e
+from jaxacc import cli
+assert cli.main(["simulate", "missing.toml"]) == 2
+assert os.environ["EQX_ON_ERROR"] == "nan" and jax.config.jax_enable_x64
+assert jax.config.jax_compilation_cache_dir == {str(tmp_path / "cache")!r}
+print("ok")
+"""
+    env = {k: v for k, v in os.environ.items() if k not in ("EQX_ON_ERROR",)}
+    env["JAXACC_CACHE_DIR"] = str(tmp_path / "cache")
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    res = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=120
+    )
+    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr
+
+
+def test_enable_compilation_cache_is_the_opt_in(tmp_path):
+    script = f"""
+import jax, jaxacc
+assert jaxacc.enable_compilation_cache({str(tmp_path)!r}) == {str(tmp_path)!r}
+assert jax.config.jax_compilation_cache_dir == {str(tmp_path)!r}
+assert jax.config.jax_persistent_cache_min_compile_time_secs == 0.0
+jaxacc.enable_float64()
+assert jax.config.jax_enable_x64
+print("ok")
+"""
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    res = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=120
+    )
+    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr

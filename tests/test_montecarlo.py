@@ -202,3 +202,27 @@ def test_sensitivities_against_finite_differences(reference, mc_config):
         assert float(row["derivative"][0]) == pytest.approx(fd, rel=1e-2), metric
     row = sens[(sens["metric"] == "p_gas_min") & (sens["key"] == "gas.precharge_pressure")]
     assert float(row["spearman"][0]) == pytest.approx(1.0)
+
+
+def test_draws_breaking_a_config_rule_are_invalid_and_not_in_the_bands(mc_config, tmp_path):
+    """Issue 12 item 2: a uniform dead volume 1e-4..3e-3 m^3 (gas volume 2e-3) reported 16 of
+    16 samples ok. Every draw at or above the gas volume is now invalid with the config's
+    message, every other draw is simulated, and the bands count only successful samples."""
+    unc = {"geometry.gas_dead_volume": dict(dist="uniform", low=1e-4, high=3e-3)}
+    cfg = dataclasses.replace(mc_config, uncertainty=unc)
+    res = _run(cfg, tmp_path)
+    with (tmp_path / "samples.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    dead = np.array([float(r["geometry.gas_dead_volume"]) for r in rows])
+    invalid = np.array([int(r["status"]) == montecarlo.INVALID for r in rows])
+    assert np.array_equal(invalid, dead >= 2.0e-3) and 0 < invalid.sum() < N
+    for r in np.array(rows)[invalid]:
+        assert r["cause"].startswith("invalid draw: geometry.gas_dead_volume (")
+        assert r["cause"].endswith(
+            "must be smaller than geometry.gas_volume (0.002): it leaves no stroke"
+        )
+        assert r["p_hyd_max"] == "" and r["steps"] == "0"
+    n_ok = sum(r["cause"] == "ok" for r in rows)
+    assert res["n_ok"] == n_ok and res["n_failed"] == N - n_ok
+    bands = np.genfromtxt(tmp_path / "bands.csv", delimiter=",", names=True)
+    assert np.all(bands["n_samples"] == n_ok)

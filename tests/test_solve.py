@@ -53,3 +53,83 @@ def test_shipped_tolerance_against_tight_solve(simulate_jit, cycle_100mm):
     )
     assert rel < 1e-4
     assert rel_h < 1e-4
+
+
+# --- status codes (one enumeration, messages, causes before the first step) -------------------
+def test_status_enum_is_the_one_source_of_codes_and_messages():
+    from jaxacc.solve import STATUS, Status
+
+    assert [int(s) for s in Status] == list(range(10))  # the codes stay what files recorded
+    assert len({s.message for s in Status}) == len(Status) and Status.OK.message == "ok"
+    assert STATUS == {int(s): s.message for s in Status}  # the derived integer view
+    assert Status(3) is Status.CAVITATION and Status(3).message.startswith("cavitation")
+
+
+@pytest.fixture(scope="module")
+def horizon_settings():
+    """1 s at 0.7 Hz: not a whole number of sample intervals, so the samples are t = 0 and,
+    by the horizon rule, t = 1 s (no sample at 1/0.7 s would fall inside the run)."""
+    import jaxacc
+
+    return jaxacc.Settings(duration=1.0, sample_rate=0.7, max_steps=2000)
+
+
+def test_horizon_ends_at_the_duration():
+    import jaxacc
+
+    for duration, rate, expect in [
+        (3.0, 0.7, [0.0, 1 / 0.7, 2 / 0.7, 3.0]),  # issue: the run ended at 2.857 s
+        (3.0, 0.1, [0.0, 3.0]),  # issue: one row at t = 0
+        (2.0, 4.0, [0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0]),  # whole: unchanged
+    ]:
+        s = jaxacc.Settings(duration=duration, sample_rate=rate)
+        np.testing.assert_allclose(np.asarray(s.ts), expect, rtol=0, atol=1e-15)
+        assert s.n_samples == len(expect) and float(s.ts[-1]) == duration
+    whole = jaxacc.Settings(duration=62.5, sample_rate=100.0)  # the shipped horizon, bit for bit
+    assert np.array_equal(np.asarray(whole.ts), np.arange(6251) / 100.0)
+
+
+def test_last_sample_is_the_state_at_the_duration(simulate_jit, cycle_100mm, horizon_settings):
+    """The extra sample at t = duration is the solution there: it matches the 100 Hz run of the
+    same config at t = 1 s (a saved sample of that run) to the solver tolerance."""
+    cfg, settings, ref = cycle_100mm
+    sol = simulate_jit(cfg.model, cfg.params, horizon_settings)
+    assert int(sol.status) == 0 and np.asarray(sol.ts).tolist() == [0.0, 1.0]
+    i = int(round(1.0 * settings.sample_rate))
+    assert float(ref.ts[i]) == pytest.approx(1.0, abs=1e-12)
+    for name in ("p_gas", "x", "T_gas"):
+        a, b = float(sol.series(name)[-1]), float(ref.series(name)[i])
+        assert a == pytest.approx(b, rel=1e-5, abs=1e-9), name
+
+
+@pytest.mark.parametrize(
+    "key, value, status",
+    [
+        # issue: "step limit reached" with 0 steps; the precharge root find has no solution
+        ("gas.precharge_temperature", 1.0, "PRECHARGE"),
+        # issue: "cavitation" with 0 steps; initial.position 24.2 mm > the 9.7 mm stroke
+        ("geometry.piston_diameter", 0.5, "INITIAL_STATE"),
+        # a bristle stiffness of 1e300 N/m: every Newton solve of the first step fails
+        ("friction.stiffness", 1e300, "FIRST_NEWTON"),
+    ],
+)
+def test_failure_before_the_first_step_names_its_cause(
+    simulate_jit, config_100mm, horizon_settings, key, value, status
+):
+    from jaxacc import parameters
+    from jaxacc.solve import Status
+
+    cfg = config_100mm
+    sol = simulate_jit(cfg.model, parameters.set(cfg.params, key, value), horizon_settings)
+    assert Status(int(sol.status)) is Status[status]
+    assert int(sol.steps) == 0
+    assert not np.all(np.isfinite(np.asarray(sol.series("p_hyd"))[1:]))  # nothing claimed
+
+
+def test_series_reads_states_outputs_and_time(cycle_100mm):
+    _, _, sol = cycle_100mm
+    assert sol.series("t") is sol.ts
+    assert sol.series("x") is sol.states["x"] and sol.series("p_gas") is sol.outputs["p_gas"]
+    assert set(sol.names) == {"t", *sol.states, *sol.outputs}
+    with pytest.raises(KeyError, match="p_gass.*known: t, x"):
+        sol.series("p_gass")

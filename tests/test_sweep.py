@@ -98,3 +98,50 @@ def test_bad_set_is_one_line_error(short_config, tmp_path, capsys, setting, need
     rc = cli.main(["sweep", str(short_config), "--set", setting, "--out", str(tmp_path)])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and len(err.splitlines()) == 1 and needle in err
+
+
+def test_members_breaking_a_config_rule_are_invalid(short_config, tmp_path):
+    """Issue 12 item 2: a dead volume above the gas volume gave status 0 and p_hyd_max 1.7e10 Pa;
+    a 0.5 m piston (initial.position beyond its 9.7 mm stroke) gave "cavitation". Now both are
+    status invalid with the config's own message, not simulated, and left out of the plots."""
+    from jaxacc.solve import Status
+
+    out = tmp_path / "out"
+    sets = ["geometry.gas_dead_volume=1e-4,3e-3", "geometry.piston_diameter=0.1,0.5"]
+    rc = cli.main(
+        ["sweep", str(short_config), *(a for s in sets for a in ("--set", s)), "--out", str(out)]
+    )
+    with (out / "sweep.csv").open() as f:
+        rows = {
+            (float(r["geometry.gas_dead_volume"]), float(r["geometry.piston_diameter"])): r
+            for r in csv.DictReader(f)
+        }
+    assert rc == 0
+    ok = rows[(1e-4, 0.1)]
+    assert ok["cause"] == "ok" and float(ok["p_hyd_max"]) < 1e8
+    for key, words in [
+        ((1e-4, 0.5), "initial.position: 0.0242 m is beyond the stroke"),
+        ((3e-3, 0.1), "geometry.gas_dead_volume (0.003) must be smaller than"),
+        ((3e-3, 0.5), "geometry.gas_dead_volume (0.003) must be smaller than"),
+    ]:
+        r = rows[key]
+        assert int(r["status"]) == Status.INVALID and r["cause"].startswith("invalid: " + words)
+        assert r["p_hyd_max"] == "" and r["x_min"] == ""
+
+
+def test_sweep_where_every_member_is_invalid_is_one_line(short_config, tmp_path, capsys):
+    out = tmp_path / "out"
+    rc = cli.main(
+        [
+            "sweep",
+            str(short_config),
+            "--set",
+            "geometry.gas_dead_volume=3e-3,4e-3",
+            "--out",
+            str(out),
+        ]
+    )
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1 and "Traceback" not in err
+    assert "every case breaks a config rule" in err and "geometry.gas_dead_volume" in err
+    assert not out.exists()
