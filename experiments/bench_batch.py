@@ -34,6 +34,8 @@ from jaxacc.batch import Batch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from radau_baseline import radau_simulate  # noqa: E402
 
+jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
+
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "piston_100mm.toml"
 
 

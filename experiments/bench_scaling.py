@@ -24,6 +24,8 @@ import jaxacc
 from jaxacc import sampling
 from jaxacc.batch import Batch
 
+jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
+
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "piston_100mm.toml"
 
 

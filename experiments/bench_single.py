@@ -27,6 +27,8 @@ import jaxacc
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from radau_baseline import radau_simulate  # noqa: E402
 
+jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

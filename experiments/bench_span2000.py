@@ -22,6 +22,8 @@ import jax
 import jaxacc
 from jaxacc import config as C
 
+jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -33,6 +33,8 @@ import jaxacc
 from fitting import data, loss, optimize, rig, uncertainty
 from jaxacc import parameters as P
 
+jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
+
 ROOT = Path(__file__).resolve().parents[1]
 FREE = ["friction.coulomb", "friction.static", "friction.viscous", "gas.thermal_time_constant"]
 TRUTH = dict(zip(FREE, [150.0, 200.0, 400.0, 2.0], strict=True))

@@ -25,6 +25,8 @@ import jaxacc
 from jaxacc import config as C
 from jaxacc import report
 
+jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
+
 ROOT = Path(__file__).resolve().parents[1]
 BASE = ROOT / "configs" / "piston_100mm.toml"
 EXTENDED = ROOT / "configs" / "piston_100mm_wall_leak.toml"

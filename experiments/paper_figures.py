@@ -19,6 +19,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 import jaxacc  # noqa: E402
 
+jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

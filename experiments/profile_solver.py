@@ -31,6 +31,8 @@ import numpy as np
 import jaxacc
 import jaxacc.solve as solve_module
 
+jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
+
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "piston_100mm.toml"
 
 

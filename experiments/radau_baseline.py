@@ -23,6 +23,8 @@ from scipy.integrate import solve_ivp
 
 import jaxacc
 
+jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
+
 
 def radau_functions(cfg):
     """Jitted numpy-callable `(rhs(t, y), jac(t, y), y0, scales)` on the scaled states of `cfg`."""

@@ -156,6 +156,9 @@ def write_runs(cfg, out_dir, seed=0, durations=None, sensors=Sensors(), runs=RUN
 
 def main(argv=None):
     from jaxacc.config import load
+    from jaxacc.setup import configure_process
+
+    configure_process()  # float64 and the compilation cache, as the jaxacc command does
 
     ap = argparse.ArgumentParser(description="virtual test rig: write calibration-run CSVs")
     ap.add_argument("config")

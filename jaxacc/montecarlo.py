@@ -258,8 +258,8 @@ def run(
         raise ConfigError(f"{cfg.path or 'config'}: [uncertainty] is empty: nothing to sample")
     if n < 1:
         raise ConfigError(f"--samples must be >= 1, got {n}")
-    if not 0 <= seed <= MAX_SEED:
-        raise ConfigError(f"--seed must be an integer in [0, 2**63 - 1], got {seed}")
+    if not -MAX_SEED - 1 <= seed <= MAX_SEED:
+        raise ConfigError(f"--seed must be an integer in [-2**63, 2**63 - 1], got {seed}")
     if chunk < 1:
         raise ConfigError(f"--chunk must be >= 1, got {chunk}")
     # everything that can refuse the run does so before a file or folder is created

@@ -20,6 +20,7 @@ jaxacc sets nothing. The `jaxacc` command (`jaxacc.cli.main`) and the test suite
 
 import logging
 import os
+import sys
 
 import jax
 
@@ -76,6 +77,7 @@ def configure_process():
     """What the `jaxacc` command and the tests do at start-up: `EQX_ON_ERROR=nan` (unless the
     environment sets it; effective only before equinox is imported), float64, and the
     compilation cache of `default_cache_dir()`."""
-    os.environ.setdefault("EQX_ON_ERROR", "nan")
+    if "equinox" not in sys.modules:  # afterwards the variable would claim what is not so
+        os.environ.setdefault("EQX_ON_ERROR", "nan")
     enable_float64()
     return enable_compilation_cache()

@@ -137,6 +137,8 @@ def test_resume_after_interruption(reference, mc_config, tmp_path):
 
 def test_two_devices_give_the_same_files(reference, tmp_path):
     script = f"""
+from jaxacc.setup import configure_process
+configure_process()
 import dataclasses, sys, jax
 sys.path.insert(0, {str(ROOT / "tests")!r})
 from helpers import short
