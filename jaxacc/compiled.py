@@ -1,8 +1,9 @@
 """`simulate` for a fresh process: the traced program kept on disk, so start-up skips tracing.
 
-JAX's persistent compilation cache (switched on in `jaxacc/__init__.py`) saves the XLA compile,
-but a new process must still trace and lower diffrax's solve to compute the cache key, about 2 s
-on a 2-core machine -- most of a warm `jaxacc simulate`. `jax.export` serialises the lowered
+JAX's persistent compilation cache (`jaxacc.enable_compilation_cache`, which the `jaxacc`
+command switches on) saves the XLA compile, but a new process must still trace and lower
+diffrax's solve to compute the cache key, about 2 s on a 2-core machine -- most of a warm
+`jaxacc simulate`. `jax.export` serialises the lowered
 program; `simulate_cached` writes it next to the compilation cache on first use and loads it
 afterwards, and compiling the loaded program then hits the persistent cache (no tracing, no
 XLA compile). The file name hashes everything the program depends on: the static structure of
@@ -10,7 +11,8 @@ model, parameters and settings, the shapes of the parameter arrays, the jaxacc s
 versions of JAX and its libraries. Without a cache folder, without `flatbuffers` (needed by
 `jax.export` serialisation) or when exporting fails, it is plain `eqx.filter_jit(simulate)`.
 Exporting fails when the program holds host callbacks, i.e. with `EQX_ON_ERROR=raise`, which
-is what a process gets that imported equinox before jaxacc (see `jaxacc/__init__.py`).
+is equinox's default unless the process sets `EQX_ON_ERROR=nan` before importing it (the
+`jaxacc` command does; see `jaxacc/setup.py`).
 """
 
 import hashlib
