@@ -60,7 +60,7 @@ def test_batched_equals_one_by_one(mc_config, batched, simulate_jit):
                 err_msg=name,
             )
         for name in TRACKED:
-            one = sol.states[name] if name in sol.states else sol.outputs[name]
+            one = sol.series(name)
             np.testing.assert_allclose(res["traj"][name][i], np.asarray(one), rtol=2e-5)
 
 

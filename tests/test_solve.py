@@ -20,11 +20,7 @@ def test_reproduces_reference_case(reference_case, name):
     np.testing.assert_allclose(np.asarray(sol.ts), ref["t"], rtol=0, atol=1e-12)
     err = {}
     for col in ("p_gas", "p_hyd"):
-        err[col] = np.max(
-            np.abs(
-                np.asarray(sol.outputs[col] if col == "p_gas" else sol.states[col]) / ref[col] - 1.0
-            )
-        )
+        err[col] = np.max(np.abs(np.asarray(sol.series(col)) / ref[col] - 1.0))
     err["T_gas"] = np.max(np.abs(np.asarray(sol.states["T_gas"]) - ref["T_gas"]))
     err["x"] = np.max(np.abs(np.asarray(sol.states["x"]) - ref["x"]))
     print(
