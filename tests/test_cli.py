@@ -146,8 +146,9 @@ def test_bad_input_is_one_line_and_leaves_nothing(tmp_path, capsys, case):
 
 def test_import_changes_no_process_setting_and_the_cli_makes_them(tmp_path):
     """`import jaxacc` leaves EQX_ON_ERROR, float64 and the compilation cache alone (and does
-    not import equinox); loading a config then names the fix; `jaxacc.cli.main` sets all three."""
-    script = f"""
+    not import equinox); loading a config then names the fix; `jaxacc.cli.main` sets all three
+    (EQX_ON_ERROR before equinox is imported). Two fresh processes."""
+    library = f"""
 import os, sys, jax
 import jaxacc
 assert "EQX_ON_ERROR" not in os.environ and "equinox" not in sys.modules
@@ -157,19 +158,26 @@ try:
     raise SystemExit("float32 accepted")
 except RuntimeError as e:
     assert "jaxacc.enable_float64()" in str(e), e
+print("ok")
+"""
+    command = f"""
+import os, sys, jax
 from jaxacc import cli
 assert cli.main(["simulate", "missing.toml"]) == 2
-assert os.environ["EQX_ON_ERROR"] == "nan" and jax.config.jax_enable_x64
+assert os.environ["EQX_ON_ERROR"] == "nan" and "equinox" in sys.modules
+import equinox._config
+assert equinox._config.EQX_ON_ERROR == "nan" and jax.config.jax_enable_x64
 assert jax.config.jax_compilation_cache_dir == {str(tmp_path / "cache")!r}
 print("ok")
 """
     env = {k: v for k, v in os.environ.items() if k not in ("EQX_ON_ERROR",)}
     env["JAXACC_CACHE_DIR"] = str(tmp_path / "cache")
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
-    res = subprocess.run(
-        [sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=120
-    )
-    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr
+    for script in (library, command):
+        res = subprocess.run(
+            [sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=120
+        )
+        assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr
 
 
 def test_enable_compilation_cache_is_the_opt_in(tmp_path):
