@@ -28,6 +28,10 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
+from jaxacc.setup import configure_process  # noqa: E402
+
+configure_process()  # float64 and the compilation cache, as the CLI does
+
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "piston_100mm.toml"
 G = 9.80665

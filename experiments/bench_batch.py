@@ -37,6 +37,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import baseline_numpy as bn  # noqa: E402
 from work_precision import machine, reference  # noqa: E402
 
+jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
+
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "piston_100mm.toml"
 
 

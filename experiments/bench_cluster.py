@@ -32,6 +32,8 @@ import jaxacc
 from jaxacc import cluster, montecarlo, sampling
 from jaxacc.sketch import BINS, TRACKED
 
+jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

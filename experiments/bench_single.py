@@ -27,6 +27,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import baseline_numpy as bn  # noqa: E402
 from work_precision import jaxacc_states, jaxacc_variant, machine, reference  # noqa: E402
 
+jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
+
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

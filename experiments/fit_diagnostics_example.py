@@ -22,6 +22,10 @@ import sys
 import time
 from pathlib import Path
 
+from jaxacc.setup import configure_process  # noqa: E402
+
+configure_process()  # float64 and the compilation cache, as the CLI does
+
 ROOT = Path(__file__).resolve().parents[1]
 TRUTH = {
     "friction.coulomb": 150.0,

@@ -33,6 +33,8 @@ import jaxacc
 from fitting import rig
 from jaxacc.monitor import Monitor, plot_monitor
 
+jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
+
 ROOT = Path(__file__).resolve().parents[1]
 NOISE = {"p_hyd": rig.MONITOR_SENSORS.pressure_noise, "x": rig.MONITOR_SENSORS.position_noise}
 

@@ -25,6 +25,8 @@ from jaxacc import gas
 from jaxacc.config import load
 from jaxacc.span2000 import Span2000
 
+jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
+
 BWR_GRID = (
     np.array([250.0, 275.0, 300.0, 325.0, 350.0, 375.0, 400.0]),
     np.array([1.0, 2.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0]) * 1e6,

@@ -34,6 +34,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import baseline_numpy as bn  # noqa: E402
 
+from jaxacc.setup import configure_process  # noqa: E402
+
+configure_process()  # float64 and the compilation cache, as the CLI does
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "experiments" / "results"
 RATE = 50.0

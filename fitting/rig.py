@@ -36,7 +36,7 @@ import equinox as eqx
 import numpy as np
 
 from fitting.data import with_input
-from jaxacc.solve import STATUS, simulate
+from jaxacc.solve import Status, simulate
 
 RUNS = ("sine", "rise", "step")
 _simulate = eqx.filter_jit(simulate)
@@ -105,14 +105,15 @@ def truth(cfg, run, duration, rate=250.0, channels=Sensors.channels, **kw):
     """`{column: array}` of one run without sensor noise: t, the input, the true channels."""
     model, params, t = run_inputs(cfg, run, duration, rate, **kw)
     sol = _simulate(model, params, _settings(cfg, duration, rate))
-    if int(sol.status) != 0:
-        raise RuntimeError(f"rig run {run!r}: simulation failed (status {int(sol.status)})")
-    series = {**sol.states, **sol.outputs}
+    if int(sol.status) != Status.OK:
+        raise RuntimeError(
+            f"rig run {run!r}: simulation failed ({Status(int(sol.status)).message})"
+        )
     inp = "q" if params.input.quantity == "flow" else "p_line"
     return {
         "t": t,
         inp: np.asarray(params.input.value),
-        **{c: np.asarray(series[c]) for c in channels},
+        **{c: np.asarray(sol.series(c)) for c in channels},
     }
 
 
@@ -155,6 +156,9 @@ def write_runs(cfg, out_dir, seed=0, durations=None, sensors=Sensors(), runs=RUN
 
 def main(argv=None):
     from jaxacc.config import load
+    from jaxacc.setup import configure_process
+
+    configure_process()  # float64 and the compilation cache, as the jaxacc command does
 
     ap = argparse.ArgumentParser(description="virtual test rig: write calibration-run CSVs")
     ap.add_argument("config")
@@ -322,7 +326,7 @@ def monitor_scenario(
         sol = _simulate(model, params, settings)
         if int(sol.status) != 0:
             raise RuntimeError(
-                f"monitor scenario {kind!r}: simulation failed: {STATUS[int(sol.status)]}"
+                f"monitor scenario {kind!r}: simulation failed: {Status(int(sol.status)).message}"
             )
         states, out = sol.states, sol.outputs
         factor = np.ones_like(t)

@@ -3,6 +3,10 @@
 User mistakes (`JaxaccError`) are printed as one line on stderr with exit code 2; a simulation
 that fails prints its cause and exits 1, and so does a cluster run that cannot go on
 (`ClusterError`: its checkpoint is kept for `--resume`).
+
+The command, not the library, makes the process-wide settings (`jaxacc.setup.configure_process`:
+`EQX_ON_ERROR=nan` before equinox is imported, float64, the persistent compilation cache): this
+module imports nothing that imports equinox before `main` has made them.
 """
 
 import argparse
@@ -236,6 +240,9 @@ def _cluster_options(p):
 
 def main(argv=None):
     args = parser().parse_args(argv)
+    from .setup import configure_process
+
+    configure_process()
     try:
         return args.func(args)
     except ClusterError as e:  # not the user's input: the run stopped, its checkpoint is kept

@@ -66,7 +66,14 @@ class Job:
 
 @functools.lru_cache(maxsize=4)
 def _worker_batch(blob):
-    """`(Batch, return_trajectories)` of a pickled `Job`, built once per worker process."""
+    """`(Batch, return_trajectories)` of a pickled `Job`, built once per worker process.
+
+    A worker process runs jaxacc tasks only, so it makes the settings the `jaxacc` command makes
+    (`setup.configure_process`: float64, the compilation cache; `EQX_ON_ERROR` comes with the
+    environment a LocalCluster's workers inherit, or the one a cluster's job script sets)."""
+    from .setup import configure_process
+
+    configure_process()
     job = pickle.loads(blob)
     return job.batch(), job.return_trajectories
 

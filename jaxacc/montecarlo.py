@@ -3,8 +3,11 @@
 Writes into DIR (SPEC section 4):
 
 - `samples.csv`: `sample`, the sampled keys, the design metrics (`metrics`), `steps`, `status`
-  (code of `solve.STATUS`, 6 for an invalid draw) and `cause` ("ok" or why it failed). A failed
-  sample's metric cells are empty, never NaN (`report.write_cases`).
+  (code of `solve.Status`) and `cause` ("ok" or why it failed). A failed sample's metric cells
+  are empty, never NaN. A draw that breaks a config bound or rule (`config.member_errors`: the
+  checks of a config file, e.g. a dead volume drawn above the gas volume) is not simulated:
+  status `invalid` (6), cause "invalid draw: <the rule's message>", excluded from bands and
+  sensitivities.
 - `bands.csv`: `t` and the 5/50/95 % quantiles over the successful samples of `p_gas`,
   `p_hyd`, `x`, `T_gas` at each saved time (`p_gas_q05`, ...), and `n_samples`, how many
   samples the quantiles hold (`sketch.QuantileSketch`).
@@ -27,18 +30,21 @@ from pathlib import Path
 import numpy as np
 
 from . import metrics as M
-from . import parameters, plots, report, sampling, sensitivity
+from . import plots, report, sampling, sensitivity
 from .checkpoint import Checkpoint, OutLock
 from .cluster import Job, chunk_results
+from .config import member_errors
 from .errors import ConfigError
 from .sensitivity import local_sensitivities as local_sensitivities  # noqa: F401 (public)
 from .sensitivity import spearman as spearman  # noqa: F401 (public)
 from .sketch import BINS as BINS  # noqa: F401 (public)
 from .sketch import PILOT, QUANTILES, TRACKED
 from .sketch import QuantileSketch as QuantileSketch
-from .solve import OK
+from .solve import Status
 
-INVALID = 6  # status of a draw outside the config bounds (not simulated)
+OK = Status.OK
+INVALID = Status.INVALID  # a draw that breaks a config bound or rule (not simulated)
+MAX_SEED = 2**63 - 1
 
 
 class _State:
@@ -127,25 +133,27 @@ def run(
         raise ConfigError(f"{cfg.path or 'config'}: [uncertainty] is empty: nothing to sample")
     if n < 1:
         raise ConfigError(f"--samples must be >= 1, got {n}")
+    if not -MAX_SEED - 1 <= seed <= MAX_SEED:
+        raise ConfigError(f"--seed must be an integer in [-2**63, 2**63 - 1], got {seed}")
+    if chunk < 1:
+        raise ConfigError(f"--chunk must be >= 1, got {chunk}")
+    # everything that can refuse the run does so before a file or folder is created
+    keys, rows = sampling.sample(cfg.params, cfg.uncertainty, n, seed)
+    bad = member_errors(cfg.params, keys, rows)  # the config's bounds and rules, per draw
+    bad = np.where(bad != "", np.array(["invalid draw: "], object) + bad, bad)
     out = Path(out)
     with OutLock(out):
-        keys, rows = sampling.sample(cfg.params, cfg.uncertainty, n, seed)
-        bad = sampling.invalid(keys, rows)
         job = Job(cfg.model, cfg.params, cfg.settings, keys, block, chunk, TRACKED)
         fingerprint = dict(command="montecarlo", raw=cfg.raw, n=n, seed=seed, block=block)
         ck = Checkpoint(out / "checkpoint", fingerprint, resume)
         state = _State(n)
         for lo, hi, path in ck.finished():
             state.replay(lo, hi, ck.read(path))
-        # invalid draws are simulated with the nominal values (kept in the batch so that blocks
-        # stay the same) and reported as invalid
-        sim_rows = rows.copy()
-        if (bad != "").any():
-            nominal = np.array([float(parameters.get(cfg.params, k)) for k in keys])
-            sim_rows[bad != ""] = nominal
+        # invalid draws are simulated with the nominal values by the batch (kept in it so that
+        # the blocks stay the same) and come back with status INVALID (`Batch.run_chunk`)
         results = chunk_results(
             job,
-            sim_rows,
+            rows,
             state.done,
             workers=workers,
             scheduler=scheduler,
@@ -156,8 +164,7 @@ def run(
         )
         with contextlib.closing(results):
             for ran, (lo, hi, res) in enumerate(results, 1):
-                ok = (res["status"] == OK) & (bad[lo:hi] == "")  # non-finite: see batch
-                res["status"] = np.where(bad[lo:hi] != "", INVALID, res["status"])
+                ok = res["status"] == OK  # INVALID for invalid draws, non-finite: see batch
                 ck.write(lo, hi, state.absorb(lo, hi, res, ok))
                 if max_chunks is not None and ran >= max_chunks and hi < n:
                     return dict(written=[], n_ok=None, n_failed=None, complete=False)

@@ -4,8 +4,14 @@
 `gas.precharge_pressure`, `input.amplitude`, ...). Writes into DIR (SPEC section 4):
 
 - `sweep.csv`: one row per case, the swept keys, then the metrics of `metrics` (definitions
-  there), `steps`, `status` (code of `solve.STATUS`) and `cause` ("ok" or why it failed); a
+  there), `steps`, `status` (code of `solve.Status`) and `cause` ("ok" or why it failed); a
   failed case's metric cells are empty, never NaN (`report.write_cases`).
+
+Validation (docs/errors.md): a `--set` value outside its key's schema bounds is a typo and a
+one-line error, as in a config file. A case whose combination of values breaks a rule between
+keys (`config.RULES`, e.g. a dead volume larger than the gas volume) is not simulated: status
+`invalid` (6), cause "invalid: <the rule's message>", excluded from the plots. When every case is
+invalid the sweep is a one-line error and writes nothing.
 - `sweep_<metric>.png`: each metric against each swept key (one line per combination of the
   other keys; `plots.sweep`).
 - `checkpoint/`: the finished chunks (`checkpoint.Checkpoint`), for `--resume`.
@@ -26,8 +32,9 @@ from . import report
 from .batch import TRACKED, cartesian
 from .checkpoint import Checkpoint, OutLock
 from .cluster import Job, chunk_results
+from .config import bound_errors, member_errors
 from .errors import ConfigError
-from .solve import OK
+from .solve import Status
 
 
 def parse_sets(items, cfg):
@@ -59,12 +66,9 @@ def parse_sets(items, cfg):
 
 
 def _check_bounds(keys, rows):
-    from .sampling import invalid
-
-    bad = invalid(keys, rows)
-    for reason in bad:
+    for reason in bound_errors(keys, rows):
         if reason:
-            raise ConfigError("--set " + reason.removeprefix("invalid draw: "))
+            raise ConfigError("--set " + reason)
 
 
 def run(
@@ -87,6 +91,9 @@ def run(
     keys, rows = cartesian(values)
     _check_bounds(keys, rows)
     block = max(1, min(block, len(rows)))
+    invalid = member_errors(cfg.params, keys, rows)  # the config's rules, per case
+    if (invalid != "").all():
+        raise ConfigError(f"--set: every case breaks a config rule, e.g. {invalid[0]}")
     out = Path(out)
     with OutLock(out):
         # the tracked trajectories are dropped, but asking for them makes this the same compiled
@@ -136,8 +143,9 @@ def run(
                 )
                 take(lo, hi, rec)
                 ck.write(lo, hi, rec)
-        ok = status == OK
-        written = [report.write_cases(out / "sweep.csv", keys, rows, mat, steps, status)]
+        ok = status == Status.OK
+        reasons = [f"invalid: {r}" if r else "" for r in invalid]
+        written = [report.write_cases(out / "sweep.csv", keys, rows, mat, steps, status, reasons)]
         if plots and ok.any():
             written += P.sweep(out, keys, rows, mat, ok)
     return dict(
