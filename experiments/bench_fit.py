@@ -1,19 +1,24 @@
-"""Benchmark of the identification (`fitting/`): what a fit costs and what it recovers.
+"""Benchmark of the identification (`fitting/`): what the global strategy recovers and costs on
+the full-length virtual-rig cases of issue 9, against the plain Levenberg-Marquardt fit.
 
-Truth: configs/piston_100mm.toml with tau = 2 s. Data: the virtual rig's 0.5 Hz sinusoidal flow
-run (4 s) and a 1 MPa line-pressure step (6 s), 250 Hz, sensor model of `fitting.rig`, seed 0.
-Free: F_C, F_S, F_v, tau, started 5-10 % off the truth.
+Cases (`fitting.rig.CASES`; sensors: 10 kPa on both pressures, 20 um on x, 100 Hz; seed 0):
 
-Prints: the machine; compile and run time of one forward loss, of one loss-and-gradient with
-reverse mode (diffrax RecursiveCheckpointAdjoint, the default of `jaxacc.simulate`) and with
-forward mode (diffrax ForwardMode + jax.jacfwd), and of the residual Jacobian the
-Levenberg-Marquardt loop uses; the ratios to the forward loss; the wall time of the fit; the
-recovered parameters with their errors and Gauss-Newton stds.
+- `80mm_4`: 80 mm, a 0.032 Hz flow sine over 50 s and a 6 -> 13 MPa valve opening over 40 ms
+  (40 s); free F_C, F_S, F_v, tau started at -50 %, +60 %, -50 %, +100 % of the truth.
+- `125mm_6`: 125 mm, a 0.032 Hz sine (50 s), a 0.25 Hz sine (12 s) and a 5 -> 16 MPa valve
+  opening (40 s); free also v_S and the precharge, started off by up to a factor 2.
 
-    /work/venv/bin/python experiments/bench_fit.py
+For each case it prints the machine, the wall and CPU seconds (the machine may be shared: CPU
+time over wall time shows the contention) of the data start, the batched design evaluation, the
+polishing and the whole strategy, compilation included; the iterations; each parameter's truth,
+start, fitted value, error and Gauss-Newton std; and the distinct minima found. `--local` also
+runs the plain Levenberg-Marquardt loop from the user's start (what `jaxacc fit` did before),
+`--modes` the timing of one loss, gradient (reverse / forward mode) and Jacobian.
+
+    python experiments/bench_fit.py [--case 80mm_4] [--starts 32] [--polish 3] [--local]
 """
 
-import dataclasses
+import argparse
 import os
 import platform
 import time
@@ -23,56 +28,37 @@ import jax
 import numpy as np
 
 import jaxacc
-from fitting import data, loss, optimize, rig, uncertainty
-from jaxacc import parameters as P
+from fitting import loss, multistart, optimize, rig, uncertainty
 
 ROOT = Path(__file__).resolve().parents[1]
-FREE = ["friction.coulomb", "friction.static", "friction.viscous", "gas.thermal_time_constant"]
-TRUTH = [150.0, 200.0, 400.0, 2.0]
-START = [140.0, 210.0, 370.0, 2.2]
-RUNS = {"sine": 4.0, "step": 6.0}
 
 
-def timed(f, repeat=5):
-    """(first call incl. compile [s], median of `repeat` further calls [s], result)."""
+class Clock:
+    """Wall and CPU seconds since construction."""
+
+    def __init__(self):
+        self.wall, self.cpu = time.perf_counter(), time.process_time()
+
+    def __str__(self):
+        w, c = time.perf_counter() - self.wall, time.process_time() - self.cpu
+        return f"{w:.1f} s wall, {c:.1f} s CPU"
+
+
+def timed(f, repeat=3):
+    """(first call incl. compile [s], median of `repeat` further calls [s])."""
     t0 = time.perf_counter()
-    out = jax.block_until_ready(f())
+    jax.block_until_ready(f())
     first = time.perf_counter() - t0
     times = []
     for _ in range(repeat):
         t0 = time.perf_counter()
         jax.block_until_ready(f())
         times.append(time.perf_counter() - t0)
-    return first, float(np.median(times)), out
+    return first, float(np.median(times))
 
 
-def main():
-    print(
-        f"machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
-        f"{os.cpu_count()} cpus; jax {jax.__version__} on {jax.devices()}"
-    )
-    cfg = jaxacc.load_config(ROOT / "configs" / "piston_100mm.toml")
-    truth_cfg = dataclasses.replace(
-        cfg, params=P.set_many(cfg.params, dict(zip(FREE, TRUTH, strict=True)))
-    )
-    start_cfg = dataclasses.replace(
-        cfg, params=P.set_many(cfg.params, dict(zip(FREE, START, strict=True)))
-    )
-    exps = []
-    for run, duration in RUNS.items():
-        c = rig.measure(truth_cfg, run, duration, seed=0, frequency=0.5)
-        inp = "q" if "q" in c else "p_line"
-        m = data.Measurement(
-            run,
-            c["t"],
-            "flow" if inp == "q" else "pressure",
-            c[inp],
-            None,
-            {k: c[k] for k in data.CHANNELS},
-        )
-        exps.append(data.experiment(start_cfg, m))
-    pr = loss.Problem(exps, FREE)
-    print(f"data: {', '.join(f'{r} {d:g} s' for r, d in RUNS.items())}; {pr.n_residuals} residuals")
+def modes(pr):
+    """Cost of one loss, loss+gradient in reverse and forward mode, and the Jacobian."""
     u = pr.u0()
     rows = {
         "forward loss": lambda: pr.loss(u)[0],
@@ -82,32 +68,85 @@ def main():
     }
     base = None
     for name, f in rows.items():
-        first, run, _ = timed(f)
+        first, run = timed(f)
         base = base or run
-        print(
-            f"{name:50s} first call {first:6.1f} s, then {run * 1e3:7.1f} ms "
-            f"({run / base:.2f}x forward loss)"
-        )
-    t0 = time.perf_counter()
-    res = optimize.fit(pr, iterations=20, progress=False)
-    wall = time.perf_counter() - t0
-    _, std, corr, problems = uncertainty.covariance(res["J"], res["r"], pr.dx_du(res["u"]))
-    std, corr = std[: len(FREE)], corr[: len(FREE), : len(FREE)]  # marginal over nuisances
+        print(f"  {name:48s} first {first:6.1f} s, then {run * 1e3:8.1f} ms ({run / base:.2f}x)")
+
+
+def table(case, res, std):
     print(
-        f"fit: {wall:.1f} s wall (compiled), {res['iterations']} iterations, "
-        f"converged {res['converged']}, loss {res['loss']:.2f}"
+        f"  {'parameter':28s} {'truth':>10s} {'start':>10s} {'fitted':>11s} {'error':>8s} "
+        f"{'std':>7s}"
     )
-    print(
-        f"{'parameter':28s} {'truth':>10s} {'start':>10s} {'fitted':>10s} {'error':>8s} {'std':>8s}"
-    )
-    for k, t, s0, s in zip(FREE, TRUTH, START, std, strict=True):
-        v = res["values"][k]
+    for k, s in zip(case.free, std, strict=True):
+        t, v = case.truth[k], res["values"][k]
         print(
-            f"{k:28s} {t:10.4g} {s0:10.4g} {v:10.5g} {100 * (v / t - 1):+7.2f}% {100 * s / t:7.2f}%"
+            f"  {k:28s} {t:10.4g} {case.start[k]:10.4g} {v:11.5g} {100 * (v / t - 1):+7.2f}% "
+            f"{100 * s / t:6.2f}%  ({abs(v - t) / s:.1f} std)"
         )
-    print("correlation:\n", np.array2string(corr, precision=2))
-    for m in problems:
-        print("warning:", m)
+
+
+def run_case(name, args):
+    case = rig.CASES[name]
+    cfg = jaxacc.load_config(ROOT / "configs" / case.config)
+    clock = Clock()
+    cols = rig.case_columns(cfg, case, args.seed)
+    print(f"\n== {name}: {case.config}, runs {case.runs}; rig data made in {clock}")
+    pr = loss.Problem(rig.experiments(rig.start_config(cfg, case), cols), case.free)
+    print(f"  {pr.n_residuals} residuals, {pr.n_params} unknowns (nuisance x0 included)")
+    n = len(case.free)
+    if args.modes:
+        modes(pr)
+    if args.local:
+        clock = Clock()
+        res = optimize.fit(pr, iterations=args.iterations, progress=False)
+        _, std, _, _ = uncertainty.covariance(res["J"], res["r"], pr.dx_du(res["u"]))
+        print(
+            f"plain Levenberg-Marquardt from the start: {clock} (compile included), "
+            f"{res['iterations']} iterations, loss {res['loss']:.6g}"
+        )
+        table(case, res, std[:n])
+    clock = Clock()
+    res = multistart.fit_global(
+        pr,
+        starts=args.starts,
+        polish=args.polish,
+        iterations=args.iterations,
+        progress=False,
+        log=lambda m: print("  " + m),
+    )
+    total = str(clock)
+    dof = pr.n_residuals - pr.n_params
+    _, std, _, _ = uncertainty.covariance(res["J"], res["r"], pr.dx_du(res["u"]))
+    st = res["strategy"]
+    secs = ", ".join(f"{k} {v:.1f} s" for k, v in st["seconds"].items())
+    print(
+        f"global strategy ({st['candidates']} candidates, {st['polished']} polished): {total} "
+        f"(compile included; wall per stage: {secs}); iterations per polish {st['iterations']}; "
+        f"loss {res['loss']:.6g}, reduced chi-square {res['loss'] / dof:.4f}"
+    )
+    table(case, res, std[:n])
+    print("  minima (loss: values):")
+    for m in res["minima"]:
+        print(f"    {m['loss']:.6g}: " + ", ".join(f"{k}={v:.5g}" for k, v in m["values"].items()))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--case", action="append", choices=list(rig.CASES))
+    ap.add_argument("--starts", type=int, default=32)
+    ap.add_argument("--polish", type=int, default=3)
+    ap.add_argument("--iterations", type=int, default=30)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--local", action="store_true")
+    ap.add_argument("--modes", action="store_true")
+    args = ap.parse_args()
+    print(
+        f"machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
+        f"{os.cpu_count()} cpus, load average {os.getloadavg()[0]:.1f}; jax {jax.__version__}"
+    )
+    for name in args.case or list(rig.CASES):
+        run_case(name, args)
 
 
 if __name__ == "__main__":

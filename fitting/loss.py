@@ -161,6 +161,7 @@ class Problem:
                 residuals=lambda u, b: self._residuals(u, b, rev),
                 simulated=lambda u, b: self._simulated(u, b, rev),
                 loss=lambda u, b: loss_fn(u, b, rev),
+                loss_batch=jax.vmap(lambda u, b: loss_fn(u, b, rev), in_axes=(0, None)),
                 grad_reverse=lambda u, b: jax.value_and_grad(
                     lambda u: loss_fn(u, b, rev), has_aux=True
                 )(u),
@@ -200,6 +201,12 @@ class Problem:
     def loss(self, u):
         """(loss, status) at u (forward solve only)."""
         return self._compiled("loss")(jnp.asarray(u, float), self._batches)
+
+    def loss_batch(self, U):
+        """(losses, statuses) at every row of U, in one `jax.vmap`ped call (a multi-start
+        design costs one batched solve, see `fitting.multistart`)."""
+        losses, status = self._compiled("loss_batch")(jnp.asarray(U, float), self._batches)
+        return np.asarray(losses), np.asarray(status)
 
     def loss_and_grad(self, u, mode="forward"):
         """((loss, status), dloss/du), `mode` "forward" (ForwardMode + jacfwd) or "reverse"

@@ -69,9 +69,15 @@ def fit(
     xtol=1e-8,
     progress=True,
     stop_after=None,
+    u_start=None,
+    minima=None,
 ):
     """Minimise `problem`'s loss; returns a dict with u, values, loss, iterations, history, and
     the final residuals r and Jacobian J (for `fitting.uncertainty`).
+
+    `u_start`: the starting u (default `problem.u0()`, the config's values). `minima`: the
+    distinct minima of a global search (`fitting.multistart`), kept in the checkpoint and
+    returned as `result["minima"]`.
 
     `stop_after` (iterations) interrupts the loop as if killed after a checkpoint (for tests
     of `resume`).
@@ -80,7 +86,7 @@ def fit(
     if ckpt is not None:
         ckpt.parent.mkdir(parents=True, exist_ok=True)
     opt = optax.adam(adam_lr)
-    u0 = problem.u0()
+    u0 = problem.u0() if u_start is None else np.asarray(u_start, float)
     adam_state = opt.init(jnp.asarray(u0))
     treedef = jax.tree.structure(adam_state)
     state = dict(
@@ -91,6 +97,7 @@ def fit(
         adam=[np.asarray(x).tolist() for x in jax.tree.leaves(adam_state)],
         done=False,
         keys=problem.free.keys,
+        minima=minima,
     )
     if resume:
         if ckpt is None or not ckpt.exists():
@@ -157,6 +164,7 @@ def fit(
         converged=bool(state["done"]),
         r=cur["r"],
         J=cur["J"],
+        minima=state.get("minima"),
     )
 
 

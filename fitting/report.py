@@ -112,15 +112,26 @@ def plot_fit(path, problem, u, history):
     return Path(path)
 
 
-def run_fit(config, data, free, out=None, resume=False, iterations=30, adam_steps=0, progress=True):
+def run_fit(
+    config,
+    data,
+    free,
+    out=None,
+    resume=False,
+    iterations=30,
+    adam_steps=0,
+    progress=True,
+    starts=16,
+):
     """The `jaxacc fit` command; returns the report dict and the paths written."""
+    import sys
     import warnings
 
     from jaxacc.config import load
 
     from .data import load_experiment
     from .loss import Problem
-    from .optimize import fit
+    from .multistart import fit_global
     from .uncertainty import IdentifiabilityWarning, check_correlations, covariance
 
     cfg = load(config)
@@ -129,13 +140,15 @@ def run_fit(config, data, free, out=None, resume=False, iterations=30, adam_step
     problem = Problem(experiments, keys)
     out = Path(out or Path("runs") / f"fit_{Path(config).stem}")
     out.mkdir(parents=True, exist_ok=True)
-    result = fit(
+    result = fit_global(  # fitting.multistart; starts=0 or resume: the local fit alone
         problem,
+        starts=starts,
         iterations=iterations,
         adam_steps=adam_steps,
         out_dir=out,
         resume=resume,
         progress=progress,
+        log=lambda m: print(f"jaxacc: {m}", file=sys.stderr),
     )
     _, std, corr, problems = covariance(result["J"], result["r"], problem.dx_du(result["u"]))
     n = len(problem.free)  # marginal over the nuisance initial positions

@@ -8,6 +8,14 @@ to the natural value x, chosen from the config schema's bounds (`jaxacc.config.S
 - positive (every physical constant with a lower bound 0): log, x = x0 exp(u), so u is the
   relative change and the optimiser cannot cross zero;
 - otherwise (or a non-negative one that starts at 0): affine, x = x0 + s u with s = |x0| or 1.
+
+`FIT_BOUNDS` narrows the schema's range for a fit where the schema's range contains a
+degenerate limit: the Stribeck velocity v_S of LuGre (paper eq. 10) turns the Stribeck curve into
+the constant F_S as v_S -> infinity, a minimum the optimiser can run off to (seen: v_S = 2170 m/s
+for a truth of 3 mm/s). It is fitted in (0, 0.1] m/s, the range of Stribeck velocities reported
+for lubricated seals (1e-5 ... 1e-1 m/s, Armstrong-Helouvry et al. 1994), by the logistic
+transform, which is log-like near 0 (x ~ hi e^u) and saturates at the cap; an estimate at the cap
+is reported as sitting at a bound.
 """
 
 import math
@@ -20,6 +28,8 @@ import numpy as np
 from jaxacc import parameters as P
 from jaxacc.config import key_spec, require_active
 from jaxacc.errors import ConfigError
+
+FIT_BOUNDS = {"friction.stribeck_velocity": (0.0, 0.1)}  # [m/s]; see the module docstring
 
 
 @dataclass(frozen=True)
@@ -57,6 +67,7 @@ def transform_for(params, key) -> Transform:
         hi = spec.high_inclusive
     if key == "initial.position":
         hi = float(params.geometry.stroke)
+    lo, hi = FIT_BOUNDS.get(key, (lo, hi))
     if lo is not None and hi is not None:
         if not lo < x0 < hi:
             raise ConfigError(

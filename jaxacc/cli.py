@@ -58,6 +58,7 @@ def _fit(args):
         resume=args.resume,
         iterations=args.iterations,
         adam_steps=args.adam,
+        starts=args.starts,
     )
     for p in paths:
         print(f"wrote {p}")
@@ -111,6 +112,9 @@ def parser():
     f.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.json")
     f.add_argument("--iterations", type=int, default=30, help="Levenberg-Marquardt iterations")
     f.add_argument("--adam", type=int, default=0, help="Adam steps before Levenberg-Marquardt")
+    f.add_argument(
+        "--starts", type=int, default=16, help="multi-start design points (0: local fit only)"
+    )
     f.set_defaults(func=_fit)
     w = sub.add_parser("sweep", help="design metrics over a cartesian product of values")
     w.add_argument("config")

@@ -1,0 +1,113 @@
+"""The global identification strategy (`fitting.multistart`) recovers the truth from starts off
+by a factor of two, on noisy virtual-rig data (issue 9, "Done when").
+
+Cases (`fitting.rig.CASES`, shortened here so that CI stays quick; the full-length runs of the
+issue are in `experiments/bench_fit.py`), sensors of the issue (10 kPa on both pressures,
+20 um on x, 100 Hz):
+
+- 80 mm, a 0.05 Hz flow sine (20 s) and a 6 -> 13 MPa valve opening (12 s); free F_C, F_S,
+  F_v, tau, started at -50 %, +60 %, -50 %, +100 %.
+- 125 mm, a 0.05 Hz sine (20 s), a 0.25 Hz sine (8 s) and a 5 -> 16 MPa valve opening (12 s);
+  free also v_S and the precharge, started off by up to a factor 2.
+
+Targets: F_C, F_S, tau within 2 % (5 % with six free keys), the precharge within 0.5 %, v_S
+within 25 %, and every truth inside 3 reported (Gauss-Newton) std. The plain
+Levenberg-Marquardt loop from the same start is checked to need the strategy (it lands in a
+worse minimum), so the recovery test cannot pass by the start alone.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from helpers import CONFIGS
+
+import jaxacc
+from fitting import loss, multistart, optimize, rig, uncertainty
+
+pytestmark = pytest.mark.slow
+
+SHORT = {
+    "80mm_4": (("sine", 20.0, 0.05), ("valve", 12.0, 6e6, 13e6)),
+    "125mm_6": (("sine", 20.0, 0.05), ("sine", 8.0, 0.25), ("valve", 12.0, 5e6, 16e6)),
+}
+TOL = {
+    "friction.coulomb": (0.02, 0.05),
+    "friction.static": (0.02, 0.05),
+    "gas.thermal_time_constant": (0.02, 0.05),
+    "gas.precharge_pressure": (0.005, 0.005),
+    "friction.stribeck_velocity": (0.25, 0.25),
+}
+
+
+def _problem(name, seed=0):
+    case = dataclasses.replace(rig.CASES[name], runs=SHORT[name])
+    cfg = jaxacc.load_config(CONFIGS / case.config)
+    cols = rig.case_columns(cfg, case, seed)
+    return case, loss.Problem(rig.experiments(rig.start_config(cfg, case), cols), case.free)
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    """`{case: (case, problem, result, std)}`, each fitted once by the global strategy."""
+    out = {}
+    for name in SHORT:
+        case, pr = _problem(name)
+        res = multistart.fit_global(pr, starts=16, polish=2, progress=False)
+        _, std, _, _ = uncertainty.covariance(res["J"], res["r"], pr.dx_du(res["u"]))
+        out[name] = (case, pr, res, std[: len(case.free)])
+    return out
+
+
+@pytest.mark.parametrize("name", list(SHORT))
+def test_recovers_truth_from_factor_two(fitted, name):
+    case, _, res, std = fitted[name]
+    six = len(case.free) >= 6
+    for k, s in zip(case.free, std, strict=True):
+        truth, value = case.truth[k], res["values"][k]
+        err = abs(value / truth - 1.0)
+        if k in TOL:
+            assert err < TOL[k][six], (k, value, truth)
+        assert abs(value - truth) < 3.0 * s, (k, value, truth, s)
+
+
+@pytest.mark.parametrize("name", list(SHORT))
+def test_minima_listed_best_first(fitted, name):
+    case, pr, res, _ = fitted[name]
+    minima = res["minima"]
+    assert minima and minima[0]["loss"] == pytest.approx(res["loss"], rel=1e-6)
+    assert [m["loss"] for m in minima] == sorted(m["loss"] for m in minima)
+    assert set(minima[0]["values"]) == set(case.free)
+    us = np.array([pr.free.unconstrained(m["values"]) for m in minima])
+    assert multistart.distinct(us) == list(range(len(minima)))
+
+
+def test_data_start_reads_friction_and_precharge_off_the_data(fitted):
+    """The force-balance start (no solve) is already close: F_C, F_v within 15 %, the
+    precharge within 0.2 %, independent of the user's start."""
+    case, _, res, _ = fitted["125mm_6"]
+    ds = res["strategy"]["data_start"]
+    for k in ("friction.coulomb", "friction.viscous"):
+        assert ds[k] == pytest.approx(case.truth[k], rel=0.15), k
+    assert ds["gas.precharge_pressure"] == pytest.approx(case.truth["gas.precharge_pressure"], 2e-3)
+
+
+def test_stribeck_fit_recovers_curve():
+    """On exact samples of a Stribeck curve with v_S on the search grid, the regression returns
+    its parameters (the 1-D search over v_S and the linear least squares)."""
+    v = np.concatenate([-np.geomspace(1e-4, 0.05, 300), np.geomspace(1e-4, 0.05, 300)])
+    vs = multistart.STRIBECK_GRID[30]
+    f = np.sign(v) * (150.0 + 60.0 * np.exp(-((v / vs) ** 2))) + 400.0 * v
+    est = multistart.stribeck_fit(v, f, v_min=0.0)
+    np.testing.assert_allclose(
+        [est[k] for k in multistart.FRICTION], [150.0, 210.0, 400.0, vs], rtol=1e-8
+    )
+
+
+def test_local_fit_alone_misses(fitted):
+    """Without the strategy, Levenberg-Marquardt from the user's start ends at a higher loss
+    (or off target): the 6-parameter case needs the global stage."""
+    case, pr, res, _ = fitted["125mm_6"]
+    local = optimize.fit(pr, iterations=30, progress=False)
+    errs = {k: abs(local["values"][k] / case.truth[k] - 1.0) for k in TOL if k in case.truth}
+    assert local["loss"] > res["loss"] * (1 + 1e-6) or max(errs.values()) > 0.05, errs
