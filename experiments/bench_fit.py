@@ -15,7 +15,7 @@ start, fitted value, error and Gauss-Newton std; and the distinct minima found. 
 runs the plain Levenberg-Marquardt loop from the user's start (what `jaxacc fit` did before),
 `--modes` the timing of one loss, gradient (reverse / forward mode) and Jacobian.
 
-    python experiments/bench_fit.py [--case 80mm_4] [--starts 32] [--polish 3] [--local]
+    python experiments/bench_fit.py [--case 80mm_4] [--starts 32] [--polish 2] [--local]
 """
 
 import argparse
@@ -97,15 +97,6 @@ def run_case(name, args):
     n = len(case.free)
     if args.modes:
         modes(pr)
-    if args.local:
-        clock = Clock()
-        res = optimize.fit(pr, iterations=args.iterations, progress=False)
-        _, std, _, _ = uncertainty.covariance(res["J"], res["r"], pr.dx_du(res["u"]))
-        print(
-            f"plain Levenberg-Marquardt from the start: {clock} (compile included), "
-            f"{res['iterations']} iterations, loss {res['loss']:.6g}"
-        )
-        table(case, res, std[:n])
     clock = Clock()
     res = multistart.fit_global(
         pr,
@@ -130,12 +121,22 @@ def run_case(name, args):
     for m in res["minima"]:
         print(f"    {m['loss']:.6g}: " + ", ".join(f"{k}={v:.5g}" for k, v in m["values"].items()))
 
+    if args.local:
+        clock = Clock()
+        res = optimize.fit(pr, iterations=args.iterations, progress=False)
+        _, std, _, _ = uncertainty.covariance(res["J"], res["r"], pr.dx_du(res["u"]))
+        print(
+            f"plain Levenberg-Marquardt from the start: {clock} (compiled by the global run), "
+            f"{res['iterations']} iterations, loss {res['loss']:.6g}"
+        )
+        table(case, res, std[:n])
+
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--case", action="append", choices=list(rig.CASES))
     ap.add_argument("--starts", type=int, default=32)
-    ap.add_argument("--polish", type=int, default=3)
+    ap.add_argument("--polish", type=int, default=2)
     ap.add_argument("--iterations", type=int, default=30)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--local", action="store_true")

@@ -45,6 +45,10 @@ FRICTION = ("friction.coulomb", "friction.static", "friction.viscous", "friction
 PRECHARGE = "gas.precharge_pressure"
 STRIBECK_GRID = np.geomspace(2e-4, 0.1, 61)  # [m/s] v_S candidates of the 1-D search
 SAVGOL_WINDOW = 0.3  # [s] of the Savitzky-Golay derivative of x
+# [m/s] slowest sample counted as steady sliding. Measured on the 125 mm rig case (truth
+# v_S = 3 mm/s): 2 mm/s gives F_S and v_S within 1 % and 12 % for windows 0.1-0.5 s, 0.5 mm/s
+# lets pre-sliding samples pull v_S to 8-80 mm/s.
+V_SLIDE = 2e-3
 DISTINCT = 0.05  # two minima are the same when every u differs by less (5 % for log keys)
 # Half-widths (factors) of the design for the keys read off the data: the force balance gives
 # F_C and F_v to ~10 % and the precharge to ~0.1 %, but F_S and v_S less well (the Stribeck
@@ -86,19 +90,22 @@ def stribeck_fit(v, force, v_s=None, v_min=None):
 
     Linear least squares in (F_C, F_S - F_C, F_v) >= 0 for each v_S of `STRIBECK_GRID` (or only
     `v_s` when given); the v_S with the least squared error wins. Samples slower than `v_min`
-    (default: 2 % of the fastest) are left out: there the piston sticks or is in pre-sliding,
-    where the force is the bristle force, not the steady curve.
+    (default `V_SLIDE`) are left out: there the piston sticks or
+    is in pre-sliding, where the force is the bristle force, not the steady curve, and the
+    smoothed velocity lags at reversals. Without `v_s`, only v_S >= v_min / 2 are tried (a
+    smaller v_S has its Stribeck bump entirely among the left-out samples).
     """
     from scipy.optimize import lsq_linear
 
     v, force = np.asarray(v, float), np.asarray(force, float)
-    v_min = 0.02 * np.max(np.abs(v)) if v_min is None else v_min
+    v_min = V_SLIDE if v_min is None else v_min
     sel = np.abs(v) > v_min
     v, force = v[sel], force[sel]
     if len(v) < 10:
         return None
     best = None
-    for vs in [v_s] if v_s is not None else STRIBECK_GRID:
+    grid = [v_s] if v_s is not None else STRIBECK_GRID[STRIBECK_GRID >= 0.5 * v_min]
+    for vs in grid:
         A = np.column_stack([np.sign(v), np.sign(v) * np.exp(-((v / vs) ** 2)), v])
         sol = lsq_linear(A, force, bounds=(0.0, np.inf))
         if best is None or sol.cost < best[0]:
@@ -153,12 +160,21 @@ def data_start(problem):
                 v_s = float(P.get(problem.experiments[0].params, FRICTION[3]))
             est = stribeck_fit(v, f, v_s)
             if est is not None:
-                out.update({k: est[k] for k in fric if est[k] > 0.0})
+                out.update({k: float(est[k]) for k in fric if est[k] > 0.0})
     if PRECHARGE in keys and not problem.experiments[0].model.mass_given:
         vals = [pc for e in problem.experiments if (pc := precharge_from_rest(e)) is not None]
         if vals:
             out[PRECHARGE] = float(np.median(vals))
-    return out
+    return {k: v for k, v in out.items() if _inside(problem, k, v)}
+
+
+def _inside(problem, key, value):
+    """Whether `value` lies strictly inside the range of `key`'s fit transform."""
+    tr = problem.free.transforms[problem.free.keys.index(key)]
+    try:
+        return math.isfinite(tr.inverse(value))
+    except (ValueError, ZeroDivisionError):
+        return False
 
 
 # --- 2. the design ----------------------------------------------------------------------------
@@ -286,6 +302,7 @@ def fit_global(
             minima=minima,
         )
         best["iterations"] += results[0]["iterations"]
+        best["history"] = results[0]["history"] + best["history"]
     best["minima"] = minima
     best["strategy"] = dict(
         data_start=ds,

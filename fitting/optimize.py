@@ -9,7 +9,8 @@ per free parameter, cheaper than reverse mode for a handful of parameters: see
 - Adam (`optax.adam`, `adam_steps` iterations, learning rate `adam_lr` in u, i.e. relative
   steps for log-transformed parameters) on the gradient 2 J^T r: robust far from the optimum.
 - Levenberg-Marquardt: solve (J^T J + lambda diag J^T J) du = -J^T r, accept the step if the
-  loss falls (lambda / 3), else lambda * 4 and retry from the same point. Near the optimum this
+  loss falls (lambda / 3), else lambda * 4 and retry from the same point. A trial costs one
+  forward solve; the Jacobian is computed only at an accepted point. Near the optimum this
   is Gauss-Newton and converges in a few iterations on a least-squares problem, where L-BFGS
   needs many more loss-and-gradient evaluations. An iteration is one accepted step.
 
@@ -49,6 +50,19 @@ def _evaluate(problem, u):
         return dict(r=None, J=None, loss=np.inf, status=5)
     ok = int(status) == 0 and np.all(np.isfinite(r)) and np.all(np.isfinite(J))
     return dict(r=r, J=J, loss=float(r @ r) if ok else np.inf, status=int(status))
+
+
+def _trial_loss(problem, u):
+    """The loss at a trial point by a forward solve alone (a rejected step costs no Jacobian);
+    inf where the simulation fails."""
+    try:
+        r, status = problem.residuals(u)
+        r = np.asarray(r)
+    except Exception as e:  # noqa: BLE001 - as in _evaluate
+        if isinstance(e, KeyboardInterrupt):
+            raise
+        return np.inf
+    return float(r @ r) if int(status) == 0 and np.all(np.isfinite(r)) else np.inf
 
 
 def _save(path, state):
@@ -180,9 +194,10 @@ def _lm_step(problem, u, cur, state):
         predicted = -(2.0 * g @ step + step @ H @ step)  # Gauss-Newton model of the decrease
         if predicted < max(PREDICTED_TOL * cur["loss"], 1e-300):
             return None, None  # converged: nothing left to gain at this noise level
-        new = _evaluate(problem, u + step)
-        if new["loss"] < cur["loss"]:
-            state["lam"] = max(state["lam"] / 3.0, 1e-12)
-            return new, step
+        if _trial_loss(problem, u + step) < cur["loss"]:
+            new = _evaluate(problem, u + step)  # the Jacobian only where the step is accepted
+            if new["loss"] < cur["loss"]:
+                state["lam"] = max(state["lam"] / 3.0, 1e-12)
+                return new, step
         state["lam"] *= 4.0
     return None, None

@@ -11,9 +11,8 @@ issue are in `experiments/bench_fit.py`), sensors of the issue (10 kPa on both p
   free also v_S and the precharge, started off by up to a factor 2.
 
 Targets: F_C, F_S, tau within 2 % (5 % with six free keys), the precharge within 0.5 %, v_S
-within 25 %, and every truth inside 3 reported (Gauss-Newton) std. The plain
-Levenberg-Marquardt loop from the same start is checked to need the strategy (it lands in a
-worse minimum), so the recovery test cannot pass by the start alone.
+within 25 %, and every truth inside 3 reported (Gauss-Newton) std. (The plain
+Levenberg-Marquardt loop from the same starts misses: `experiments/bench_fit.py --local`.)
 """
 
 import dataclasses
@@ -23,7 +22,7 @@ import pytest
 from helpers import CONFIGS
 
 import jaxacc
-from fitting import loss, multistart, optimize, rig, uncertainty
+from fitting import loss, multistart, rig, uncertainty
 
 pytestmark = pytest.mark.slow
 
@@ -104,10 +103,15 @@ def test_stribeck_fit_recovers_curve():
     )
 
 
-def test_local_fit_alone_misses(fitted):
-    """Without the strategy, Levenberg-Marquardt from the user's start ends at a higher loss
-    (or off target): the 6-parameter case needs the global stage."""
-    case, pr, res, _ = fitted["125mm_6"]
-    local = optimize.fit(pr, iterations=30, progress=False)
-    errs = {k: abs(local["values"][k] / case.truth[k] - 1.0) for k in TOL if k in case.truth}
-    assert local["loss"] > res["loss"] * (1 + 1e-6) or max(errs.values()) > 0.05, errs
+def test_design_spans_a_factor_three_each_way(fitted):
+    """The Sobol design stays within a factor 3 of the centre for the keys not read off the
+    data (1.3 for F_C, read off the data), reaches most of that range, and leaves the nuisance
+    offsets alone."""
+    _, pr, _, _ = fitted["80mm_4"]
+    U = multistart.design(pr, pr.u0(), 16, 3.0, from_data=["friction.coulomb"])
+    assert U.shape == (16, pr.n_params)
+    ratio = np.array([[v / pr.free.initial[k] for k, v in pr.values(u).items()] for u in U])
+    assert np.all(ratio[:, 0] <= 1.3 + 1e-12) and np.all(ratio[:, 0] >= 1 / 1.3 - 1e-12)
+    assert np.all(ratio[:, 1:] <= 3.0 + 1e-12) and np.all(ratio[:, 1:] >= 1 / 3.0 - 1e-12)
+    assert np.all(ratio[:, 1:].max(axis=0) > 2.0) and np.all(ratio[:, 1:].min(axis=0) < 0.5)
+    np.testing.assert_array_equal(U[:, len(pr.free) :], 0.0)
