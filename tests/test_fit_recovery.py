@@ -103,11 +103,17 @@ def test_stribeck_fit_recovers_curve():
     )
 
 
-def test_design_spans_a_factor_three_each_way(fitted):
+def test_design_spans_a_factor_three_each_way():
     """The Sobol design stays within a factor 3 of the centre for the keys not read off the
     data (1.3 for F_C, read off the data), reaches most of that range, and leaves the nuisance
-    offsets alone."""
-    _, pr, _, _ = fitted["80mm_4"]
+    offsets alone. (A problem on made-up data: the design needs no solve.)"""
+    case = rig.CASES["80mm_4"]
+    cfg = rig.start_config(jaxacc.load_config(CONFIGS / case.config), case)
+    t = np.arange(50) / 100.0
+    rng = np.random.default_rng(0)
+    cols = {"t": t, "q": np.zeros_like(t), "x": 0.05 + 1e-5 * rng.standard_normal(50)}
+    cols |= {c: 6e6 + 1e4 * rng.standard_normal(50) for c in ("p_gas", "p_hyd")}
+    pr = loss.Problem(rig.experiments(cfg, [("flat", cols)]), case.free)
     U = multistart.design(pr, pr.u0(), 16, 3.0, from_data=["friction.coulomb"])
     assert U.shape == (16, pr.n_params)
     ratio = np.array([[v / pr.free.initial[k] for k, v in pr.values(u).items()] for u in U])
