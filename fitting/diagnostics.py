@@ -195,7 +195,7 @@ def weak_directions(keys, values, cov, skip=()):
 class _Held:
     """`problem` with its free parameter `index` held at the unconstrained value `u_fixed`, the
     other entries of u free (starting at `u_start` without entry `index`): what
-    `fitting.optimize.fit` needs (u0, jacobian, values, free.keys), reusing the compiled
+    `fitting.optimize.fit` needs (u0, residuals, jacobian, values, free.keys), reusing the compiled
     Jacobian of `problem` (its column `index` dropped)."""
 
     class _Free:
@@ -212,6 +212,9 @@ class _Held:
 
     def u0(self):
         return self._u0.copy()
+
+    def residuals(self, v):
+        return self.problem.residuals(self.full(v))
 
     def jacobian(self, v):
         (r, status), J = self.problem.jacobian(self.full(v))

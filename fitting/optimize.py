@@ -9,7 +9,8 @@ per free parameter, cheaper than reverse mode for a handful of parameters: see
 - Adam (`optax.adam`, `adam_steps` iterations, learning rate `adam_lr` in u, i.e. relative
   steps for log-transformed parameters) on the gradient 2 J^T r: robust far from the optimum.
 - Levenberg-Marquardt: solve (J^T J + lambda diag J^T J) du = -J^T r, accept the step if the
-  loss falls (lambda / 3), else lambda * 4 and retry from the same point. Near the optimum this
+  loss falls (lambda / 3), else lambda * 4 and retry from the same point. A trial costs one
+  forward solve; the Jacobian is computed only at an accepted point. Near the optimum this
   is Gauss-Newton and converges in a few iterations on a least-squares problem, where L-BFGS
   needs many more loss-and-gradient evaluations. An iteration is one accepted step.
 
@@ -52,6 +53,19 @@ def _evaluate(problem, u):
     return dict(r=r, J=J, loss=float(r @ r) if ok else np.inf, status=int(status))
 
 
+def _trial_loss(problem, u):
+    """The loss at a trial point by a forward solve alone (a rejected step costs no Jacobian);
+    inf where the simulation fails."""
+    try:
+        r, status = problem.residuals(u)
+        r = np.asarray(r)
+    except Exception as e:  # noqa: BLE001 - as in _evaluate
+        if isinstance(e, KeyboardInterrupt):
+            raise
+        return np.inf
+    return float(r @ r) if int(status) == 0 and np.all(np.isfinite(r)) else np.inf
+
+
 def _save(path, state):
     tmp = Path(path).with_suffix(".tmp")
     tmp.write_text(json.dumps(state))
@@ -70,9 +84,15 @@ def fit(
     xtol=1e-8,
     progress=True,
     stop_after=None,
+    u_start=None,
+    minima=None,
 ):
     """Minimise `problem`'s loss; returns a dict with u, values, loss, iterations, history, and
     the final residuals r and Jacobian J (for `fitting.uncertainty`).
+
+    `u_start`: the starting u (default `problem.u0()`, the config's values). `minima`: the
+    distinct minima of a global search (`fitting.multistart`), kept in the checkpoint and
+    returned as `result["minima"]`.
 
     `stop_after` (iterations) interrupts the loop as if killed after a checkpoint (for tests
     of `resume`).
@@ -81,7 +101,7 @@ def fit(
     if ckpt is not None:
         ckpt.parent.mkdir(parents=True, exist_ok=True)
     opt = optax.adam(adam_lr)
-    u0 = problem.u0()
+    u0 = problem.u0() if u_start is None else np.asarray(u_start, float)
     adam_state = opt.init(jnp.asarray(u0))
     treedef = jax.tree.structure(adam_state)
     state = dict(
@@ -92,6 +112,7 @@ def fit(
         adam=[np.asarray(x).tolist() for x in jax.tree.leaves(adam_state)],
         done=False,
         keys=problem.free.keys,
+        minima=minima,
     )
     if resume:
         if ckpt is None or not ckpt.exists():
@@ -161,6 +182,7 @@ def fit(
         converged=bool(state["done"]),
         r=cur["r"],
         J=cur["J"],
+        minima=state.get("minima"),
     )
 
 
@@ -176,9 +198,10 @@ def _lm_step(problem, u, cur, state):
         predicted = -(2.0 * g @ step + step @ H @ step)  # Gauss-Newton model of the decrease
         if predicted < max(PREDICTED_TOL * cur["loss"], 1e-300):
             return None, None  # converged: nothing left to gain at this noise level
-        new = _evaluate(problem, u + step)
-        if new["loss"] < cur["loss"]:
-            state["lam"] = max(state["lam"] / 3.0, 1e-12)
-            return new, step
+        if _trial_loss(problem, u + step) < cur["loss"]:
+            new = _evaluate(problem, u + step)  # the Jacobian only where the step is accepted
+            if new["loss"] < cur["loss"]:
+                state["lam"] = max(state["lam"] / 3.0, 1e-12)
+                return new, step
         state["lam"] *= 4.0
     return None, None

@@ -253,14 +253,16 @@ def run_fit(
     adam_steps=0,
     progress=True,
     profile=(),
+    starts=16,
 ):
     """The `jaxacc fit` command; returns the report dict and the paths written.
 
     Checks in the order a user fixes them: the options, the config, the free keys, the data
-    files (`fitting.data.check_fittable`), the checkpoint (`check_resume`); then fits, assesses
-    (`fitting.diagnostics.assess`, profile intervals of the keys in `profile`, or all free keys
-    for `profile == "all"`), prints the warnings on stderr and writes fitted.toml, report.json
-    and fit.png."""
+    files (`fitting.data.check_fittable`), the checkpoint (`check_resume`); then fits (the
+    global search of `fitting.multistart.fit_global` with `starts` design points; 0, or a
+    resume: the local fit alone), assesses (`fitting.diagnostics.assess`, profile intervals of
+    the keys in `profile`, or all free keys for `profile == "all"`), prints the warnings on
+    stderr and writes fitted.toml, report.json and fit.png."""
     import sys
 
     from jaxacc.config import load
@@ -269,11 +271,12 @@ def run_fit(
     from .data import check_fittable, experiment, read_measurement
     from .diagnostics import assess
     from .loss import Problem
-    from .optimize import fit
+    from .multistart import fit_global
     from .transforms import FreeParameters
 
     _count("--iterations", iterations)
     _count("--adam", adam_steps)
+    _count("--starts", starts)
     cfg = load(config)
     keys = [k.strip() for k in ",".join(free).split(",") if k.strip()]
     FreeParameters(cfg.params, keys)  # names an unknown key before the data are read
@@ -294,13 +297,15 @@ def run_fit(
     out.mkdir(parents=True, exist_ok=True)
     if not resume:
         write_json(out / INPUTS_FILE, inputs)
-    result = fit(
+    result = fit_global(  # fitting.multistart; starts=0 or resume: the local fit alone
         problem,
+        starts=starts,
         iterations=iterations,
         adam_steps=adam_steps,
         out_dir=out,
         resume=resume,
         progress=progress,
+        log=lambda m: print(f"jaxacc: {m}", file=sys.stderr),
     )
     diag = assess(problem, result, profile_keys=profile)
     diag["r"] = result["r"]

@@ -76,6 +76,7 @@ def _fit(args):
         iterations=args.iterations,
         adam_steps=args.adam,
         profile=profile,
+        starts=args.starts,
     )
     for p in paths:
         print(f"wrote {p}")
@@ -188,6 +189,9 @@ def parser():
         const="all",
         metavar="KEY,KEY,...",
         help="profile-likelihood intervals of these free keys (all without a value)",
+    )
+    f.add_argument(
+        "--starts", type=int, default=16, help="multi-start design points (0: local fit only)"
     )
     f.set_defaults(func=_fit)
     w = sub.add_parser("sweep", help="design metrics over a cartesian product of values")
