@@ -66,7 +66,7 @@ def main():
         sol = sim(cfg.model, cfg.params, cfg.settings)
         jax.block_until_ready(sol.ts)
         if int(sol.status) != 0:
-            raise SystemExit(f"{case}/{model}: {jaxacc.STATUS[int(sol.status)]}")
+            raise SystemExit(f"{case}/{model}: {jaxacc.Status(int(sol.status)).message}")
         results[(case, model)] = report.columns(cfg.model, sol)
 
     print(

@@ -28,7 +28,7 @@ def run(name):
     cfg = jaxacc.load_config(ROOT / "configs" / f"{name}.toml")
     sol = eqx.filter_jit(jaxacc.simulate)(cfg.model, cfg.params, cfg.settings)
     if int(sol.status) != 0:
-        raise SystemExit(f"{name}: {jaxacc.STATUS[int(sol.status)]}")
+        raise SystemExit(f"{name}: {jaxacc.Status(int(sol.status)).message}")
     return cfg, sol
 
 

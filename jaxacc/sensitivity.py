@@ -19,7 +19,7 @@ import numpy as np
 
 from . import metrics as M
 from . import parameters
-from .solve import OK, STATUS, simulate
+from .solve import Status, simulate
 
 
 def fmt(v):
@@ -69,7 +69,7 @@ def write(path, cfg, keys, rows_ok, metrics_ok):
     x0, val, jac, status = local_sensitivities(cfg, keys)
     # Cells that cannot be computed stay empty, with the cause in the last column (never NaN,
     # never a made-up 0).
-    nominal_cause = "" if status == OK else f"nominal run failed: {STATUS[status]}"
+    nominal_cause = "" if status == Status.OK else f"nominal run failed: {Status(status).message}"
     p = Path(path)
     with p.open("w", newline="") as f:
         w = csv.writer(f)
