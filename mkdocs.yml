@@ -8,10 +8,9 @@ docs_dir: docs
 site_dir: site
 strict: true
 
-# Not pages of the site: the proposed short README (the coordinator moves it to README.md) and the
-# result tables that experiments/docs_figures.py writes for the pages to include (pymdownx.snippets).
+# Not pages of the site: the result tables that experiments/docs_figures.py writes for the pages
+# to include (pymdownx.snippets).
 exclude_docs: |
-  README-proposal.md
   snippets/
 
 theme:
@@ -80,6 +79,12 @@ nav:
       - simulate: simulate.md
       - sweep: sweep.md
       - montecarlo: montecarlo.md
+      - fit: fit.md
+      - "fit: diagnostics": fit-diagnostics.md
+      - monitor: monitor.md
+      - "export-fmu and the component API": system.md
+      - "sweep and montecarlo on a cluster": cluster.md
+  - Errors and status codes: errors.md
   - Python API: api.md
   - Validation: validation.md
   - Performance: performance.md

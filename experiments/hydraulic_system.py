@@ -58,6 +58,7 @@ import numpy as np  # noqa: E402
 
 import jaxacc  # noqa: E402
 from jaxacc import parameters as P  # noqa: E402
+from jaxacc.accumulator import balanced_start  # noqa: E402
 from jaxacc.solve import implicit_solver  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
@@ -110,7 +111,7 @@ def accumulator_component(model, params, precharge=None, gas_volume=None):
     """`jaxacc.Component` of a config's model and parameters without energy integrals, starting
     in force balance with the line (the config's `initial.position` ignored), optionally with
     another precharge [Pa] and nominal gas volume [m^3]."""
-    model = replace(model, energy=False, position_given=False)
+    model, params = balanced_start(replace(model, energy=False), params)
     if precharge is not None:
         params = P.set(params, "gas.precharge_pressure", precharge)
     if gas_volume is not None:

@@ -36,6 +36,7 @@ import equinox as eqx
 import numpy as np
 
 from fitting.data import with_input
+from jaxacc.accumulator import balanced_start
 from jaxacc.solve import Status, simulate
 
 RUNS = ("sine", "rise", "step")
@@ -361,8 +362,7 @@ def valve_columns(cfg, duration, p_from, p_to, rate=100.0, t_open=0.5, opening=0
     SPEC section 1), then the line pressure ramps to `p_to` over `opening` [s] from `t_open`."""
     t = np.arange(int(round(duration * rate)) + 1) / rate
     value = p_from + (p_to - p_from) * np.clip((t - t_open) / opening, 0.0, 1.0)
-    model, params = with_input(cfg, t, value, "pressure")
-    model = dataclasses.replace(model, position_given=False)
+    model, params = balanced_start(*with_input(cfg, t, value, "pressure"))
     sol = _simulate(model, params, _settings(cfg, duration, rate))
     if int(sol.status) != 0:
         raise RuntimeError(f"rig valve run: simulation failed (status {int(sol.status)})")

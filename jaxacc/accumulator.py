@@ -13,6 +13,8 @@ State vector (physical units), in this order:
     Q_ambient [J]                                   heat wall -> ambient, if `energy` and [wall]
 """
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -45,6 +47,14 @@ def _flags(p: Parameters):
         position_given=p.initial.position is not None,
         gas_temperature_given=p.initial.gas_temperature is not None,
     )
+
+
+def balanced_start(model: "Accumulator", p: Parameters):
+    """`(model, params)` with `initial.position` not given (None), so that the piston starts
+    where the gas balances the input at t = 0 (SPEC section 1's default for a line pressure):
+    the flags follow the parameters, as `Accumulator.for_parameters` derives them."""
+    p = eqx.tree_at(lambda q: q.initial.position, p, None, is_leaf=lambda x: x is None)
+    return dataclasses.replace(model, position_given=False), p
 
 
 class Derived(eqx.Module):

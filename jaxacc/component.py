@@ -22,7 +22,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .accumulator import Accumulator, Derived
+from .accumulator import Accumulator, Derived, balanced_start
 from .errors import ConfigError
 from .inputs import QUANTITIES
 from .parameters import Parameters
@@ -126,12 +126,12 @@ class Component(eqx.Module):
         `initial.position`, so that `initial_state` puts the piston where the gas balances the
         port pressure (SPEC section 1's default). A pressure port needs the config's `[orifice]`
         (the restriction between the line and the accumulator's fluid volume)."""
-        if quantity == "pressure" and "orifice" not in cfg.raw:
+        if quantity == "pressure" and cfg.params.orifice is None:
             _no_orifice(cfg.path)
-        model = replace(cfg.model, energy=energy, position_given=cfg.model.position_given)
+        model, params = replace(cfg.model, energy=energy), cfg.params
         if balanced:
-            model = replace(model, position_given=False)
-        return cls(model, cfg.params, quantity)
+            model, params = balanced_start(model, params)
+        return cls(model, params, quantity)
 
     @property
     def state_names(self):

@@ -118,7 +118,7 @@ class Monitor:
             raise DataError(
                 f"monitor: measured channels must be among {MEASURABLE}, got {channels}"
             )
-        if quantity == "pressure" and "orifice" not in cfg.raw:
+        if quantity == "pressure" and cfg.params.orifice is None:
             raise ConfigError("a line-pressure input ('p_line') needs an [orifice] table")
         self.cfg, self.tuning, self.quantity = cfg, tuning, quantity
         self.channels = tuple(c for c in MEASURABLE if c in channels)

@@ -181,9 +181,11 @@ class QuadratureLU(lx.AbstractLinearSolver):
 
 
 # Default root finder of the implicit stages, in one place (`implicit_solver`,
-# docs/performance.md): "chord" took the same steps to the same accuracy as "newton" in about
-# half the time (experiments/work_precision.py).
-ROOT_FINDER = "chord"
+# docs/performance.md). "chord" took the same steps to the same accuracy as "newton" on the
+# 100 mm flow sine in 1/1.2 of the time (experiments/work_precision.py), but it reaches the step
+# limit on the 6 -> 13 MPa valve opening of the 80 mm rig case (`fitting.rig.CASES["80mm_4"]`),
+# which "newton" solves in 22 s: Newton stays the default until Chord is robust on every case.
+ROOT_FINDER = "newton"
 
 
 def implicit_solver(name, rtol=1e-6, n_quadratures=0, root_finder=None):

@@ -53,14 +53,14 @@ def test_shipped_tolerance_against_tight_solve(simulate_jit, cycle_100mm):
 
 
 def test_implicit_solver_root_finders():
-    """`implicit_solver` builds Chord (the default) or Newton stage solves and refuses others."""
+    """`implicit_solver` builds Newton (the default) or Chord stage solves and refuses others."""
     import optimistix as optx
 
     from jaxacc import solve
 
-    assert isinstance(solve.implicit_solver("Kvaerno5", 1e-6, 8).root_finder, optx.Chord)
-    newton = solve.implicit_solver("Kvaerno5", 1e-6, 8, root_finder="newton")
-    assert isinstance(newton.root_finder, optx.Newton)
+    assert isinstance(solve.implicit_solver("Kvaerno5", 1e-6, 8).root_finder, optx.Newton)
+    chord = solve.implicit_solver("Kvaerno5", 1e-6, 8, root_finder="chord")
+    assert isinstance(chord.root_finder, optx.Chord)
     with pytest.raises(ValueError, match="root finder"):
         solve.implicit_solver("Kvaerno5", 1e-6, 8, root_finder="broyden")
 
