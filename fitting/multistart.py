@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxacc import parameters as P
-from jaxacc.errors import ConfigError
+from jaxacc.errors import ConfigError, DataError
 
 from .optimize import fit
 
@@ -271,16 +271,24 @@ def fit_global(
     )
     t0 = time.perf_counter()
     results = []
+    failed = []
     for j, i in enumerate(picks):
-        res = fit(
-            problem,
-            iterations=iterations,
-            adam_steps=adam_steps,
-            u_start=U[i],
-            progress=progress and j == 0,
-        )
+        try:
+            res = fit(
+                problem,
+                iterations=iterations,
+                adam_steps=adam_steps,
+                u_start=U[i],
+                progress=progress and j == 0,
+            )
+        except DataError as e:  # a forward solve succeeded there, its Jacobian did not
+            failed.append(e)
+            say(f"polish {j + 1}/{len(picks)}: candidate #{i} skipped: {e}")
+            continue
         results.append(res)
         say(f"polish {j + 1}/{len(picks)}: loss {res['loss']:.6g} in {res['iterations']} it")
+    if not results:
+        raise failed[0]
     timing["polish"] = time.perf_counter() - t0
     results.sort(key=lambda r: r["loss"])
     keep = distinct(np.array([r["u"][:k] for r in results]))

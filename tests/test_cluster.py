@@ -219,6 +219,7 @@ def test_client_killed_then_resumed_gives_the_same_bytes(
     script = f"""
 import jaxacc
 from jaxacc import montecarlo
+jaxacc.setup.configure_process()  # what the jaxacc command does at start-up
 cfg = jaxacc.load_config({str(short_toml)!r})
 montecarlo.run(cfg, {N}, seed={SEED}, out={str(tmp_path)!r}, chunk={CHUNK}, block={BLOCK},
                progress=False, sensitivity=False, plots=False, scheduler={dask_cluster!r})
