@@ -16,14 +16,14 @@ import shutil
 import time
 from pathlib import Path
 
-from jaxacc import cli
-from jaxacc.config import load
 from jaxacc.setup import configure_process
 
-configure_process()  # float64 and the compilation cache, as the CLI does
+configure_process()  # EQX_ON_ERROR=nan, float64, the compilation cache: as the CLI does
 
 from fitting import rig  # noqa: E402
 from fitting.report import dumps_toml, fitted_config  # noqa: E402
+from jaxacc import cli  # noqa: E402
+from jaxacc.config import load  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE = "80mm_4"
