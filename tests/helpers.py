@@ -107,3 +107,21 @@ BAD_CSVS = {
     ),
     "unknown_column": ("t,q_lpm\n0.0,0.0\n1.0,1.0\n", ("row 1", "q_lpm")),
 }
+
+
+# The short identification case of tests/test_fitting.py and tests/test_fit_diagnostics.py:
+# configs/piston_100mm.toml with tau = 2 s as the truth, four free keys started a few % off.
+FREE = ["friction.coulomb", "friction.static", "friction.viscous", "gas.thermal_time_constant"]
+TRUTH = {
+    "friction.coulomb": 150.0,
+    "friction.static": 200.0,
+    "friction.viscous": 400.0,
+    "gas.thermal_time_constant": 2.0,
+}
+START = {
+    "friction.coulomb": 145.0,
+    "friction.static": 206.0,
+    "friction.viscous": 380.0,
+    "gas.thermal_time_constant": 2.1,
+}
+RUNS = {"sine": 2.0, "step": 4.0}  # run: duration [s]

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import FREE, RUNS, START, TRUTH
 from scipy import stats
 
 from fitting import data, diagnostics, loss, optimize, rig
@@ -20,20 +21,6 @@ from fitting.report import dumps_toml, fitted_config
 from jaxacc import parameters as P
 from jaxacc.cli import main
 
-FREE = ["friction.coulomb", "friction.static", "friction.viscous", "gas.thermal_time_constant"]
-TRUTH = {
-    "friction.coulomb": 150.0,
-    "friction.static": 200.0,
-    "friction.viscous": 400.0,
-    "gas.thermal_time_constant": 2.0,
-}
-START = {
-    "friction.coulomb": 145.0,
-    "friction.static": 206.0,
-    "friction.viscous": 380.0,
-    "gas.thermal_time_constant": 2.1,
-}
-RUNS = {"sine": 2.0, "step": 4.0}  # run: duration [s]
 SEED = 0
 
 

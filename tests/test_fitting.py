@@ -17,28 +17,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import short
+from helpers import FREE, RUNS, START, TRUTH, short
 
 import jaxacc
 from fitting import data, loss, optimize, rig, uncertainty
 from fitting.report import dumps_toml, fitted_config
 from jaxacc import parameters as P
 from jaxacc.errors import ConfigError, DataError
-
-FREE = ["friction.coulomb", "friction.static", "friction.viscous", "gas.thermal_time_constant"]
-TRUTH = {
-    "friction.coulomb": 150.0,
-    "friction.static": 200.0,
-    "friction.viscous": 400.0,
-    "gas.thermal_time_constant": 2.0,
-}
-START = {
-    "friction.coulomb": 145.0,
-    "friction.static": 206.0,
-    "friction.viscous": 380.0,
-    "gas.thermal_time_constant": 2.1,
-}
-RUNS = {"sine": 2.0, "step": 4.0}  # run: duration [s]
 
 
 @pytest.fixture(scope="session")
