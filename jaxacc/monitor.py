@@ -124,7 +124,12 @@ class Monitor:
         self.channels = tuple(c for c in MEASURABLE if c in channels)
         self.noise = np.array([float(noise[c]) for c in self.channels])
         self.model = model = _filter_model(cfg.model)
-        p = cfg.params
+        # the parameters of the filter's model: the config's, with a [leakage] table whose
+        # coefficient the filter estimates (its flags then agree: Accumulator.for_parameters)
+        no_leak = P.Leakage(coefficient=jnp.asarray(0.0), outside_pressure=jnp.asarray(P_OUT))
+        self.params = p = eqx.tree_at(
+            lambda q: q.leakage, cfg.params, no_leak, is_leaf=lambda x: x is None
+        )
         self.m0 = float(gas_mass(model.eos, p.gas, p.geometry.gas_volume, model.mass_given))
         d = model.derived(p)
         self.scales = np.asarray(d.scales)
@@ -153,7 +158,7 @@ class Monitor:
 
     # --- set-up ------------------------------------------------------------------------------
     def _nominal_precharge(self):
-        p = self.cfg.params
+        p = self.params
         if self.model.mass_given:
             return self.model.eos.pressure(
                 p.gas.precharge_temperature, p.geometry.gas_volume / p.gas.mass
@@ -166,7 +171,7 @@ class Monitor:
 
     def _unpack(self, s, t0, t1, u, ta):
         """(y physical, params, derived) of filter state `s` over the interval [t0, t1]."""
-        p = self.cfg.params
+        p = self.params
         y = s[: self.n_base] * self.scales
         ex = lambda n: jnp.exp(s[self.i(n)])  # noqa: E731
         fr = eqx.tree_at(
@@ -225,7 +230,7 @@ class Monitor:
         q_diag = np.array([drift.get(n, tn.state_noise) ** 2 for n in self.names])
 
         ix = self.i("x")
-        area, x_scale = float(self.cfg.params.geometry.area), float(self.scales[ix])
+        area, x_scale = float(self.params.geometry.area), float(self.scales[ix])
 
         def q_input(u, h):
             """Process noise of x from the input's error: a flow known to `input_error`
@@ -261,7 +266,7 @@ class Monitor:
         return step
 
     def _make_summary(self):
-        p = self.cfg.params
+        p = self.params
         eos = self.model.eos
         scale = dict(zip(self.model.state_names, self.scales, strict=True))
 
@@ -302,7 +307,7 @@ class Monitor:
     def _initial(self, t, u, z, ta):
         """Filter state and covariance at the first sample: at rest at the measurements."""
         tn, model = self.tuning, self.model
-        p = self.cfg.params
+        p = self.params
         g = p.geometry
         meas = dict(zip(self.channels, z, strict=True))
         t_amb = float(ta) if ta is not None else float(p.ambient.temperature)
