@@ -81,7 +81,7 @@ def reference(cfg, model, ts):
     return ys
 
 
-def jaxacc_variant(cfg, solver, rtol, root_finder=None, rate=RATE):
+def jaxacc_variant(cfg, solver, rtol, root_finder=None, rate=RATE, dense_output="projected"):
     """A compiled `() -> Solution` for one jaxacc variant, and its compile time."""
     import jax
 
@@ -96,6 +96,7 @@ def jaxacc_variant(cfg, solver, rtol, root_finder=None, rate=RATE):
         rtol=rtol,
         atol=rtol * s.atol / s.rtol,
         max_steps=s.max_steps,
+        dense_output=dense_output,
     )
     orig = S.implicit_solver
 
@@ -119,19 +120,19 @@ def jaxacc_states(sol):
 def grid(quick):
     """(label, kind, options, rtols) of every curve."""
     k5 = [1e-4, 1e-5, 1e-6, 1e-7]
+
+    def opt(solver="Kvaerno5", root_finder="newton", dense_output="projected"):
+        return dict(solver=solver, root_finder=root_finder, dense_output=dense_output)
+
     jx = [
-        ("jaxacc Kvaerno5 chord", "jaxacc", dict(solver="Kvaerno5", root_finder="chord"), k5),
-        (
-            "jaxacc Kvaerno5 newton",
-            "jaxacc",
-            dict(solver="Kvaerno5", root_finder="newton"),
-            k5[1:3],
-        ),
-        ("jaxacc Kvaerno4 chord", "jaxacc", dict(solver="Kvaerno4", root_finder="chord"), k5[1:3]),
-        ("jaxacc Kvaerno3 chord", "jaxacc", dict(solver="Kvaerno3", root_finder="chord"), k5[1:3]),
+        ("jaxacc Kvaerno5 (default)", "jaxacc", opt(), k5),
+        ("jaxacc Kvaerno5 diffrax cubic", "jaxacc", opt(dense_output="hermite"), k5[:3]),
+        ("jaxacc Kvaerno5 chord", "jaxacc", opt(root_finder="chord"), k5[:3]),
+        ("jaxacc Kvaerno4", "jaxacc", opt(solver="Kvaerno4"), k5[1:3]),
+        ("jaxacc Kvaerno3", "jaxacc", opt(solver="Kvaerno3"), k5[1:3]),
     ]
-    if quick:  # the chord curve and the former default (newton, rtol 1e-6)
-        jx = [(*jx[0][:3], k5[:3]), (*jx[1][:3], [1e-6])]
+    if quick:  # the default curve and diffrax's cubic dense output
+        jx = jx[:2]
     base = [
         ("scipy Radau", "Radau", {}, [1e-4, 1e-5, 1e-6, 1e-7, 1e-8]),
         ("CVODE BDF order<=2", "CVODE2", {}, [1e-4, 1e-5, 1e-6, 1e-7]),
@@ -178,7 +179,9 @@ def main():
     runs = []  # dict(label, rtol, call, errors, times, extra)
     for label, _, opt, rtols in jx:
         for rtol in rtols:
-            call, tc = jaxacc_variant(cfg, opt["solver"], rtol, opt["root_finder"])
+            call, tc = jaxacc_variant(
+                cfg, opt["solver"], rtol, opt["root_finder"], dense_output=opt["dense_output"]
+            )
             sol = call()
             extra = f"{int(sol.steps)}+{int(sol.rejected_steps)} steps, status {int(sol.status)}"
             runs.append(

@@ -89,6 +89,13 @@ class Accumulator(eqx.Module):
         return names
 
     @property
+    def fast_states(self):
+        """The stiff pair: piston velocity and fluid pressure (eqs. 4-5 and 11), the ~kHz
+        piston-on-oil mode. Their rates amplify state errors (dp_hyd/dt = B/V_hyd (q - A v)),
+        so the saved samples solve them from the interpolant's slope (`jaxacc.dense.project`)."""
+        return ("v", "p_hyd")
+
+    @property
     def n_quadratures(self):
         """How many trailing states are pure integrals (the energy bookkeeping): no rate
         depends on them, so the implicit solver may treat them as quadratures."""

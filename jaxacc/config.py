@@ -108,6 +108,12 @@ SCHEMA = {
         "rtol": Key(default=1e-6, **POS),
         "atol": Key(default=1e-9, **POS),
         "max_steps": Key("int", 200_000, low=0.0, high_inclusive=2**31 - 1),
+        "dense_output": Key(
+            "str",
+            "projected",
+            choices=("projected", "hermite"),
+            doc="samples between steps: quintic + stiff-pair projection, or diffrax's cubic",
+        ),
     },
     "wall": {
         "heat_capacity": Key(**POS, doc="C_w [J/K]"),

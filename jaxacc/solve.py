@@ -16,8 +16,10 @@ import jax
 import jax.numpy as jnp
 import jax.scipy as jsp
 import lineax as lx
+import numpy as np
 import optimistix as optx
 
+from . import dense
 from .accumulator import Accumulator
 from .parameters import Parameters
 from .setup import require_float64
@@ -71,6 +73,7 @@ class Settings(eqx.Module):
     rtol: float = eqx.field(static=True, default=1e-6)
     atol: float = eqx.field(static=True, default=1e-9)
     max_steps: int = eqx.field(static=True, default=200_000)
+    dense_output: str = eqx.field(static=True, default="projected")  # see `jaxacc.dense`
 
     @property
     def n_samples(self):
@@ -86,9 +89,14 @@ class Settings(eqx.Module):
         are followed by one at `duration` itself (a shorter last interval): the run covers the
         horizon that was asked for, never less (docs/errors.md, "Horizon").
         """
+        return jnp.asarray(self.sample_times)
+
+    @property
+    def sample_times(self):
+        """`ts` as a numpy array (static: known before tracing)."""
         whole, extra = _intervals(self.duration, self.sample_rate)
-        ts = jnp.arange(whole + 1) / self.sample_rate
-        return jnp.append(ts, self.duration) if extra else ts
+        ts = np.arange(whole + 1) / self.sample_rate
+        return np.append(ts, self.duration) if extra else ts
 
 
 def _intervals(duration, sample_rate):
@@ -291,22 +299,30 @@ def simulate(model: Accumulator, params: Parameters, settings: Settings, adjoint
     controller = diffrax.PIDController(rtol=settings.rtol, atol=settings.atol)
     if jumps is not None:
         controller = diffrax.ClipStepSizeController(controller, jump_ts=jumps)
+    solver = implicit_solver(settings.solver, settings.rtol, model.n_quadratures)
+    projected = settings.dense_output == "projected"
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(lambda t, y, args: jnp.where(go, model(t, y, args), 0.0)),
-        implicit_solver(settings.solver, settings.rtol, model.n_quadratures),
+        dense.dense_solver(solver, settings.dense_output),
         t0=0.0,
         t1=ts[-1],
         dt0=None,
         y0=y0,
         args=(params, derived),
-        saveat=diffrax.SaveAt(ts=ts),
+        saveat=dense.saveat(settings.sample_times) if projected else diffrax.SaveAt(ts=ts),
         stepsize_controller=controller,
         max_steps=settings.max_steps,
         event=_cavitation_event(model),
         throw=False,
         adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
     )
-    ys = jnp.where(go, sol.ys * derived.scales, jnp.nan)
+    ys = sol.ys
+    if projected:  # the stiff pair solved from the interpolant's slope (`jaxacc.dense`)
+        fast = [model.index(n) for n in model.fast_states]
+        ys = dense.project(
+            model, fast, settings.sample_times, ys[0], ys[1], (params, derived), jumps
+        )
+    ys = jnp.where(go, ys * derived.scales, jnp.nan)
     states = {n: ys[:, i] for i, n in enumerate(model.state_names)}
     _, outputs = jax.vmap(lambda t, y: model.evaluate(t, y, params, derived))(ts, ys)
     outputs = {k: jnp.broadcast_to(v, ts.shape) for k, v in outputs.items()}

@@ -5,7 +5,6 @@ SPEC asks for < 1e-3 relative in pressure and a few mK; we assert 1e-5 and 1 mK 
 and ~1e-6 K, see the printed numbers).
 """
 
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import short
@@ -95,8 +94,10 @@ def test_horizon_ends_at_the_duration():
         s = jaxacc.Settings(duration=duration, sample_rate=rate)
         np.testing.assert_allclose(np.asarray(s.ts), expect, rtol=0, atol=1e-15)
         assert s.n_samples == len(expect) and float(s.ts[-1]) == duration
-    whole = jaxacc.Settings(duration=62.5, sample_rate=100.0)  # the shipped horizon, bit for bit
-    assert np.array_equal(np.asarray(whole.ts), np.asarray(jnp.arange(6251) / 100.0))
+    # whole horizons: k / sample_rate, correctly rounded (numpy division; XLA divides by a
+    # reciprocal, 1 ulp off in some entries, which the grid had before the dense-output change)
+    whole = jaxacc.Settings(duration=62.5, sample_rate=100.0)
+    assert np.array_equal(np.asarray(whole.ts), np.arange(6251) / 100.0)
 
 
 def test_last_sample_is_the_state_at_the_duration(simulate_jit, cycle_100mm, horizon_settings):
