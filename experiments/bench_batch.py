@@ -7,8 +7,10 @@
    of `--reps` interleaved repetitions), the sample
    error of the nominal member against the rtol 1e-10 Radau solve of the numpy model, and, in
    the same process and interleaved, one simulation of the plain-numpy baselines
-   (`baseline_numpy.py`: CVODE BDF order <= 2 and scipy Radau, one core each) at `--base-rtol`.
-   Prints the machine and the ratios (baseline s/simulation over jaxacc s/sample).
+   (`baseline_numpy.py`: CVODE BDF order <= 2 and scipy Radau, one core each) at each
+   `--base-rtol`. Prints the machine, the CPU/wall ratio of the batched call (cores it used)
+   and the ratio at equal sample error: the best baseline's time per simulation, log-log
+   interpolated to the nominal member's sample error, over jaxacc's time per sample.
 2. `--montecarlo N [--duration D]`: peak resident memory (`resource.getrusage` maxrss) of an
    N-sample `montecarlo.run` (default chunk 256), with its wall time and rate.
 
@@ -35,7 +37,7 @@ from jaxacc.batch import Batch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import baseline_numpy as bn  # noqa: E402
-from work_precision import machine, reference  # noqa: E402
+from work_precision import interp_time, machine, reference  # noqa: E402
 
 jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
 
@@ -55,7 +57,7 @@ def settings(cfg, duration, rate=50.0, rtol=None):
     )
 
 
-def bench_batch(blocks, rtol, base_rtol, reps):
+def bench_batch(blocks, rtol, base_rtols, reps):
     cfg = jaxacc.load_config(CONFIG)
     cfg = dataclasses.replace(cfg, settings=settings(cfg, 62.5, rtol=rtol))
     s = cfg.settings
@@ -81,33 +83,52 @@ def bench_batch(blocks, rtol, base_rtol, reps):
             flush=True,
         )
         engines[b] = eng
+        err_nominal = err
     base = {"CVODE BDF order<=2": "CVODE2", "scipy Radau": "Radau"}
     if not bn.cvode_available():
         base.pop("CVODE BDF order<=2")
-    bt = {k: [] for k in base}
-    one = {b: [] for b in blocks}
+    runs = {(label, r): [] for label in base for r in base_rtols}
     berr = {}
+    one = {b: [] for b in blocks}
+    cpu = {b: [] for b in blocks}
     for _ in range(reps):  # interleaved
         for b, eng in engines.items():
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             eng.run(rows[:b])
             one[b].append(time.perf_counter() - t)
-        for label, kind in base.items():
-            ys, info = bn.run(model, ts, kind, base_rtol, base_rtol * 1e-3)
-            bt[label].append(info["wall"])
-            berr[label] = bn.sample_errors(ys, ref)["err"]
-    for label in base:
+            cpu[b].append(time.process_time() - c)
+        for label, r in runs:
+            ys, info = bn.run(model, ts, base[label], r, r * 1e-3)
+            runs[label, r].append(info["wall"])
+            berr[label, r] = bn.sample_errors(ys, ref)["err"]
+    for (label, r), t in runs.items():
         print(
-            f"{label} rtol {base_rtol:g}: {min(bt[label]) * 1e3:.1f} ms/simulation (min of "
-            f"{reps}, median {np.median(bt[label]) * 1e3:.1f}), sample error {berr[label]:.2e}"
+            f"{label} rtol {r:g}: {min(t) * 1e3:.1f} ms/simulation (min of {reps}, median "
+            f"{np.median(t) * 1e3:.1f}), sample error {berr[label, r]:.2e}; one core"
         )
-    best = min(base, key=lambda k: min(bt[k]))
+    # the best baseline at the nominal member's sample error, log-log interpolated per solver
+    at = {}
+    for label in base:
+        curve = [(min(runs[label, r]), berr[label, r]) for r in base_rtols]
+        t = interp_time(curve, err_nominal)
+        if t is not None:
+            at[label] = t
     for b in blocks:
         marg = min(one[b]) / b
-        print(
+        i = int(np.argmin(one[b]))
+        line = (
             f"block {b}: {marg * 1e3:.2f} ms/sample (one block min {min(one[b]):.2f} s, median "
-            f"{np.median(one[b]):.2f} s); {best} / this: {min(bt[best]) / marg:.1f}x"
+            f"{np.median(one[b]):.2f} s; CPU/wall {cpu[b][i] / one[b][i]:.2f})"
         )
+        if at:
+            best = min(at, key=at.get)
+            line += (
+                f"; at equal sample error {err_nominal:.2e}: {best} {at[best] * 1e3:.1f} ms, "
+                f"{at[best] / marg:.1f}x"
+            )
+        else:
+            line += "; no baseline curve reaches its sample error (widen --base-rtol)"
+        print(line)
 
 
 def bench_montecarlo(n, duration, chunk=256, out=None):
@@ -136,7 +157,7 @@ if __name__ == "__main__":
     ap.add_argument("--out")
     ap.add_argument("--blocks", type=int, nargs="+", default=[16, 64, 256])
     ap.add_argument("--rtol", type=float, default=None, help="jaxacc rtol (default: config's)")
-    ap.add_argument("--base-rtol", type=float, default=1e-6)
+    ap.add_argument("--base-rtol", type=float, nargs="+", default=[1e-5, 1e-6, 1e-7])
     ap.add_argument("--reps", type=int, default=3)
     a = ap.parse_args()
     if a.montecarlo:

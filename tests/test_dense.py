@@ -82,3 +82,15 @@ def test_projected_samples_are_as_accurate_as_the_steps(loose_sine):
 def test_unknown_dense_output_is_refused():
     with pytest.raises(ValueError, match="dense output"):
         dense.dense_solver(None, "linear")
+
+
+def test_sample_at_an_input_jump_keeps_the_step_end(reference_case):
+    """The 80 mm pressure step (8 -> 16 MPa at t = 1 s, a sample there): the solver steps to the
+    jump, so that sample is a step end and is not projected (its difference quotient would mix
+    both sides of the jump: 1.8e-6 relative when it was). Against the independent reference."""
+    cfg, sol, ref = reference_case("pressure_step_80mm")
+    rel = np.abs(np.asarray(sol.states["p_hyd"]) / ref["p_hyd"] - 1.0)
+    at_jump = int(np.argmin(np.abs(ref["t"] - 1.0)))
+    print(f"\np_hyd at the jump {rel[at_jump]:.1e}, largest {rel.max():.1e}")
+    assert rel[at_jump] < 2e-7
+    assert rel.max() < 5e-7
