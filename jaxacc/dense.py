@@ -90,6 +90,10 @@ class ThreePointHermite(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedS
         return self.solver.term_structure
 
     @property
+    def scan_kind(self):  # set by diffrax's ForwardMode / DirectAdjoint on the wrapped solver
+        return self.solver.scan_kind
+
+    @property
     def root_finder(self):
         return self.solver.root_finder
 
