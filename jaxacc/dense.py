@@ -170,16 +170,17 @@ def project(vector_field, fast, ts, ys, ys_shifted, args, jumps=None):
     interpolated value (non-finite samples, after a terminating event, are left as they are).
     So does a sample whose difference quotient spans one of the input's `jumps`: the solver
     steps to a jump exactly, so the sample there is a step end, and the slope a mix of both sides.
+    The first sample is the initial state itself and is kept as given.
     """
     fast = jnp.asarray(fast)
     shifted = slope_times(ts)
     slopes = (ys_shifted - ys) / jnp.asarray(shifted - np.asarray(ts))[:, None]
-    keep = jnp.zeros(len(shifted), dtype=bool)
+    keep = jnp.arange(len(shifted)) == 0  # t = 0: the initial state, exact
     if jumps is not None:
         lo, hi = np.minimum(ts, shifted), np.maximum(ts, shifted)
         lo = lo - 1e-12 * np.maximum(1.0, np.abs(lo))
         jumps = jnp.asarray(jumps)[None, :]
-        keep = jnp.any((jumps >= lo[:, None]) & (jumps <= hi[:, None]), axis=1)
+        keep = keep | jnp.any((jumps >= lo[:, None]) & (jumps <= hi[:, None]), axis=1)
 
     def one(t, y, dy):
         def residual(y_fast):

@@ -94,3 +94,9 @@ def test_sample_at_an_input_jump_keeps_the_step_end(reference_case):
     print(f"\np_hyd at the jump {rel[at_jump]:.1e}, largest {rel.max():.1e}")
     assert rel[at_jump] < 2e-7
     assert rel.max() < 5e-7
+
+
+def test_first_sample_is_the_initial_state(loose_sine):
+    """t = 0 is not projected: the saved state there is the initial state (piston at rest)."""
+    sols, _ = loose_sine
+    assert float(sols["projected"].states["v"][0]) == 0.0
