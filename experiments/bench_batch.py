@@ -2,7 +2,7 @@
 
 1. (default) `configs/piston_100mm.toml`, 62.5 s saved at 50 Hz, the draws of its
    `[uncertainty]` table, row 0 set to the nominal values: marginal cost per sample of
-   `jaxacc.batch.Batch` for each block size in `--blocks`, with one thread and with one per
+   `jaxacc.studies.batch.Batch` for each block size in `--blocks`, with one thread and with one per
    core (wall of one chunk of `threads` blocks / its rows: chunks are independent sequential
    calls, so each further chunk costs the same; min of `--reps` interleaved repetitions), the
    sample
@@ -34,8 +34,8 @@ from pathlib import Path
 import numpy as np
 
 import jaxacc
-from jaxacc import montecarlo, sampling
-from jaxacc.batch import Batch
+from jaxacc.studies import montecarlo, sampling
+from jaxacc.studies.batch import Batch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import baseline_numpy as bn  # noqa: E402

@@ -29,8 +29,8 @@ import time
 from pathlib import Path
 
 import jaxacc
-from jaxacc import cluster, montecarlo, sampling
-from jaxacc.sketch import BINS, TRACKED
+from jaxacc.studies import cluster, montecarlo, sampling
+from jaxacc.studies.sketch import BINS, TRACKED
 
 jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
 

@@ -1,7 +1,7 @@
 """Benchmark of the identification (`fitting/`): what the global strategy recovers and costs on
 the full-length virtual-rig cases of issue 9, against the plain Levenberg-Marquardt fit.
 
-Cases (`fitting.rig.CASES`; sensors: 10 kPa on both pressures, 20 um on x, 100 Hz; seed 0):
+Cases (`fitting.cases.CASES`; sensors: 10 kPa on both pressures, 20 um on x, 100 Hz; seed 0):
 
 - `80mm_4`: 80 mm, a 0.032 Hz flow sine over 50 s and a 6 -> 13 MPa valve opening over 40 ms
   (40 s); free F_C, F_S, F_v, tau started at -50 %, +60 %, -50 %, +100 % of the truth.
@@ -28,7 +28,7 @@ import jax
 import numpy as np
 
 import jaxacc
-from fitting import loss, multistart, optimize, rig, uncertainty
+from fitting import cases, loss, multistart, optimize, uncertainty
 
 jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
 
@@ -89,12 +89,12 @@ def table(case, res, std):
 
 
 def run_case(name, args):
-    case = rig.CASES[name]
+    case = cases.CASES[name]
     cfg = jaxacc.load_config(ROOT / "configs" / case.config)
     clock = Clock()
-    cols = rig.case_columns(cfg, case, args.seed)
+    cols = cases.case_columns(cfg, case, args.seed)
     print(f"\n== {name}: {case.config}, runs {case.runs}; rig data made in {clock}")
-    pr = loss.Problem(rig.experiments(rig.start_config(cfg, case), cols), case.free)
+    pr = loss.Problem(cases.experiments(cases.start_config(cfg, case), cols), case.free)
     print(f"  {pr.n_residuals} residuals, {pr.n_params} unknowns (nuisance x0 included)")
     n = len(case.free)
     if args.modes:
@@ -136,7 +136,7 @@ def run_case(name, args):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--case", action="append", choices=list(rig.CASES))
+    ap.add_argument("--case", action="append", choices=list(cases.CASES))
     ap.add_argument("--starts", type=int, default=32)
     ap.add_argument("--polish", type=int, default=2)
     ap.add_argument("--iterations", type=int, default=30)
@@ -148,7 +148,7 @@ def main():
         f"machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
         f"{os.cpu_count()} cpus, load average {os.getloadavg()[0]:.1f}; jax {jax.__version__}"
     )
-    for name in args.case or list(rig.CASES):
+    for name in args.case or list(cases.CASES):
         run_case(name, args)
 
 

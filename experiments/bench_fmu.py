@@ -36,7 +36,7 @@ def main():
     from fmpy.fmi2 import FMU2Slave
 
     import jaxacc
-    from jaxacc.fmu import export_fmu, port_name
+    from jaxacc.apps.fmu import export_fmu, port_name
 
     cfg = jaxacc.load_config(args.config)
     port = port_name(cfg.params.input.quantity)

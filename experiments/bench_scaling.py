@@ -4,7 +4,7 @@ simulated duration, on configs/piston_100mm.toml (rtol 1e-6, 50 Hz saved, metric
 For each batch size (at a fixed horizon) and each horizon (at a fixed batch size) the engine is
 compiled and run once, then timed on a second run; printed: wall time, time per sample and
 per simulated second, and the ratio to the smallest case. Linear scaling means a constant time
-per sample and per simulated second. Memory: `jaxacc.batch.Batch` holds one chunk of
+per sample and per simulated second. Memory: `jaxacc.studies.batch.Batch` holds one chunk of
 trajectories at a time, so its peak does not grow with the number of samples (see
 `bench_batch.py --montecarlo`).
 
@@ -21,8 +21,8 @@ from pathlib import Path
 import jax
 
 import jaxacc
-from jaxacc import sampling
-from jaxacc.batch import Batch
+from jaxacc.studies import sampling
+from jaxacc.studies.batch import Batch
 
 jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
 

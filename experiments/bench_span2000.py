@@ -20,7 +20,7 @@ import equinox as eqx
 import jax
 
 import jaxacc
-from jaxacc import config as C
+from jaxacc.io import config as C
 
 jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
 

@@ -1,8 +1,8 @@
 """The paper's one-group-at-a-time calibration (section 5.2) against our all-at-once fit, on the
 same virtual-rig data with a known truth.
 
-Truth: configs/piston_100mm.toml with tau = 2 s. Rig runs (`fitting.rig`, 250 Hz, sensor noise,
-seed 0): a sinusoidal servo flow (0.25 Hz, one period) and a 1 MPa line-pressure step (6 s).
+Truth: configs/piston_100mm.toml with tau = 2 s. Rig runs (`jaxacc.studies.rig`, 250 Hz, sensor
+noise, seed 0): a sinusoidal servo flow (0.25 Hz, one period) and a 1 MPa line-pressure step (6 s).
 
 Paper's way:
 - Stribeck curve off the sinusoidal run: friction F = (p_hyd - p_gas) A - m_p a, with v and a
@@ -30,8 +30,10 @@ from scipy.optimize import curve_fit
 from scipy.signal import savgol_filter
 
 import jaxacc
-from fitting import data, loss, optimize, rig, uncertainty
-from jaxacc import parameters as P
+from fitting import loss, optimize, uncertainty
+from jaxacc.io import measurements as data
+from jaxacc.physics import parameters as P
+from jaxacc.studies import rig
 
 jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
 

@@ -1,7 +1,7 @@
 """The figures and result tables of the documentation site, made by the commands the pages show.
 
 Runs, exactly as `docs/getting-started.md`, `docs/simulate.md`, `docs/sweep.md` and
-`docs/montecarlo.md` print them (through `jaxacc.cli.main`, so nothing differs from the shell):
+`docs/montecarlo.md` print them (through `jaxacc.apps.cli.main`, so nothing differs from the shell):
 
     jaxacc simulate configs/piston_100mm.toml --out runs/docs/piston_100mm
     jaxacc simulate configs/piston_100mm_wall_leak.toml --out runs/docs/piston_100mm_wall_leak
@@ -69,7 +69,7 @@ REUSE = False  # --reuse: keep the outputs of an earlier run, only copy figures 
 
 def _jaxacc(argv):
     """`jaxacc ARGV` in this process; stops the script on a non-zero exit."""
-    from jaxacc import cli
+    from jaxacc.apps import cli
 
     out = Path(argv[argv.index("--out") + 1])
     if REUSE and out.is_dir():

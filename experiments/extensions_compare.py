@@ -22,8 +22,8 @@ import equinox as eqx
 import jax
 
 import jaxacc
-from jaxacc import config as C
-from jaxacc import report
+from jaxacc.io import config as C
+from jaxacc.io import report
 
 jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
 

@@ -2,7 +2,7 @@
 
 The Span et al. (2000) reference equation of state for nitrogen is a reduced Helmholtz energy
 alpha(delta, tau) = alpha0 + alphar with delta = rho/rho_c, tau = T_c/T. This script copies, from
-the EOS record of CoolProp's fluid file, exactly what `jaxacc.span2000` needs to evaluate it: the
+the EOS record of CoolProp's fluid file, exactly what `jaxacc.physics.span2000` needs to evaluate it: the
 reducing state, the molar mass, the molar gas constant, and the ideal-gas (alpha0) and residual
 (alphar) term lists, kept in CoolProp's own term format (the loader maps each "type").
 
@@ -46,7 +46,7 @@ def _terms(records):
     for rec in records:
         kind = rec["type"]
         if kind not in _TERM_KEYS:
-            raise ValueError(f"term type {kind!r} is not supported by jaxacc.span2000")
+            raise ValueError(f"term type {kind!r} is not supported by jaxacc.physics.span2000")
         out.append({"type": kind, **{k: rec[k] for k in _TERM_KEYS[kind]}})
     return out
 

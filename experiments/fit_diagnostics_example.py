@@ -52,9 +52,9 @@ def main(argv=None):
     import dataclasses
 
     import jaxacc
-    from fitting import rig
     from fitting.report import dumps_toml, fitted_config, run_fit
-    from jaxacc import parameters as P
+    from jaxacc.physics import parameters as P
+    from jaxacc.studies import rig
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,6 +1,6 @@
 """The identification example of the README and docs/fit.md, run as a user runs it.
 
-Writes the virtual-rig measurements of the `80mm_4` case of `fitting.rig.CASES` (80 mm, a 0.032 Hz
+Writes the virtual-rig measurements of the `80mm_4` case of `fitting.cases.CASES` (80 mm, a 0.032 Hz
 flow sine over 50 s and a 6 -> 13 MPa valve opening; 10 kPa / 20 um sensors at 100 Hz, seed 0)
 as measurement CSVs, and a config with the case's starting values (F_C -50 %, F_S +60 %, F_v
 -50 %, tau +100 % of the truth), then calls `jaxacc fit` on them. Copies fit.png to
@@ -20,10 +20,11 @@ from jaxacc.setup import configure_process
 
 configure_process()  # EQX_ON_ERROR=nan, float64, the compilation cache: as the CLI does
 
-from fitting import rig  # noqa: E402
+from fitting import cases  # noqa: E402
 from fitting.report import dumps_toml, fitted_config  # noqa: E402
-from jaxacc import cli  # noqa: E402
-from jaxacc.config import load  # noqa: E402
+from jaxacc.apps import cli  # noqa: E402
+from jaxacc.io.config import load  # noqa: E402
+from jaxacc.studies import rig  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE = "80mm_4"
@@ -35,9 +36,11 @@ def main(argv=None):
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    case = rig.CASES[CASE]
+    case = cases.CASES[CASE]
     cfg = load(ROOT / "configs" / case.config)
-    data = [rig.write_csv(out / f"{name}.csv", cols) for name, cols in rig.case_columns(cfg, case)]
+    data = [
+        rig.write_csv(out / f"{name}.csv", cols) for name, cols in cases.case_columns(cfg, case)
+    ]
     start = out / "start.toml"
     start.write_text(dumps_toml(fitted_config(cfg, case.start)))
     t0 = time.perf_counter()

@@ -57,9 +57,9 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxacc  # noqa: E402
-from jaxacc import parameters as P  # noqa: E402
-from jaxacc.accumulator import balanced_start  # noqa: E402
-from jaxacc.solve import implicit_solver  # noqa: E402
+from jaxacc.physics import parameters as P  # noqa: E402
+from jaxacc.physics.accumulator import balanced_start  # noqa: E402
+from jaxacc.solve.solver import implicit_solver  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

@@ -1,6 +1,7 @@
 """Condition-monitoring study (issue 13): the monitor on full-length virtual-rig streams.
 
-Scenarios (`fitting.rig.monitor_scenario`, configs/piston_100mm.toml, 0.05 Hz flow duty cycle,
+Scenarios (`jaxacc.monitor.scenarios.monitor_scenario`, configs/piston_100mm.toml, 0.05 Hz flow
+duty cycle,
 p_hyd at 10 kPa and x at 20 um noise, 50 Hz):
 
 - leak: about 8 % of the gas lost over 10 minutes (the [leakage] extension makes the truth);
@@ -30,13 +31,17 @@ from pathlib import Path
 import numpy as np
 
 import jaxacc
-from fitting import rig
-from jaxacc.monitor import Monitor, plot_monitor
+from jaxacc.monitor import scenarios
+from jaxacc.monitor.files import plot_monitor
+from jaxacc.monitor.filter import Monitor
 
 jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
 
 ROOT = Path(__file__).resolve().parents[1]
-NOISE = {"p_hyd": rig.MONITOR_SENSORS.pressure_noise, "x": rig.MONITOR_SENSORS.position_noise}
+NOISE = {
+    "p_hyd": scenarios.MONITOR_SENSORS.pressure_noise,
+    "x": scenarios.MONITOR_SENSORS.position_noise,
+}
 
 
 def monitor(cfg, cols, channels):
@@ -175,12 +180,12 @@ def main(argv=None):
         if base not in streams:
             w = time.perf_counter()
             kw = dict(runs[base])
-            streams[base] = rig.monitor_scenario(cfg, kw.pop("kind"), seed=7, **kw)
+            streams[base] = scenarios.monitor_scenario(cfg, kw.pop("kind"), seed=7, **kw)
             print(f"(rig truth of {base}: {time.perf_counter() - w:.0f} s)")
         cols, truth = streams[base]
         channels = ("p_hyd", "x")
         if name == "leak_p_hyd":
-            n = int(round(args.pressure_only * f * rig.MONITOR_SENSORS.rate)) + 1
+            n = int(round(args.pressure_only * f * scenarios.MONITOR_SENSORS.rate)) + 1
             cols = {k: v[:n] for k, v in cols.items()}
             channels = ("p_hyd",)
         mon, rows, est, timing = monitor(cfg, cols, channels)

@@ -21,9 +21,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxacc  # noqa: F401 (float64 on)
-from jaxacc import gas
-from jaxacc.config import load
-from jaxacc.span2000 import Span2000
+from jaxacc.io.config import load
+from jaxacc.physics import gas
+from jaxacc.physics.span2000 import Span2000
 
 jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
 

@@ -25,29 +25,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxacc import parameters as P
-from jaxacc.solve import simulate
+from jaxacc.io.measurements import estimate_noise
+from jaxacc.physics import parameters as P
+from jaxacc.solve.solver import simulate
 
 from .transforms import FreeParameters
 
 _COMPILED = {}
 POSITION_SCALE = 1e-5  # [m] per unit of a nuisance initial-position offset
-SIGMA_FLOOR = 1e-12  # relative to the channel's magnitude: keeps noise-free data finite
-
-
-def estimate_noise(y):
-    """Standard deviation of white noise on the sampled signal `y` [its units].
-
-    Uses second differences d_i = y_{i+1} - 2 y_i + y_{i-1}: for white noise Var d = 6 sigma^2,
-    while a smooth signal sampled at a rig's rate contributes only dt^2 y'' (tiny). The median
-    absolute deviation (scaled by 1.4826) makes it robust against the few large differences at
-    steps and friction breakaway. Quantisation with a step q adds its q/sqrt(12) as noise.
-    """
-    y = np.asarray(y, float)
-    d = y[2:] - 2.0 * y[1:-1] + y[:-2]
-    mad = 1.4826 * np.median(np.abs(d - np.median(d)))
-    sigma = mad / np.sqrt(6.0)
-    return float(max(sigma, SIGMA_FLOOR * max(np.max(np.abs(y)), 1e-300)))
 
 
 def _group_key(e):

@@ -36,8 +36,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxacc import parameters as P
 from jaxacc.errors import ConfigError, DataError
+from jaxacc.physics import parameters as P
 
 from .optimize import fit
 

@@ -1,5 +1,5 @@
 """What `jaxacc fit` writes (SPEC section 4): fitted.toml, report.json, fit.png; and `run_fit`,
-the whole command (load, fit, uncertainty, write) that `jaxacc.cli` delegates to.
+the whole command (load, fit, uncertainty, write) that `jaxacc.apps.cli` delegates to.
 
 `fitted.toml` is the input config with the fitted values in place, written by `dumps_toml`, a
 small TOML writer for the shape of a jaxacc config (tables of scalars, and the inline tables of
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxacc.report import write_json
+from jaxacc.io.report import write_json
 
 _BARE = re.compile(r"^[A-Za-z0-9_-]+$")
 
@@ -258,17 +258,17 @@ def run_fit(
     """The `jaxacc fit` command; returns the report dict and the paths written.
 
     Checks in the order a user fixes them: the options, the config, the free keys, the data
-    files (`fitting.data.check_fittable`), the checkpoint (`check_resume`); then fits (the
+    files (`jaxacc.io.measurements.check_fittable`), the checkpoint (`check_resume`); then fits (the
     global search of `fitting.multistart.fit_global` with `starts` design points; 0, or a
     resume: the local fit alone), assesses (`fitting.diagnostics.assess`, profile intervals of
     the keys in `profile`, or all free keys for `profile == "all"`), prints the warnings on
     stderr and writes fitted.toml, report.json and fit.png."""
     import sys
 
-    from jaxacc.config import load
     from jaxacc.errors import ConfigError
+    from jaxacc.io.config import load
+    from jaxacc.io.measurements import check_fittable, experiment, read_measurement
 
-    from .data import check_fittable, experiment, read_measurement
     from .diagnostics import assess
     from .loss import Problem
     from .multistart import fit_global

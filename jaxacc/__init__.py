@@ -10,7 +10,7 @@ Importing jaxacc changes no process-wide setting. It needs float64: call
 command does: float64, the cache, `EQX_ON_ERROR=nan` and single-kernel solver loops on the CPU
 (~7x faster simulations; see `jaxacc.setup` for each and why).
 
-The public names below are imported on first use (PEP 562), so that `jaxacc.cli` can set
+The public names below are imported on first use (PEP 562), so that `jaxacc.apps.cli` can set
 `EQX_ON_ERROR` before anything imports equinox: `import jaxacc` alone imports only `jax`.
 """
 
@@ -23,25 +23,25 @@ from .setup import enable_float64 as enable_float64
 
 # public name -> (module, attribute); the module of a submodule name is itself
 _PUBLIC = {
-    "parameters": (".parameters", None),
-    "Accumulator": (".accumulator", "Accumulator"),
-    "Component": (".component", "Component"),
-    "PortResult": (".component", "PortResult"),
-    "Config": (".config", "Config"),
-    "load_config": (".config", "load"),
+    "parameters": (".physics.parameters", None),
+    "Accumulator": (".physics.accumulator", "Accumulator"),
+    "Component": (".solve.component", "Component"),
+    "PortResult": (".solve.component", "PortResult"),
+    "Config": (".io.config", "Config"),
+    "load_config": (".io.config", "load"),
     "ConfigError": (".errors", "ConfigError"),
     "DataError": (".errors", "DataError"),
     "JaxaccError": (".errors", "JaxaccError"),
-    "BWR": (".gas", "BWR"),
-    "AbstractEquationOfState": (".gas", "AbstractEquationOfState"),
-    "IdealGas": (".gas", "IdealGas"),
-    "Parameters": (".parameters", "Parameters"),
-    "STATUS": (".solve", "STATUS"),
-    "Status": (".solve", "Status"),
-    "Settings": (".solve", "Settings"),
-    "Solution": (".solve", "Solution"),
-    "energy_balance": (".solve", "energy_balance"),
-    "simulate": (".solve", "simulate"),
+    "BWR": (".physics.gas", "BWR"),
+    "AbstractEquationOfState": (".physics.gas", "AbstractEquationOfState"),
+    "IdealGas": (".physics.gas", "IdealGas"),
+    "Parameters": (".physics.parameters", "Parameters"),
+    "STATUS": (".solve.solver", "STATUS"),
+    "Status": (".solve.solver", "Status"),
+    "Settings": (".solve.solver", "Settings"),
+    "Solution": (".solve.solver", "Solution"),
+    "energy_balance": (".solve.solver", "energy_balance"),
+    "simulate": (".solve.solver", "simulate"),
 }
 
 __all__ = ["configure_process", "enable_compilation_cache", "enable_float64", *_PUBLIC]
@@ -62,22 +62,22 @@ def __dir__():
 
 
 if TYPE_CHECKING:  # static analysers see the names as plain imports
-    from . import parameters as parameters
-    from .accumulator import Accumulator as Accumulator
-    from .component import Component as Component
-    from .component import PortResult as PortResult
-    from .config import Config as Config
-    from .config import load as load_config  # noqa: F401 (public name)
     from .errors import ConfigError as ConfigError
     from .errors import DataError as DataError
     from .errors import JaxaccError as JaxaccError
-    from .gas import BWR as BWR
-    from .gas import AbstractEquationOfState as AbstractEquationOfState
-    from .gas import IdealGas as IdealGas
-    from .parameters import Parameters as Parameters
-    from .solve import STATUS as STATUS
-    from .solve import Settings as Settings
-    from .solve import Solution as Solution
-    from .solve import Status as Status
-    from .solve import energy_balance as energy_balance
-    from .solve import simulate as simulate
+    from .io.config import Config as Config
+    from .io.config import load as load_config  # noqa: F401 (public name)
+    from .physics import parameters as parameters
+    from .physics.accumulator import Accumulator as Accumulator
+    from .physics.gas import BWR as BWR
+    from .physics.gas import AbstractEquationOfState as AbstractEquationOfState
+    from .physics.gas import IdealGas as IdealGas
+    from .physics.parameters import Parameters as Parameters
+    from .solve.component import Component as Component
+    from .solve.component import PortResult as PortResult
+    from .solve.solver import STATUS as STATUS
+    from .solve.solver import Settings as Settings
+    from .solve.solver import Solution as Solution
+    from .solve.solver import Status as Status
+    from .solve.solver import energy_balance as energy_balance
+    from .solve.solver import simulate as simulate

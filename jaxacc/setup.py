@@ -1,7 +1,7 @@
 """Process-wide settings, switched on by the caller, never by `import jaxacc`.
 
 A library must not change how the rest of a program computes or reports errors, so importing
-jaxacc sets nothing. The `jaxacc` command (`jaxacc.cli.main`) and the test suite
+jaxacc sets nothing. The `jaxacc` command (`jaxacc.apps.cli.main`) and the test suite
 (`tests/conftest.py`) call `configure_process()`; API users call it too, or the pieces they want:
 
 - `enable_float64()`: JAX computes in float32 unless told otherwise; the model needs float64
@@ -9,7 +9,7 @@ jaxacc sets nothing. The `jaxacc` command (`jaxacc.cli.main`) and the test suite
   `config.load` check it (`require_float64`) and raise with this fix in the message.
 - `enable_compilation_cache(path=None)`: JAX's persistent compilation cache in `path`
   (default `$JAXACC_CACHE_DIR`, else `~/.cache/jaxacc/jax`), so a new process skips the XLA
-  compile of a solve it compiled before (and `jaxacc.compiled` can also skip the tracing).
+  compile of a solve it compiled before (and `jaxacc.solve.compiled` can also skip the tracing).
   The solve only enters the cache when equinox was imported with `EQX_ON_ERROR=nan`: diffrax
   checks its save times with `eqx.error_if`, which by default lowers to a host callback, and
   JAX never writes an executable with host callbacks to the persistent cache. Setting that
@@ -24,7 +24,7 @@ jaxacc sets nothing. The `jaxacc` command (`jaxacc.cli.main`) and the test suite
   scatter into a single kernel, but only below `xla_cpu_small_while_loop_byte_threshold`
   bytes accessed (default 1024): this raises the threshold through `XLA_FLAGS`, which XLA
   reads once, when JAX first initialises its CPU backend. The solver is written to qualify
-  (`jaxacc.linalg`). Measured on the 100 mm flow sine, 62.5 s at rtol 1e-5: one simulation
+  (`jaxacc.solve.linalg`). Measured on the 100 mm flow sine, 62.5 s at rtol 1e-5: one simulation
   ~7x faster (docs/performance.md). No effect on GPU.
 """
 

@@ -31,7 +31,7 @@ def short(cfg, duration, sample_rate=None, **settings):
 
 
 def config_with(path, **tables):
-    """The config at `path` with some of its tables changed, validated by `jaxacc.config`.
+    """The config at `path` with some of its tables changed, validated by `jaxacc.io.config`.
 
     `config_with(p, gas={"thermal_time_constant": 1e-3}, input={...})`: each keyword is a table
     whose keys are merged into the file's (a value of None deletes the key); the `input` table is
@@ -39,7 +39,7 @@ def config_with(path, **tables):
     """
     import tomllib
 
-    from jaxacc.config import from_dict
+    from jaxacc.io.config import from_dict
 
     path = Path(path)
     raw = tomllib.loads(path.read_text())

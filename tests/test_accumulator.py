@@ -1,4 +1,4 @@
-"""The assembled vector field (`jaxacc.accumulator`): thermodynamic limits and energy balance.
+"""The assembled vector field (`jaxacc.physics.accumulator`): thermodynamic limits and energy balance.
 
 A slow constant flow (2e-4 m^3/s for 5 s, the gas volume 1.81 -> 0.81 L) into the 100 mm config:
 - tau = 1e-3 s: the gas follows the BWR isotherm at T_amb (lag ~ tau dT/dt ~ 0.03 K).
@@ -14,7 +14,7 @@ import pytest
 from helpers import CONFIGS, config_with
 
 import jaxacc
-from jaxacc.gas import bwr_pressure
+from jaxacc.physics.gas import bwr_pressure
 
 BASE = CONFIGS / "piston_100mm.toml"
 SLOW_FLOW = dict(kind="flow_sine", amplitude=0.0, frequency=1.0, offset=2.0e-4)  # constant q

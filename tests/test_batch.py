@@ -12,9 +12,10 @@ import pytest
 from helpers import short
 
 import jaxacc
-from jaxacc import metrics as M
-from jaxacc import parameters, sampling
-from jaxacc.batch import TRACKED, Batch, cartesian
+from jaxacc.physics import parameters
+from jaxacc.solve import metrics as M
+from jaxacc.studies import sampling
+from jaxacc.studies.batch import TRACKED, Batch, cartesian
 
 N = 6
 

@@ -1,4 +1,4 @@
-"""The `jaxacc` command (`jaxacc.cli`, SPEC section 4): user errors are one line on stderr with
+"""The `jaxacc` command (`jaxacc.apps.cli`, SPEC section 4): user errors are one line on stderr with
 exit code 2 and no traceback; a simulation that fails (cavitation, step limit) says so in
 summary.json and on stderr, with exit code 1."""
 
@@ -10,7 +10,7 @@ import sys
 import pytest
 from helpers import BAD_CONFIGS, BAD_CSVS, BASE_TEXT, CONFIGS, CSV_INPUT, write_config
 
-from jaxacc import cli
+from jaxacc.apps import cli
 
 
 def _one_line_error(capsys, argv, *words):
@@ -48,7 +48,7 @@ def test_missing_file(tmp_path, capsys):
 def test_console_script_prints_no_traceback(tmp_path):
     path = write_config(tmp_path, *BAD_CONFIGS["nan"][:2])
     res = subprocess.run(
-        [sys.executable, "-m", "jaxacc.cli", "simulate", str(path)],
+        [sys.executable, "-m", "jaxacc.apps.cli", "simulate", str(path)],
         capture_output=True,
         text=True,
         timeout=120,
@@ -146,7 +146,7 @@ def test_bad_input_is_one_line_and_leaves_nothing(tmp_path, capsys, case):
 
 def test_import_changes_no_process_setting_and_the_cli_makes_them(tmp_path):
     """`import jaxacc` leaves EQX_ON_ERROR, float64 and the compilation cache alone (and does
-    not import equinox); loading a config then names the fix; `jaxacc.cli.main` sets all three
+    not import equinox); loading a config then names the fix; `jaxacc.apps.cli.main` sets all three
     (EQX_ON_ERROR before equinox is imported). Two fresh processes."""
     library = f"""
 import os, sys, jax
@@ -162,7 +162,7 @@ print("ok")
 """
     command = f"""
 import os, sys, jax
-from jaxacc import cli
+from jaxacc.apps import cli
 assert cli.main(["simulate", "missing.toml"]) == 2
 assert os.environ["EQX_ON_ERROR"] == "nan" and "equinox" in sys.modules
 import equinox._config

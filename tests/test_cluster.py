@@ -19,9 +19,10 @@ import pytest
 from helpers import CONFIGS, ROOT
 
 import jaxacc
-from jaxacc import cli, cluster, montecarlo, sweep
-from jaxacc.checkpoint import OutLock
+from jaxacc.apps import cli
 from jaxacc.errors import LockError
+from jaxacc.studies import cluster, montecarlo, sweep
+from jaxacc.studies.checkpoint import OutLock
 
 N, SEED, BLOCK, CHUNK = 32, 3, 4, 4  # 8 chunks: enough in flight to kill a worker mid-run
 MC_FILES = ("samples.csv", "bands.csv")
@@ -91,7 +92,7 @@ def _slow_down(seconds):
     flight when the test kills its worker."""
     import time
 
-    from jaxacc import cluster
+    from jaxacc.studies import cluster
 
     real = cluster._worker_batch
 
@@ -218,7 +219,7 @@ def test_client_killed_then_resumed_gives_the_same_bytes(
     checkpointed; its lock is stale, and `resume=True` finishes with the same files."""
     script = f"""
 import jaxacc
-from jaxacc import montecarlo
+from jaxacc.studies import montecarlo
 jaxacc.setup.configure_process()  # what the jaxacc command does at start-up
 cfg = jaxacc.load_config({str(short_toml)!r})
 montecarlo.run(cfg, {N}, seed={SEED}, out={str(tmp_path)!r}, chunk={CHUNK}, block={BLOCK},

@@ -15,8 +15,8 @@ import pytest
 from helpers import CONFIGS, config_with, short
 
 import jaxacc
-from jaxacc import parameters as P
-from jaxacc.solve import implicit_solver
+from jaxacc.physics import parameters as P
+from jaxacc.solve.solver import implicit_solver
 
 T_AMB = 293.15
 OFFSET, AMPLITUDE, FREQUENCY = 6.0e6, 1.0e6, 0.5
@@ -87,7 +87,7 @@ def test_component_in_user_ode_reproduces_simulate(solved):
     cfg, settings, sol = solved
     assert int(sol.status) == 0
     acc = jaxacc.Component.from_config(cfg, energy=False)
-    assert acc.state_names == jaxacc.accumulator.BASE_STATES
+    assert acc.state_names == jaxacc.physics.accumulator.BASE_STATES
     ys = user_solve(acc.model, cfg.params, settings.ts)
     # relative to the max |value|; v carries the friction switching at each reversal
     tol = dict(x=1e-6, v=2e-5, z=1e-5, T_gas=1e-6, p_hyd=1e-6)
@@ -117,7 +117,7 @@ def test_component_outputs_match_simulate_outputs(solved):
 def test_component_needs_an_orifice_for_a_pressure_port():
     cfg = config_with(CONFIGS / "piston_100mm.toml")
     raw = {k: v for k, v in cfg.raw.items() if k != "orifice"}
-    from jaxacc.config import from_dict
+    from jaxacc.io.config import from_dict
 
     no_orifice = from_dict(raw, CONFIGS)
     with pytest.raises(jaxacc.ConfigError, match=r"\[orifice\]"):

@@ -1,4 +1,4 @@
-"""Config validation (`jaxacc.config`, SPEC section 2): a good file loads to the values it says,
+"""Config validation (`jaxacc.io.config`, SPEC section 2): a good file loads to the values it says,
 and each kind of mistake is one `ConfigError`/`DataError` naming the key (or file, row, column).
 """
 
@@ -10,8 +10,8 @@ import pytest
 from helpers import BAD_CONFIGS, BAD_CSVS, BASE_TEXT, CONFIGS, CSV_INPUT, write_config
 
 import jaxacc
-from jaxacc import parameters
 from jaxacc.errors import ConfigError, DataError
+from jaxacc.physics import parameters
 
 
 def test_shipped_config_loads_its_values():
@@ -70,7 +70,7 @@ def test_bad_csv_input_names_file_row_column(tmp_path, case):
 def test_member_fails_exactly_the_check_a_config_fails(tmp_path, key, value, words):
     """A parameter set breaks a rule as a batch member iff the same values in a config file
     are refused, and with the same message (config.member_errors and from_dict share it)."""
-    from jaxacc.config import member_errors
+    from jaxacc.io.config import member_errors
 
     cfg = jaxacc.load_config(CONFIGS / "piston_100mm.toml")
     nominal = float(parameters.get(cfg.params, key))
@@ -86,7 +86,7 @@ def test_member_fails_exactly_the_check_a_config_fails(tmp_path, key, value, wor
 def test_member_rules_use_the_other_keys_nominal_values():
     """A rule between keys sees the swept key's value with the config's value of the others:
     a smaller diameter with the same dead volume is fine, the dead volume alone is not."""
-    from jaxacc.config import member_errors
+    from jaxacc.io.config import member_errors
 
     cfg = jaxacc.load_config(CONFIGS / "piston_100mm.toml")
     keys = ("geometry.gas_volume", "geometry.gas_dead_volume")

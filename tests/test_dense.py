@@ -1,4 +1,4 @@
-"""`jaxacc.dense`: the quintic through three step ends is exact on quintics, and the projected
+"""`jaxacc.solve.dense`: the quintic through three step ends is exact on quintics, and the projected
 samples match an independent reference where diffrax's cubic Hermite does not."""
 
 import numpy as np
@@ -6,7 +6,7 @@ import pytest
 from helpers import REFERENCE_CASES, short
 
 import jaxacc
-from jaxacc import dense
+from jaxacc.solve import dense
 
 
 @pytest.mark.parametrize("r", [0.1, 1.0, 7.0])
@@ -65,7 +65,7 @@ def _sample_error(sol, ref):
 def test_projected_samples_are_as_accurate_as_the_steps(loose_sine):
     """At rtol 1e-5 the step ends are accurate to ~1e-6 (docs/performance.md): the projected
     samples stay near that; diffrax's cubic Hermite is >= 10x worse in p_hyd (long steps and
-    the stiff pair's slopes, see jaxacc.dense)."""
+    the stiff pair's slopes, see jaxacc.solve.dense)."""
     sols, ref = loose_sine
     err = {k: _sample_error(s, ref) for k, s in sols.items()}
     print(

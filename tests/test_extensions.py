@@ -21,11 +21,11 @@ import scipy.linalg
 import scipy.optimize
 from helpers import CONFIGS, short
 
-from jaxacc import config as C
-from jaxacc import parameters as P
-from jaxacc import report
-from jaxacc.gas import bwr_pressure
-from jaxacc.solve import energy_balance
+from jaxacc.io import config as C
+from jaxacc.io import report
+from jaxacc.physics import parameters as P
+from jaxacc.physics.gas import bwr_pressure
+from jaxacc.solve.solver import energy_balance
 
 RAW = tomllib.loads((CONFIGS / "piston_100mm.toml").read_text())
 DURATION, RATE = 20.0, 20.0  # [s], [Hz]: the one solver set-up of this file
@@ -300,7 +300,7 @@ def test_extension_parameters_are_dotted_keys():
     assert float(P.get(p2, "wall.heat_capacity")) == 123.0
     assert set(cfg.uncertainty) == {"wall.heat_capacity", "leakage.coefficient"}
     # What sweep / montecarlo do with them: parse a --set, draw samples, check config bounds.
-    from jaxacc import sampling, sweep
+    from jaxacc.studies import sampling, sweep
 
     assert sweep.parse_sets(["wall.heat_capacity=100,200", "leakage.coefficient=0,1e-12"], cfg) == {
         "wall.heat_capacity": [100.0, 200.0],

@@ -1,7 +1,7 @@
 """Honest fit diagnostics (`fitting.diagnostics`, SPEC section 6): reduced chi-square, chi-square
 per channel, whiteness, bounds, profile likelihood; `jaxacc fit` refusing bad input and resumes.
 
-Data: the virtual rig of `fitting/rig.py` on the 100 mm config with the truth of
+Data: the virtual rig of `fitting/cases.py` on the 100 mm config with the truth of
 `tests/test_fitting.py` (the same runs, sine 2 s and step 4 s at 250 Hz, the same start, so the
 compiled problem is shared with that file within a session), noise seed 0.
 """
@@ -16,10 +16,12 @@ import pytest
 from helpers import FREE, RUNS, START, TRUTH
 from scipy import stats
 
-from fitting import data, diagnostics, loss, optimize, rig
+from fitting import diagnostics, loss, optimize
 from fitting.report import dumps_toml, fitted_config
-from jaxacc import parameters as P
-from jaxacc.cli import main
+from jaxacc.apps.cli import main
+from jaxacc.io import measurements as data
+from jaxacc.physics import parameters as P
+from jaxacc.studies import rig
 
 SEED = 0
 
@@ -29,7 +31,7 @@ def _with(cfg, values, **model):
     if model:
         raw = {k: dict(v) if isinstance(v, dict) else v for k, v in cfg.raw.items()}
         raw["gas"].update(model)
-        from jaxacc.config import from_dict
+        from jaxacc.io.config import from_dict
 
         cfg = from_dict(raw, Path(cfg.path).parent, cfg.path)
         cfg = dataclasses.replace(cfg, params=P.set_many(cfg.params, values))

@@ -1,7 +1,7 @@
 """The global identification strategy (`fitting.multistart`) recovers the truth from starts off
 by a factor of two, on noisy virtual-rig data (issue 9, "Done when").
 
-Cases (`fitting.rig.CASES`, shortened here so that CI stays quick; the full-length runs of the
+Cases (`fitting.cases.CASES`, shortened here so that CI stays quick; the full-length runs of the
 issue are in `experiments/bench_fit.py`), sensors of the issue (10 kPa on both pressures,
 20 um on x, 100 Hz):
 
@@ -22,7 +22,7 @@ import pytest
 from helpers import CONFIGS
 
 import jaxacc
-from fitting import loss, multistart, rig, uncertainty
+from fitting import cases, loss, multistart, uncertainty
 
 pytestmark = pytest.mark.slow
 
@@ -40,10 +40,10 @@ TOL = {
 
 
 def _problem(name, seed=0):
-    case = dataclasses.replace(rig.CASES[name], runs=SHORT[name])
+    case = dataclasses.replace(cases.CASES[name], runs=SHORT[name])
     cfg = jaxacc.load_config(CONFIGS / case.config)
-    cols = rig.case_columns(cfg, case, seed)
-    return case, loss.Problem(rig.experiments(rig.start_config(cfg, case), cols), case.free)
+    cols = cases.case_columns(cfg, case, seed)
+    return case, loss.Problem(cases.experiments(cases.start_config(cfg, case), cols), case.free)
 
 
 @pytest.fixture(scope="module")
@@ -107,13 +107,13 @@ def test_design_spans_a_factor_three_each_way():
     """The Sobol design stays within a factor 3 of the centre for the keys not read off the
     data (1.3 for F_C, read off the data), reaches most of that range, and leaves the nuisance
     offsets alone. (A problem on made-up data: the design needs no solve.)"""
-    case = rig.CASES["80mm_4"]
-    cfg = rig.start_config(jaxacc.load_config(CONFIGS / case.config), case)
+    case = cases.CASES["80mm_4"]
+    cfg = cases.start_config(jaxacc.load_config(CONFIGS / case.config), case)
     t = np.arange(50) / 100.0
     rng = np.random.default_rng(0)
     cols = {"t": t, "q": np.zeros_like(t), "x": 0.05 + 1e-5 * rng.standard_normal(50)}
     cols |= {c: 6e6 + 1e4 * rng.standard_normal(50) for c in ("p_gas", "p_hyd")}
-    pr = loss.Problem(rig.experiments(cfg, [("flat", cols)]), case.free)
+    pr = loss.Problem(cases.experiments(cfg, [("flat", cols)]), case.free)
     U = multistart.design(pr, pr.u0(), 16, 3.0, from_data=["friction.coulomb"])
     assert U.shape == (16, pr.n_params)
     ratio = np.array([[v / pr.free.initial[k] for k, v in pr.values(u).items()] for u in U])

@@ -20,10 +20,12 @@ import pytest
 from helpers import FREE, RUNS, START, TRUTH, short
 
 import jaxacc
-from fitting import data, loss, optimize, rig, uncertainty
+from fitting import loss, optimize, uncertainty
 from fitting.report import dumps_toml, fitted_config
-from jaxacc import parameters as P
 from jaxacc.errors import ConfigError, DataError
+from jaxacc.io import measurements as data
+from jaxacc.physics import parameters as P
+from jaxacc.studies import rig
 
 
 @pytest.fixture(scope="session")
@@ -210,7 +212,7 @@ def test_unknown_free_key_is_a_config_error(config_100mm, tmp_path):
     e = data.load_experiment(config_100mm, path)
     with pytest.raises(ConfigError, match="friction.colomb"):
         loss.Problem([e], ["friction.colomb"])
-    from jaxacc.cli import main
+    from jaxacc.apps.cli import main
 
     cfg = str(Path(__file__).resolve().parents[1] / "configs" / "piston_100mm.toml")
     assert main(["fit", cfg, "--data", str(path), "--free", "friction.colomb"]) == 2

@@ -6,7 +6,7 @@ import pytest
 from helpers import CONFIGS, DATA
 
 import jaxacc
-from jaxacc.cli import main
+from jaxacc.apps.cli import main
 
 fmpy = pytest.importorskip("fmpy")
 pytest.importorskip("pythonfmu")

@@ -1,4 +1,4 @@
-"""LuGre friction (`jaxacc.friction`) against its steady state and against a mass on the seal.
+"""LuGre friction (`jaxacc.physics.friction`) against its steady state and against a mass on the seal.
 
 The steady state at a constant sliding velocity comes from integrating the bristle ODE with
 scipy; the pre-sliding test integrates m dv/dt = F(t) - F_mu(v, z) with scipy's Radau, the force
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from scipy import integrate, optimize
 
-from jaxacc.friction import LuGre
+from jaxacc.physics.friction import LuGre
 
 jax.config.update("jax_enable_x64", True)
 

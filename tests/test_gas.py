@@ -1,4 +1,4 @@
-"""Nitrogen equations of state (`jaxacc.gas`) against CoolProp 8.0 (Span et al. 2000) and the
+"""Nitrogen equations of state (`jaxacc.physics.gas`) against CoolProp 8.0 (Span et al. 2000) and the
 closed forms of SPEC section 1.
 
 Bounds asserted (measured maxima in brackets, 250-400 K unless said):
@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 from scipy import integrate
 
-from jaxacc import gas
-from jaxacc.gas import BWR, IdealGas, R, bwr_pressure, cv_ideal, specific_volume
+from jaxacc.physics import gas
+from jaxacc.physics.gas import BWR, IdealGas, R, bwr_pressure, cv_ideal, specific_volume
 
 jax.config.update("jax_enable_x64", True)
 

@@ -1,4 +1,4 @@
-"""jaxacc.linalg against numpy's LAPACK solve, and the single-kernel solver loops it enables."""
+"""jaxacc.solve.linalg against numpy's LAPACK solve, and the single-kernel solver loops it enables."""
 
 import os
 import re
@@ -10,7 +10,8 @@ import pytest
 from helpers import short
 
 import jaxacc
-from jaxacc import linalg, setup
+from jaxacc import setup
+from jaxacc.solve import linalg
 
 
 def _matrices():

@@ -1,7 +1,8 @@
 """Condition monitoring (`jaxacc.monitor`, `jaxacc monitor`) on virtual-rig streams.
 
-The rig (`fitting.rig.monitor_scenario`) simulates the true accumulator (which may leak gas or
-have its friction drift) and adds sensor noise; the monitor gets the nominal config only. The
+The rig (`jaxacc.monitor.scenarios.monitor_scenario`) simulates the true accumulator (which may
+leak gas or have its friction drift) and adds sensor noise; the monitor gets the nominal config
+only. The
 targets of issue 13 are checked on short runs here (the full 10-minute and 1-hour runs are in
 experiments/monitor_study.py): precharge-equivalent RMSE within 1 % of nominal, the truth inside
 +-3 reported std at least 90 % of the time, a low precharge alarmed within 60 s of the true
@@ -15,11 +16,15 @@ import pytest
 from helpers import CONFIGS
 
 import jaxacc
-from fitting import rig
-from jaxacc import cli
-from jaxacc.monitor import Monitor
+from jaxacc.apps import cli
+from jaxacc.monitor import scenarios
+from jaxacc.monitor.filter import Monitor
+from jaxacc.studies import rig
 
-NOISE = {"p_hyd": rig.MONITOR_SENSORS.pressure_noise, "x": rig.MONITOR_SENSORS.position_noise}
+NOISE = {
+    "p_hyd": scenarios.MONITOR_SENSORS.pressure_noise,
+    "x": scenarios.MONITOR_SENSORS.position_noise,
+}
 # the rig's truth and the filter each compile for about a minute on 2 cores
 slow = pytest.mark.slow
 
@@ -42,14 +47,14 @@ def _run(cfg, cols, channels=("p_hyd", "x")):
 def leak(cfg):
     """A fast leak (8 % of the gas in 50 s), monitored for 50 s: the precharge crosses 95 %
     after about 30 s."""
-    cols, truth = rig.monitor_scenario(cfg, "leak", 50.0, seed=1, leak_time=50.0)
+    cols, truth = scenarios.monitor_scenario(cfg, "leak", 50.0, seed=1, leak_time=50.0)
     mon, est = _run(cfg, cols)
     return mon, est, truth
 
 
 @pytest.fixture(scope="module")
 def healthy(cfg):
-    cols, truth = rig.monitor_scenario(cfg, "healthy", 50.0, seed=2)
+    cols, truth = scenarios.monitor_scenario(cfg, "healthy", 50.0, seed=2)
     mon, est = _run(cfg, cols)
     return mon, est, truth
 
@@ -101,7 +106,7 @@ def test_no_alarm_when_healthy(healthy):
 
 @slow
 def test_cli_pressure_only_names_what_it_cannot_estimate(cfg, tmp_path, capsys):
-    cols, truth = rig.monitor_scenario(cfg, "healthy", 5.0, seed=3)
+    cols, truth = scenarios.monitor_scenario(cfg, "healthy", 5.0, seed=3)
     data = rig.write_csv(tmp_path / "stream.csv", {k: cols[k] for k in ("t", "q", "p_hyd")})
     out = tmp_path / "out"
     rc = cli.main(
@@ -157,12 +162,12 @@ def test_one_step_transition_matches_a_tight_solve(cfg):
     import jax
     import jax.numpy as jnp
 
-    from fitting.data import with_input
-    from jaxacc.monitor import AUGMENTED
-    from jaxacc.parameters import Leakage
+    from jaxacc.io.measurements import with_input
+    from jaxacc.monitor.filter import AUGMENTED
+    from jaxacc.physics.parameters import Leakage
 
     t = np.arange(101) / 50.0
-    q = rig.duty_cycle_flow(t, cfg)
+    q = scenarios.duty_cycle_flow(t, cfg)
     x0 = 0.1 * float(cfg.params.geometry.stroke)
     model, params = with_input(cfg, t, q, "flow", position=x0)
     model = dataclasses.replace(model, energy=False, leakage=True)  # the filter's states

@@ -13,9 +13,9 @@ import pytest
 from helpers import ROOT, short
 
 import jaxacc
-from jaxacc import montecarlo, sampling
-from jaxacc.batch import TRACKED, Batch
-from jaxacc.montecarlo import BINS, QuantileSketch
+from jaxacc.studies import montecarlo, sampling
+from jaxacc.studies.batch import TRACKED, Batch
+from jaxacc.studies.montecarlo import BINS, QuantileSketch
 
 N, SEED, BLOCK = 12, 3, 4
 FILES = ("samples.csv", "bands.csv")
@@ -143,7 +143,7 @@ import dataclasses, sys, jax
 sys.path.insert(0, {str(ROOT / "tests")!r})
 from helpers import short
 import jaxacc
-from jaxacc import montecarlo
+from jaxacc.studies import montecarlo
 assert len(jax.local_devices()) == 2
 cfg = jaxacc.load_config({str(ROOT / "configs" / "piston_100mm.toml")!r})
 cfg = dataclasses.replace(cfg, settings=short(cfg, 3.0, 20.0, max_steps=2000))

@@ -1,4 +1,4 @@
-"""The two-regime orifice (`jaxacc.orifice`, paper eqs. 12-15) against SPEC's formulas, with K and
+"""The two-regime orifice (`jaxacc.physics.orifice`, paper eqs. 12-15) against SPEC's formulas, with K and
 Delta p_tr recomputed here from eqs. (13)-(14)."""
 
 import math
@@ -8,8 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxacc.fluid import Fluid
-from jaxacc.orifice import Orifice
+from jaxacc.physics.fluid import Fluid
+from jaxacc.physics.orifice import Orifice
 
 jax.config.update("jax_enable_x64", True)
 

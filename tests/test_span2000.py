@@ -1,4 +1,4 @@
-"""Span et al. (2000) nitrogen EOS (`jaxacc.span2000`) against CoolProp 8.0, the same equation."""
+"""Span et al. (2000) nitrogen EOS (`jaxacc.physics.span2000`) against CoolProp 8.0, the same equation."""
 
 import ast
 import importlib.util
@@ -11,8 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxacc import span2000
-from jaxacc.span2000 import Span2000
+from jaxacc.physics import span2000
+from jaxacc.physics.span2000 import Span2000
 
 # First statement: float64 before any array exists (the imports above create none).
 jax.config.update("jax_enable_x64", True)

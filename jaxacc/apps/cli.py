@@ -1,0 +1,268 @@
+"""The `jaxacc` command (SPEC section 4). Parses, calls the API, prints where files went.
+
+User mistakes (`JaxaccError`) are printed as one line on stderr with exit code 2; a simulation
+that fails prints its cause and exits 1, and so does a cluster run that cannot go on
+(`ClusterError`: its checkpoint is kept for `--resume`).
+
+The command, not the library, makes the process-wide settings (`jaxacc.setup.configure_process`:
+`EQX_ON_ERROR=nan` before equinox is imported, float64, the persistent compilation cache): this
+module imports nothing that imports equinox before `main` has made them.
+"""
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from ..errors import ClusterError, JaxaccError
+
+
+def _simulate(args):
+    from ..io.config import load
+    from ..studies.checkpoint import OutLock
+
+    cfg = load(args.config)
+    out = Path(args.out or Path("runs") / Path(args.config).stem)
+    with OutLock(out):
+        return _simulate_into(args, cfg, out)
+
+
+def _simulate_into(args, cfg, out):
+    from ..io import plots, report
+    from ..solve.compiled import simulate_cached
+
+    start = time.perf_counter()
+    sol = simulate_cached(cfg.model, cfg.params, cfg.settings)
+    sol.ts.block_until_ready()
+    wall = time.perf_counter() - start
+    summary = report.summary(cfg.model, cfg.params, sol, wall_time=wall)
+    report.write_trajectory(out / "trajectory.csv", report.columns(cfg.model, sol))
+    report.write_json(out / "summary.json", summary)
+    written = plots.simulation(out, cfg.model, cfg.params, sol, title=Path(args.config).stem)
+    print(f"wrote {out / 'trajectory.csv'}")
+    print(f"wrote {out / 'summary.json'}")
+    for p in written:
+        print(f"wrote {p}")
+    if summary["status"] != "ok":
+        print(
+            f"jaxacc: simulation failed: {summary['status']} at t = "
+            f"{summary['computed_until']:g} s (trajectory.csv ends there)",
+            file=sys.stderr,
+        )
+        return 1
+    print(
+        f"ok: {summary['steps']} steps ({summary['rejected_steps']} rejected), "
+        f"p_gas {summary['p_gas_min'] / 1e6:.3f}..{summary['p_gas_max'] / 1e6:.3f} MPa, "
+        f"{wall:.2f} s"
+    )
+    return 0
+
+
+def _fit(args):
+    import math
+
+    from fitting.report import run_fit
+
+    profile = ()
+    if args.profile is not None:
+        profile = "all" if args.profile == "all" else [k.strip() for k in args.profile.split(",")]
+    rep, paths = run_fit(
+        args.config,
+        args.data,
+        args.free,
+        out=args.out,
+        resume=args.resume,
+        iterations=args.iterations,
+        adam_steps=args.adam,
+        profile=profile,
+        starts=args.starts,
+    )
+    for p in paths:
+        print(f"wrote {p}")
+    for k, v in rep["parameters"].items():
+        std = "std undefined (at a bound)" if math.isnan(v["std"]) else f"+- {v['std']:.3g}"
+        line = f"{k} = {v['value']:.6g} {std} (initial {v['initial']:.6g})"
+        if "profile_interval" in v:
+            lo, hi = (f"{x:.6g}" if x is not None else "unbounded" for x in v["profile_interval"])
+            line += f", {rep['profile'][k]['level']:.0%} profile interval [{lo}, {hi}]"
+        print(line)
+    print(
+        f"loss {rep['loss']:.6g} (reduced chi-square {rep['reduced_chi_square']:.3g}) after "
+        f"{rep['iterations']} iterations, {len(rep['warnings'])} warnings"
+    )
+    return 0
+
+
+def _sweep(args):
+    from ..io.config import load
+    from ..studies import sweep
+
+    cfg = load(args.config)
+    values = sweep.parse_sets(args.set, cfg)
+    out = Path(args.out or Path("runs") / f"sweep_{Path(args.config).stem}")
+    res = sweep.run(
+        cfg,
+        values,
+        out,
+        chunk=args.chunk,
+        resume=args.resume,
+        workers=args.workers,
+        scheduler=args.scheduler,
+    )
+    for p in res["written"]:
+        print(f"wrote {p}")
+    print(f"{res['n_ok']} cases ok, {res['n_failed']} failed (see status/cause in sweep.csv)")
+    return 0 if res["n_ok"] else 1
+
+
+def _montecarlo(args):
+    from ..io.config import load
+    from ..studies import montecarlo
+
+    cfg = load(args.config)
+    out = Path(args.out or Path("runs") / f"montecarlo_{Path(args.config).stem}")
+    res = montecarlo.run(
+        cfg,
+        args.samples,
+        seed=args.seed,
+        out=out,
+        chunk=args.chunk,
+        resume=args.resume,
+        workers=args.workers,
+        scheduler=args.scheduler,
+    )
+    for p in res["written"]:
+        print(f"wrote {p}")
+    print(f"{res['n_ok']} samples ok, {res['n_failed']} failed (see status/cause in samples.csv)")
+    return 0 if res["n_ok"] else 1
+
+
+def _monitor(args):
+    from ..monitor import FilterDivergence, run_files
+
+    try:
+        summary, paths = run_files(args.config, args.data, args.out, args.precharge_alarm)
+    except FilterDivergence as e:
+        print(f"jaxacc: {e}", file=sys.stderr)
+        return 1
+    for p in paths:
+        print(f"wrote {p}")
+    for name, why in summary["not_estimable"].items():
+        print(f"jaxacc: warning: cannot estimate {name}: {why}", file=sys.stderr)
+    f = summary["final"]
+    print(
+        f"precharge equivalent {f['precharge_equivalent'] / 1e6:.4f} +- "
+        f"{f['precharge_equivalent_std'] / 1e6:.4f} MPa at t = {f['t']:g} s; "
+        f"{len(json.loads(paths[1].read_text()))} alarms; "
+        f"{summary['sample_rate_sustained']:.0f} samples/s "
+        f"({summary['real_time_factor']:.1f}x real time)"
+    )
+    return 0
+
+
+def _export_fmu(args):
+    from .fmu import export_fmu
+
+    print(f"wrote {export_fmu(args.config, args.out)}")
+    return 0
+
+
+def parser():
+    ap = argparse.ArgumentParser(prog="jaxacc", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("simulate", help="simulate one config")
+    s.add_argument("config")
+    s.add_argument("--out", help="output folder (default runs/<config name>)")
+    s.set_defaults(func=_simulate)
+    f = sub.add_parser("fit", help="fit free parameters to measurement CSVs")
+    f.add_argument("config")
+    f.add_argument("--data", action="append", required=True, help="measurement CSV (repeat)")
+    f.add_argument("--free", action="append", required=True, help="dotted keys, comma-separated")
+    f.add_argument("--out", help="output folder (default runs/fit_<config name>)")
+    f.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.json")
+    f.add_argument("--iterations", type=int, default=30, help="Levenberg-Marquardt iterations")
+    f.add_argument("--adam", type=int, default=0, help="Adam steps before Levenberg-Marquardt")
+    f.add_argument(
+        "--profile",
+        nargs="?",
+        const="all",
+        metavar="KEY,KEY,...",
+        help="profile-likelihood intervals of these free keys (all without a value)",
+    )
+    f.add_argument(
+        "--starts", type=int, default=16, help="multi-start design points (0: local fit only)"
+    )
+    f.set_defaults(func=_fit)
+    w = sub.add_parser("sweep", help="design metrics over a cartesian product of values")
+    w.add_argument("config")
+    w.add_argument(
+        "--set",
+        action="append",
+        required=True,
+        metavar="KEY=V1,V2,...",
+        help="dotted key and its values (repeat for a cartesian product)",
+    )
+    w.add_argument("--chunk", type=int, default=64, help="cases per compiled call (one task)")
+    w.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint/")
+    w.add_argument("--out", help="output folder (default runs/sweep_<config name>)")
+    _cluster_options(w)
+    w.set_defaults(func=_sweep)
+    m = sub.add_parser("montecarlo", help="sample [uncertainty]: metrics, bands, sensitivities")
+    m.add_argument("config")
+    m.add_argument("--samples", type=int, required=True)
+    m.add_argument("--seed", type=int, default=0)
+    m.add_argument("--chunk", type=int, default=256, help="samples per compiled call (one task)")
+    m.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint/")
+    m.add_argument("--out", help="output folder (default runs/montecarlo_<config name>)")
+    _cluster_options(m)
+    m.set_defaults(func=_montecarlo)
+    c = sub.add_parser("monitor", help="condition monitoring of a measurement stream")
+    c.add_argument("config")
+    c.add_argument("--data", required=True, help="measurement CSV (SPEC section 3)")
+    c.add_argument("--precharge-alarm", type=float, default=0.95, help="fraction of precharge")
+    c.add_argument("--out", help="output folder (default runs/monitor_<data name>)")
+    c.set_defaults(func=_monitor)
+    e = sub.add_parser("export-fmu", help="FMI 2.0 co-simulation FMU of the config (pythonfmu)")
+    e.add_argument("config")
+    e.add_argument("--out", help="FMU file (default <config name>.fmu)")
+    e.set_defaults(func=_export_fmu)
+    return ap
+
+
+def _cluster_options(p):
+    g = p.add_mutually_exclusive_group()
+    g.add_argument(
+        "--workers", type=int, metavar="N", help="run on a local Dask cluster of N worker processes"
+    )
+    g.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run on the Dask cluster at ADDRESS (tcp://host:8786)",
+    )
+
+
+def main(argv=None):
+    args = parser().parse_args(argv)
+    from ..setup import configure_process
+
+    configure_process()
+    try:
+        return args.func(args)
+    except ClusterError as e:  # not the user's input: the run stopped, its checkpoint is kept
+        print(f"jaxacc: error: {e}", file=sys.stderr)
+        return 1
+    except JaxaccError as e:
+        print(f"jaxacc: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # an output folder that cannot be written, a file in the way, ...
+        where = f": {e.filename}" if e.filename else ""
+        print(f"jaxacc: error: {e.strerror or e}{where}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("jaxacc: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

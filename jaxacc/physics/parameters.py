@@ -1,0 +1,106 @@
+"""The one parameter pytree shared by simulate, sweep, Monte Carlo and fit.
+
+Every number a user may sweep, sample or fit is a leaf, named by its dotted config key
+(`friction.coulomb`); `get` and `set` are the only ways code reaches a leaf by name. A table the
+config leaves out (`[wall]`, `[leakage]`, `[orifice]`) or a value it does not give (`gas.mass`,
+`initial.position`, ...) is None, as equinox does for an optional bias: it is no leaf and no key.
+Choices that change the shape of the computation (gas model, input kind) live in the static
+`Accumulator`, whose extension flags follow from the None values (`Accumulator.for_parameters`).
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from ..errors import ConfigError
+from .fluid import Fluid
+from .friction import LuGre
+from .gas import Gas
+from .inputs import AbstractInput, Ambient
+from .orifice import Orifice
+from .piston import EndStops, Geometry
+
+
+class Initial(eqx.Module):
+    """`[initial]`: piston position [m] and gas temperature [K], each None unless the config
+    gives it (then the defaults of SPEC section 1 apply, see `Accumulator`)."""
+
+    position: jax.Array | None
+    gas_temperature: jax.Array | None
+
+
+class Wall(eqx.Module):
+    """`[wall]` (extension): wall heat capacity C_w [J/K], wall-ambient conductance G_a [W/K]."""
+
+    heat_capacity: jax.Array
+    ambient_conductance: jax.Array
+
+
+class Leakage(eqx.Module):
+    """`[leakage]` (extension): leak coefficient k [kg/(s Pa)], outside pressure [Pa]."""
+
+    coefficient: jax.Array
+    outside_pressure: jax.Array
+
+
+class Parameters(eqx.Module):
+    """All numeric inputs of one simulation, one field per config table."""
+
+    geometry: Geometry
+    gas: Gas
+    friction: LuGre
+    fluid: Fluid
+    orifice: Orifice | None  # None: no [orifice] table (a flow input needs none)
+    stops: EndStops
+    ambient: Ambient
+    initial: Initial
+    input: AbstractInput
+    wall: Wall | None  # None: [wall] is off
+    leakage: Leakage | None  # None: [leakage] is off
+
+
+def _split(params, key):
+    if key not in keys(params):
+        raise ConfigError(
+            f"{key!r} is not a numeric parameter of this config (use a dotted key such as "
+            "'friction.coulomb')"
+        )
+    table, name = key.split(".")
+    return table, name
+
+
+def keys(params):
+    """Every dotted key of a numeric leaf (scalars only: tabulated inputs are not keys; None
+    values and absent tables are not keys)."""
+    out = []
+    for table in Parameters.__dataclass_fields__:
+        block = getattr(params, table)
+        if block is None:
+            continue
+        for name, field in block.__dataclass_fields__.items():
+            value = getattr(block, name)
+            if field.metadata.get("static", False) or value is None:
+                continue
+            if jnp.ndim(value) == 0:
+                out.append(f"{table}.{name}")
+    return out
+
+
+def get(params, key):
+    """The leaf named by a dotted key."""
+    table, name = _split(params, key)
+    return getattr(getattr(params, table), name)
+
+
+def set(params, key, value):  # noqa: A001 - mirrors `get`
+    """A copy of `params` with the leaf named by `key` replaced by `value`."""
+    table, name = _split(params, key)
+    value = jnp.asarray(value, float)
+    return eqx.tree_at(lambda p: getattr(getattr(p, table), name), params, value)
+
+
+def set_many(params, values):
+    """Apply `set` for each `{key: value}`."""
+    for key, value in values.items():
+        params = set(params, key, value)
+    return params

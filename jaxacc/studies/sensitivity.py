@@ -1,0 +1,85 @@
+"""Sensitivities of the design metrics to the sampled keys (`sensitivity.csv` of `montecarlo`).
+
+Per (metric, key): the nominal value of the key, the local derivative d metric / d key at the
+nominal point (forward-mode autodiff through the solver, `jax.jacfwd` with
+`diffrax.ForwardMode`), the elasticity (derivative x key / metric, the % change of the metric
+per % change of the key) and Spearman's rank correlation between key and metric over the
+successful samples (global: includes nonlinearity and interactions). A cell that cannot be
+computed stays empty with its cause in the last column (never NaN, never a made-up 0).
+"""
+
+import csv
+from pathlib import Path
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..physics import parameters
+from ..solve import metrics as M
+from ..solve.solver import Status, simulate
+
+
+def fmt(v):
+    return f"{v:.10g}"
+
+
+@eqx.filter_jit
+def _value_and_jacobian(model, settings, keys, params, x):
+    """(d metrics / d x, (metrics, status)) at the values `x` of `keys`, forward mode."""
+
+    def f(x):  # metrics, and (metrics, status) as aux: value and Jacobian in one pass
+        p = parameters.set_many(params, dict(zip(keys, x, strict=True)))
+        sol = simulate(model, p, settings, adjoint=diffrax.ForwardMode())
+        metrics = M.design_metrics(model, p, sol)
+        return metrics, (metrics, sol.status)
+
+    return jax.jacfwd(f, has_aux=True)(x)
+
+
+def local_sensitivities(cfg, keys):
+    """`(x0, metrics, jacobian, status)` at the nominal point `x0` of `keys`: `{metric: value}`,
+    `{metric: [d metric / d key for key in keys]}` by forward-mode autodiff through the solver
+    (`jax.jacfwd`, `diffrax.ForwardMode`), and the nominal solve's status code."""
+    x0 = jnp.array([parameters.get(cfg.params, k) for k in keys])
+    jac, (val, status) = _value_and_jacobian(cfg.model, cfg.settings, tuple(keys), cfg.params, x0)
+    return (
+        np.asarray(x0),
+        {k: np.asarray(v) for k, v in val.items()},
+        {k: np.asarray(v) for k, v in jac.items()},
+        int(status),
+    )
+
+
+def spearman(a, b):
+    """Spearman's rank correlation of two samples (0 when either is constant)."""
+    ra = np.argsort(np.argsort(a)).astype(float)
+    rb = np.argsort(np.argsort(b)).astype(float)
+    sa, sb = ra.std(), rb.std()
+    if len(a) < 2 or sa == 0 or sb == 0:
+        return 0.0
+    return float(np.mean((ra - ra.mean()) * (rb - rb.mean())) / (sa * sb))
+
+
+def write(path, cfg, keys, rows_ok, metrics_ok):
+    """sensitivity.csv (see the module docstring) for the successful samples' rows and
+    metrics; returns the path."""
+    x0, val, jac, status = local_sensitivities(cfg, keys)
+    # Cells that cannot be computed stay empty, with the cause in the last column (never NaN,
+    # never a made-up 0).
+    nominal_cause = "" if status == Status.OK else f"nominal run failed: {Status(status).message}"
+    p = Path(path)
+    with p.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["metric", "key", "nominal", "derivative", "elasticity", "spearman", "cause"])
+        for m, name in enumerate(M.NAMES):
+            for j, key in enumerate(keys):
+                d, v = float(jac[name][j]), float(val[name])
+                cause = nominal_cause or ("" if np.isfinite(d) else "derivative not finite")
+                deriv = "" if cause else fmt(d)
+                el = "" if cause or v == 0 else fmt(d * x0[j] / v)
+                rho = spearman(rows_ok[:, j], metrics_ok[:, m])
+                w.writerow([name, key, fmt(x0[j]), deriv, el, fmt(rho), cause])
+    return p
