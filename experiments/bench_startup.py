@@ -2,8 +2,8 @@
 
 Runs the command as a subprocess with `JAXACC_CACHE_DIR` set to an empty temporary folder (cold:
 nothing compiled, nothing exported), then again with the same folder (warm: the persistent
-compilation cache and the exported program of `jaxacc.solve.compiled` are there), and prints the wall
-time of each run, the solve time the command reports itself, and what the cache folder holds.
+compilation cache and the exported program of `jaxacc.solve.compiled` are there), and prints the
+wall time of each run, the solve time the command reports itself, and what the cache folder holds.
 Targets: < 20 s cold, < 3 s warm.
 
     /work/venv/bin/python experiments/bench_startup.py [--warm-runs 3]

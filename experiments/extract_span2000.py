@@ -2,9 +2,9 @@
 
 The Span et al. (2000) reference equation of state for nitrogen is a reduced Helmholtz energy
 alpha(delta, tau) = alpha0 + alphar with delta = rho/rho_c, tau = T_c/T. This script copies, from
-the EOS record of CoolProp's fluid file, exactly what `jaxacc.physics.span2000` needs to evaluate it: the
-reducing state, the molar mass, the molar gas constant, and the ideal-gas (alpha0) and residual
-(alphar) term lists, kept in CoolProp's own term format (the loader maps each "type").
+the EOS record of CoolProp's fluid file, exactly what `jaxacc.physics.span2000` needs to evaluate
+it: the reducing state, the molar mass, the molar gas constant, and the ideal-gas (alpha0) and
+residual (alphar) term lists, kept in CoolProp's own term format (the loader maps each "type").
 
 CoolProp is a development dependency only; the package reads the JSON, never CoolProp.
 

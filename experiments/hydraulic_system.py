@@ -59,7 +59,7 @@ import numpy as np  # noqa: E402
 import jaxacc  # noqa: E402
 from jaxacc.physics import parameters as P  # noqa: E402
 from jaxacc.physics.accumulator import balanced_start  # noqa: E402
-from jaxacc.solve.solver import implicit_solver  # noqa: E402
+from jaxacc.solve import implicit_solver  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

@@ -68,8 +68,8 @@ def case_columns(cfg, case, seed=0):
 
 
 def experiments(cfg, columns):
-    """`jaxacc.io.measurements.Experiment`s of rig columns `[(name, {column: array})]` under `cfg` (the
-    same as writing them as CSVs and loading them back)."""
+    """`jaxacc.io.measurements.Experiment`s of rig columns `[(name, {column: array})]` under `cfg`
+    (the same as writing them as CSVs and loading them back)."""
     from jaxacc.io.measurements import CHANNELS, Measurement, experiment
 
     exps = []

@@ -27,7 +27,7 @@ import numpy as np
 
 from jaxacc.io.measurements import estimate_noise
 from jaxacc.physics import parameters as P
-from jaxacc.solve.solver import simulate
+from jaxacc.solve import simulate
 
 from .transforms import FreeParameters
 

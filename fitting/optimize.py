@@ -29,7 +29,7 @@ import numpy as np
 import optax
 
 from jaxacc.errors import DataError
-from jaxacc.solve.solver import Status
+from jaxacc.solve import Status
 
 LAMBDA0 = 1e-2  # initial damping: a cautious first step (a failed trial costs a solve)
 MAX_TRIES = 12

@@ -1,7 +1,7 @@
 """Free parameters by dotted key and the unconstrained space the optimiser works in.
 
 Each free key gets a transform `x = forward(u)` from an unconstrained, O(1)-scaled variable u
-to the natural value x, chosen from the config schema's bounds (`jaxacc.io.config.SCHEMA`):
+to the natural value x, chosen from the config schema's bounds (`jaxacc.io.schema.SCHEMA`):
 
 - both bounds known (e.g. `geometry.inclination` in [-pi/2, pi/2], `initial.position` in
   [0, stroke]): logistic, x = lo + (hi - lo) sigmoid(u);
@@ -26,7 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxacc.errors import ConfigError
-from jaxacc.io.config import key_spec, require_active
+from jaxacc.io.config import require_active
+from jaxacc.io.schema import key_spec
 from jaxacc.physics import parameters as P
 
 FIT_BOUNDS = {"friction.stribeck_velocity": (0.0, 0.1)}  # [m/s]; see the module docstring

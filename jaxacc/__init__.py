@@ -36,12 +36,12 @@ _PUBLIC = {
     "AbstractEquationOfState": (".physics.gas", "AbstractEquationOfState"),
     "IdealGas": (".physics.gas", "IdealGas"),
     "Parameters": (".physics.parameters", "Parameters"),
-    "STATUS": (".solve.solver", "STATUS"),
-    "Status": (".solve.solver", "Status"),
-    "Settings": (".solve.solver", "Settings"),
-    "Solution": (".solve.solver", "Solution"),
-    "energy_balance": (".solve.solver", "energy_balance"),
-    "simulate": (".solve.solver", "simulate"),
+    "STATUS": (".solve", "STATUS"),
+    "Status": (".solve", "Status"),
+    "Settings": (".solve", "Settings"),
+    "Solution": (".solve", "Solution"),
+    "energy_balance": (".solve", "energy_balance"),
+    "simulate": (".solve", "simulate"),
 }
 
 __all__ = ["configure_process", "enable_compilation_cache", "enable_float64", *_PUBLIC]
@@ -73,11 +73,11 @@ if TYPE_CHECKING:  # static analysers see the names as plain imports
     from .physics.gas import AbstractEquationOfState as AbstractEquationOfState
     from .physics.gas import IdealGas as IdealGas
     from .physics.parameters import Parameters as Parameters
+    from .solve import STATUS as STATUS
+    from .solve import Settings as Settings
+    from .solve import Solution as Solution
+    from .solve import Status as Status
+    from .solve import energy_balance as energy_balance
+    from .solve import simulate as simulate
     from .solve.component import Component as Component
     from .solve.component import PortResult as PortResult
-    from .solve.solver import STATUS as STATUS
-    from .solve.solver import Settings as Settings
-    from .solve.solver import Solution as Solution
-    from .solve.solver import Status as Status
-    from .solve.solver import energy_balance as energy_balance
-    from .solve.solver import simulate as simulate

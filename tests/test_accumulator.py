@@ -1,4 +1,5 @@
-"""The assembled vector field (`jaxacc.physics.accumulator`): thermodynamic limits and energy balance.
+"""The assembled vector field (`jaxacc.physics.accumulator`): thermodynamic limits and energy
+balance.
 
 A slow constant flow (2e-4 m^3/s for 5 s, the gas volume 1.81 -> 0.81 L) into the 100 mm config:
 - tau = 1e-3 s: the gas follows the BWR isotherm at T_amb (lag ~ tau dT/dt ~ 0.03 K).

@@ -16,7 +16,7 @@ from helpers import CONFIGS, config_with, short
 
 import jaxacc
 from jaxacc.physics import parameters as P
-from jaxacc.solve.solver import implicit_solver
+from jaxacc.solve import implicit_solver
 
 T_AMB = 293.15
 OFFSET, AMPLITUDE, FREQUENCY = 6.0e6, 1.0e6, 0.5

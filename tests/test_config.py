@@ -70,7 +70,7 @@ def test_bad_csv_input_names_file_row_column(tmp_path, case):
 def test_member_fails_exactly_the_check_a_config_fails(tmp_path, key, value, words):
     """A parameter set breaks a rule as a batch member iff the same values in a config file
     are refused, and with the same message (config.member_errors and from_dict share it)."""
-    from jaxacc.io.config import member_errors
+    from jaxacc.io.schema import member_errors
 
     cfg = jaxacc.load_config(CONFIGS / "piston_100mm.toml")
     nominal = float(parameters.get(cfg.params, key))
@@ -86,7 +86,7 @@ def test_member_fails_exactly_the_check_a_config_fails(tmp_path, key, value, wor
 def test_member_rules_use_the_other_keys_nominal_values():
     """A rule between keys sees the swept key's value with the config's value of the others:
     a smaller diameter with the same dead volume is fine, the dead volume alone is not."""
-    from jaxacc.io.config import member_errors
+    from jaxacc.io.schema import member_errors
 
     cfg = jaxacc.load_config(CONFIGS / "piston_100mm.toml")
     keys = ("geometry.gas_volume", "geometry.gas_dead_volume")

@@ -25,7 +25,7 @@ from jaxacc.io import config as C
 from jaxacc.io import report
 from jaxacc.physics import parameters as P
 from jaxacc.physics.gas import bwr_pressure
-from jaxacc.solve.solver import energy_balance
+from jaxacc.solve import energy_balance
 
 RAW = tomllib.loads((CONFIGS / "piston_100mm.toml").read_text())
 DURATION, RATE = 20.0, 20.0  # [s], [Hz]: the one solver set-up of this file

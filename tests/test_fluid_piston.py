@@ -1,5 +1,5 @@
-"""End stops (`jaxacc.physics.piston.EndStops`) in full simulations of the 100 mm accumulator on a line
-pressure through its orifice (shipped stops: Hunt-Crossley, k = 1e9 N/m, beta = 5 s/m).
+"""End stops (`jaxacc.physics.piston.EndStops`) in full simulations of the 100 mm accumulator on a
+line pressure through its orifice (shipped stops: Hunt-Crossley, k = 1e9 N/m, beta = 5 s/m).
 
 - Draining: the line steps from 8 MPa to 1 MPa, well below the 5 MPa precharge; the piston
   is pushed to x = 0 and parks there.

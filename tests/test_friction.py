@@ -1,4 +1,5 @@
-"""LuGre friction (`jaxacc.physics.friction`) against its steady state and against a mass on the seal.
+"""LuGre friction (`jaxacc.physics.friction`) against its steady state and against a mass on the
+seal.
 
 The steady state at a constant sliding velocity comes from integrating the bristle ODE with
 scipy; the pre-sliding test integrates m dv/dt = F(t) - F_mu(v, z) with scipy's Radau, the force

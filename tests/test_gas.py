@@ -1,5 +1,5 @@
-"""Nitrogen equations of state (`jaxacc.physics.gas`) against CoolProp 8.0 (Span et al. 2000) and the
-closed forms of SPEC section 1.
+"""Nitrogen equations of state (`jaxacc.physics.gas`) against CoolProp 8.0 (Span et al. 2000) and
+the closed forms of SPEC section 1.
 
 Bounds asserted (measured maxima in brackets, 250-400 K unless said):
 - BWR pressure at CoolProp's density: |rel| < 0.3 % up to 10 MPa [0.25 %], < 0.6 % up to

@@ -1,4 +1,5 @@
-"""jaxacc.solve.linalg against numpy's LAPACK solve, and the single-kernel solver loops it enables."""
+"""jaxacc.solve.linalg against numpy's LAPACK solve, and the single-kernel solver loops it
+enables."""
 
 import os
 import re

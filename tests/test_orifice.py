@@ -1,5 +1,5 @@
-"""The two-regime orifice (`jaxacc.physics.orifice`, paper eqs. 12-15) against SPEC's formulas, with K and
-Delta p_tr recomputed here from eqs. (13)-(14)."""
+"""The two-regime orifice (`jaxacc.physics.orifice`, paper eqs. 12-15) against SPEC's formulas,
+with K and Delta p_tr recomputed here from eqs. (13)-(14)."""
 
 import math
 

@@ -55,7 +55,7 @@ def test_implicit_solver_root_finders():
     """`implicit_solver` builds Newton (the default) or Chord stage solves and refuses others."""
     import optimistix as optx
 
-    from jaxacc.solve import solver as solve
+    from jaxacc import solve
 
     assert isinstance(solve.implicit_solver("Kvaerno5", 1e-6, 8).root_finder, optx.Newton)
     chord = solve.implicit_solver("Kvaerno5", 1e-6, 8, root_finder="chord")
@@ -66,7 +66,7 @@ def test_implicit_solver_root_finders():
 
 # --- status codes (one enumeration, messages, causes before the first step) -------------------
 def test_status_enum_is_the_one_source_of_codes_and_messages():
-    from jaxacc.solve.solver import STATUS, Status
+    from jaxacc.solve import STATUS, Status
 
     assert [int(s) for s in Status] == list(range(10))  # the codes stay what files recorded
     assert len({s.message for s in Status}) == len(Status) and Status.OK.message == "ok"
@@ -128,7 +128,7 @@ def test_failure_before_the_first_step_names_its_cause(
     simulate_jit, config_100mm, horizon_settings, key, value, status
 ):
     from jaxacc.physics import parameters
-    from jaxacc.solve.solver import Status
+    from jaxacc.solve import Status
 
     cfg = config_100mm
     sol = simulate_jit(cfg.model, parameters.set(cfg.params, key, value), horizon_settings)

@@ -1,4 +1,5 @@
-"""Span et al. (2000) nitrogen EOS (`jaxacc.physics.span2000`) against CoolProp 8.0, the same equation."""
+"""Span et al. (2000) nitrogen EOS (`jaxacc.physics.span2000`) against CoolProp 8.0, the same
+equation."""
 
 import ast
 import importlib.util

@@ -104,7 +104,7 @@ def test_members_breaking_a_config_rule_are_invalid(short_config, tmp_path):
     """Issue 12 item 2: a dead volume above the gas volume gave status 0 and p_hyd_max 1.7e10 Pa;
     a 0.5 m piston (initial.position beyond its 9.7 mm stroke) gave "cavitation". Now both are
     status invalid with the config's own message, not simulated, and left out of the plots."""
-    from jaxacc.solve.solver import Status
+    from jaxacc.solve import Status
 
     out = tmp_path / "out"
     sets = ["geometry.gas_dead_volume=1e-4,3e-3", "geometry.piston_diameter=0.1,0.5"]

@@ -29,8 +29,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import ConfigError, JaxaccError
+from ..solve import implicit_solver
 from ..solve.component import Component
-from ..solve.solver import implicit_solver
 
 CONFIG_RESOURCE = "jaxacc_config.json"  # the config inside the FMU's resources folder
 OUTPUTS = ("p_hyd", "q", "x", "v", "p_gas", "T_gas", "F_friction")

@@ -7,7 +7,8 @@ the file, the row and the column.
 
 An `Experiment` is such a measurement turned into a simulation that can be compared with it:
 
-- the input column becomes a tabulated input (`jaxacc.physics.inputs.Table`), linear between samples;
+- the input column becomes a tabulated input (`jaxacc.physics.inputs.Table`), linear
+  between samples;
   a step in the data is therefore a ramp over one sample interval;
 - time is shifted so that the experiment starts at its first sample (t = 0 there);
 - the accumulator starts at rest at the first measured state: the piston position is the first
@@ -33,7 +34,7 @@ import numpy as np
 from ..errors import ConfigError, DataError
 from ..physics import parameters as P
 from ..physics.inputs import Table
-from ..solve.solver import Settings
+from ..solve import Settings
 from .tables import INPUT_COLUMNS as INPUTS
 from .tables import read_input_table
 

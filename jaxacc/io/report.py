@@ -10,7 +10,7 @@ import equinox as eqx
 import jax
 import numpy as np
 
-from ..solve.solver import Status, energy_balance
+from ..solve import Status, energy_balance
 
 TRAJECTORY_COLUMNS = (
     "t",

@@ -42,7 +42,7 @@ from ..physics import parameters as P
 from ..physics.accumulator import Derived
 from ..physics.gas import gas_mass
 from ..physics.inputs import Table
-from ..solve.solver import implicit_solver
+from ..solve import implicit_solver
 
 MEASURABLE = ("p_gas", "p_hyd", "x")
 AUGMENTED = ("leak", "log_coulomb", "log_static", "log_tau")  # parameters in the filter state

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io.measurements import with_input
-from ..solve.solver import Status
+from ..solve import Status
 from ..studies.rig import Sensors, _settings, _simulate
 
 # --- Condition-monitoring scenarios (issue 13, `jaxacc monitor`) ------------------------------
@@ -76,7 +76,7 @@ def _simulate_drift(model, params, settings, keys, times, factors):
     import jax.numpy as jnp
 
     from jaxacc.physics import parameters as P
-    from jaxacc.solve.solver import implicit_solver
+    from jaxacc.solve import implicit_solver
 
     base = {k: P.get(params, k) for k in keys}
 

@@ -92,7 +92,8 @@ class Accumulator(eqx.Module):
     def fast_states(self):
         """The stiff pair: piston velocity and fluid pressure (eqs. 4-5 and 11), the ~kHz
         piston-on-oil mode. Their rates amplify state errors (dp_hyd/dt = B/V_hyd (q - A v)),
-        so the saved samples solve them from the interpolant's slope (`jaxacc.solve.dense.project`)."""
+        so the saved samples solve them from the interpolant's slope
+        (`jaxacc.solve.dense.project`)."""
         return ("v", "p_hyd")
 
     @property

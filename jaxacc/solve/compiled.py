@@ -26,7 +26,8 @@ import equinox as eqx
 import jax
 import numpy as np
 
-from .solver import Solution, simulate
+from .solution import Solution
+from .solver import simulate
 
 _LIBRARIES = ("jax", "jaxlib", "diffrax", "equinox", "optimistix", "lineax")
 

@@ -28,7 +28,7 @@ These need the energy-bookkeeping states (`Accumulator.energy`, on by default).
 import jax.numpy as jnp
 
 from ..physics.inputs import Sine
-from .solver import energy_balance
+from .energy import energy_balance
 
 DESIGN = (  # the design metrics, plotted by sweep and montecarlo
     "p_gas_max",

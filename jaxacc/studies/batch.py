@@ -56,10 +56,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import ConfigError
-from ..io.config import member_errors
+from ..io.schema import member_errors
 from ..physics import parameters
+from ..solve import Status, simulate
 from ..solve import metrics as M
-from ..solve.solver import Status, simulate
 from .sketch import TRACKED as TRACKED  # the trajectories the Monte Carlo bands follow
 
 
@@ -173,7 +173,7 @@ class Batch:
         self._params = [jax.device_put(params, d) for d in self.devices]
 
     def invalid(self, rows):
-        """Per row, why its parameter set breaks a config rule (`config.member_errors`: the
+        """Per row, why its parameter set breaks a config rule (`io.schema.member_errors`: the
         same schema bounds and rules as a config file), or "". Such rows are not simulated:
         `run_chunk` gives them `Status.INVALID` (NaN metrics with "map"; with "vmap" the
         nominal values run in their place)."""

@@ -4,7 +4,7 @@ Writes into DIR (SPEC section 4):
 
 - `samples.csv`: `sample`, the sampled keys, the design metrics (`metrics`), `steps`, `status`
   (code of `solve.Status`) and `cause` ("ok" or why it failed). A failed sample's metric cells
-  are empty, never NaN. A draw that breaks a config bound or rule (`config.member_errors`: the
+  are empty, never NaN. A draw that breaks a config bound or rule (`io.schema.member_errors`: the
   checks of a config file, e.g. a dead volume drawn above the gas volume) is not simulated:
   status `invalid` (6), cause "invalid draw: <the rule's message>", excluded from bands and
   sensitivities.
@@ -31,9 +31,9 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..io import plots, report
-from ..io.config import member_errors
+from ..io.schema import member_errors
+from ..solve import Status
 from ..solve import metrics as M
-from ..solve.solver import Status
 from . import sampling, sensitivity
 from .checkpoint import Checkpoint, OutLock
 from .cluster import Job, chunk_results

@@ -36,7 +36,7 @@ import equinox as eqx
 import numpy as np
 
 from ..io.measurements import with_input
-from ..solve.solver import Status, simulate
+from ..solve import Status, simulate
 
 RUNS = ("sine", "rise", "step")
 _simulate = eqx.filter_jit(simulate)

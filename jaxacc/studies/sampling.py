@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..io.config import bound_errors
+from ..io.schema import bound_errors
 from ..physics import parameters
 
 BLOCK = 1024
@@ -52,7 +52,7 @@ def sample(params, uncertainty, n, seed=0):
 def invalid(keys, rows):
     """Per row, "invalid draw: <why>" for the first value that breaks its key's schema bound
     (e.g. a negative friction force drawn from a normal distribution), or "" when all are within
-    bounds (`config.bound_errors`). Rules between keys need the whole parameter set: see
-    `config.member_errors`, which `batch.Batch.invalid` applies to every member."""
+    bounds (`io.schema.bound_errors`). Rules between keys need the whole parameter set: see
+    `io.schema.member_errors`, which `batch.Batch.invalid` applies to every member."""
     out = bound_errors(keys, rows)
     return np.where(out != "", np.array(["invalid draw: "], object) + out, out)

@@ -18,8 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..physics import parameters
+from ..solve import Status, simulate
 from ..solve import metrics as M
-from ..solve.solver import Status, simulate
 
 
 def fmt(v):

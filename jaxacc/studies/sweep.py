@@ -9,7 +9,7 @@
 
 Validation (docs/errors.md): a `--set` value outside its key's schema bounds is a typo and a
 one-line error, as in a config file. A case whose combination of values breaks a rule between
-keys (`config.RULES`, e.g. a dead volume larger than the gas volume) is not simulated: status
+keys (`io.schema.RULES`, e.g. a dead volume larger than the gas volume) is not simulated: status
 `invalid` (6), cause "invalid: <the rule's message>", excluded from the plots. When every case is
 invalid the sweep is a one-line error and writes nothing.
 - `sweep_<metric>.png`: each metric against each swept key (one line per combination of the
@@ -29,9 +29,9 @@ import numpy as np
 from ..errors import ConfigError
 from ..io import plots as P
 from ..io import report
-from ..io.config import bound_errors, member_errors
+from ..io.schema import bound_errors, member_errors
+from ..solve import Status
 from ..solve import metrics as M
-from ..solve.solver import Status
 from .batch import TRACKED, cartesian
 from .checkpoint import Checkpoint, OutLock
 from .cluster import Job, chunk_results

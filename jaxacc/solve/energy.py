@@ -1,0 +1,67 @@
+"""Energy bookkeeping of a finished run (SPEC eqs. of the energy balance, docs/model.md): what went
+in, what was dissipated, what is stored, and the residual."""
+
+import jax.numpy as jnp
+
+from ..physics.accumulator import Accumulator
+from ..physics.parameters import Parameters
+from .solution import Solution
+
+
+def energy_balance(model: Accumulator, params: Parameters, sol: Solution):
+    """Energy bookkeeping at the end of the run [J].
+
+    Residual = E_in - (heat out + friction + orifice + stop damping + leak work)
+               - (change of gas internal energy + fluid elastic energy + piston kinetic and
+                  potential energy + stop spring energy).
+    With [wall], "heat out" is the heat from the wall to the ambient plus the heat stored in
+    the wall, C_w ΔT_wall, so the balance spans gas, wall and ambient (`heat_out` stays the heat
+    from the gas to the wall).
+    Zero for an exact solution; its size measures the integration error.
+    """
+    if not model.energy:
+        raise ValueError("energy bookkeeping is off for this model")
+    s = sol.states
+    ys = jnp.stack([s[n] for n in model.state_names], axis=-1)
+    mech = model.stored_energy(ys[-1], params) - model.stored_energy(ys[0], params)
+    out = {
+        k: s[k][-1]
+        for k in (
+            "E_in",
+            "Q_out",
+            "W_friction",
+            "W_orifice",
+            "W_stops",
+            "W_leak",
+            "U_gas",
+            "E_fluid",
+        )
+    }
+    heat = out["Q_out"]
+    wall = {}
+    if model.wall:
+        # [wall]: the balance spans gas, wall and ambient; Q_out (gas -> wall) is replaced by the
+        # heat the wall gives to the ambient plus the heat it stores, C_w (T_wall - T_wall(0)).
+        wall = dict(
+            wall_heat_out=s["Q_ambient"][-1],
+            wall_energy_change=params.wall.heat_capacity * (s["T_wall"][-1] - s["T_wall"][0]),
+        )
+        heat = wall["wall_heat_out"] + wall["wall_energy_change"]
+    losses = heat + out["W_friction"] + out["W_orifice"] + out["W_stops"] + out["W_leak"]
+    stored = out["U_gas"] + out["E_fluid"] + mech
+    residual = out["E_in"] - losses - stored
+    moved = jnp.sum(jnp.abs(jnp.diff(s["E_in"])))
+    return dict(
+        **wall,
+        energy_in=out["E_in"],
+        heat_out=out["Q_out"],
+        friction_work=out["W_friction"],
+        orifice_work=out["W_orifice"],
+        stop_work=out["W_stops"],
+        leak_work=out["W_leak"],
+        gas_internal_energy_change=out["U_gas"],
+        fluid_energy_change=out["E_fluid"],
+        mechanical_energy_change=mech,
+        energy_moved=moved,
+        energy_balance_residual=residual,
+    )

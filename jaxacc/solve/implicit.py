@@ -1,0 +1,110 @@
+"""The implicit solver set-up: a diffrax ESDIRK/SDIRK by name with its Newton (or chord) root finder
+and the linear solver of its stage equations (`QuadratureLU`: an LU of the coupled states only,
+the quadrature states solved by substitution, with `linalg`'s LAPACK-free LU)."""
+
+import inspect
+
+import diffrax
+import equinox as eqx
+import equinox.internal as eqxi
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import optimistix as optx
+
+from . import linalg
+
+
+class QuadratureLU(lx.AbstractLinearSolver):
+    """LU solve of a Newton system whose trailing `n_quadratures` unknowns are pure integrals.
+
+    The stage equation of diffrax's implicit Runge-Kutta solvers is r(f) = f - F(y + c f) with
+    Jacobian I - c dF/dy. When no rate depends on the last m states (the energy bookkeeping
+    integrals, `Accumulator.n_quadratures`), the last m columns of that Jacobian are those of
+    the identity, so with b the first n = N - m unknowns and e the rest
+
+        [[A_bb, 0], [A_eb, I]] [x_b; x_e] = [r_b; r_e]:  x_b = A_bb^-1 r_b, x_e = r_e - A_eb x_b.
+
+    Only n Jacobian columns are formed (n JVPs instead of N) and only an n x n matrix is factored;
+    the solution equals the full LU's up to round-off. The transpose (used by reverse-mode
+    differentiation through the Newton iterations) is the block upper-triangular system.
+    `n_quadratures = 0` is a plain LU solve. The factorisation is `jaxacc.solve.linalg`'s
+    (elementwise
+    operations, no LAPACK call, products as sums instead of dots), so that XLA:CPU can compile
+    the solver's loops into one kernel (`setup.enable_small_loop_kernels`).
+    """
+
+    n_quadratures: int = eqx.field(static=True)
+
+    def init(self, operator, options):
+        del options
+        n_all = operator.in_size()
+        n = n_all - self.n_quadratures
+        basis = jnp.eye(n_all, dtype=operator.in_structure().dtype)[:n]
+        cols = jax.vmap(operator.mv)(basis).T  # first n columns, shape (N, n)
+        return linalg.lu_factor(cols[:n]), cols[n:], eqxi.Static(False)
+
+    def compute(self, state, vector, options):
+        del options
+        (lu, perm), a_eb, transpose = state
+        n = a_eb.shape[1]
+        r_b, r_e = vector[:n], vector[n:]
+        if transpose.value:
+            x_b = linalg.lu_solve(lu, perm, r_b - jnp.sum(a_eb * r_e[:, None], 0), trans=True)
+            x = jnp.concatenate([x_b, r_e])
+        else:
+            x_b = linalg.lu_solve(lu, perm, r_b)
+            x = jnp.concatenate([x_b, r_e - jnp.sum(a_eb * x_b, 1)])
+        return x, lx.RESULTS.successful, {}
+
+    def transpose(self, state, options):
+        lu, a_eb, transpose = state
+        return (lu, a_eb, eqxi.Static(not transpose.value)), {}
+
+    def conj(self, state, options):
+        return state, {}  # real systems only
+
+    def assume_full_rank(self):
+        return True
+
+
+# Default root finder of the implicit stages, in one place (`implicit_solver`,
+# docs/performance.md). "chord" took the same steps to the same accuracy as "newton" on the
+# 100 mm flow sine in 1/1.2 of the time (experiments/work_precision.py), but it reaches the step
+# limit on the 6 -> 13 MPa valve opening of the 80 mm rig case (`fitting.cases.CASES["80mm_4"]`),
+# which "newton" solves in 22 s: Newton stays the default until Chord is robust on every case.
+ROOT_FINDER = "newton"
+
+
+def implicit_solver(name, rtol=1e-6, n_quadratures=0, root_finder=None):
+    """The diffrax implicit solver `name`, with a Newton-type root finder that converges here.
+
+    `root_finder`: "newton" (Jacobian and LU at every iteration) or "chord" (one Jacobian and LU
+    per step, at the first implicit stage as diffrax's ESDIRKs arrange it, reused over all the
+    stages' iterations). Both use the same tolerance 0.1 sqrt(rtol) on the scaled states:
+    the error left after the last iterate is then far below the step's error tolerance, whereas
+    a tolerance as tight as the controller's (diffrax's default) cannot be met in floating point
+    here and turns every step into a rejection (measured: 20 000 steps instead of 750). diffrax's
+    default VeryChord stalls on this stiff model (a ~2 kHz piston-on-oil mode and friction
+    switching at every reversal).
+    The trailing `n_quadratures` states are solved as quadratures (`QuadratureLU`).
+    """
+    root_finder = ROOT_FINDER if root_finder is None else root_finder
+    cls = getattr(diffrax, name, None)
+    usable = (
+        isinstance(cls, type)
+        and issubclass(cls, diffrax.AbstractImplicitSolver)
+        and not inspect.isabstract(cls)
+        and cls.term_structure is diffrax.AbstractTerm  # one ODE term (not IMEX: KenCarp, Sil3)
+    )
+    if not usable:
+        names = sorted(n for n in dir(diffrax) if n.startswith(("Kvaerno", "ImplicitEuler")))
+        raise ValueError(
+            f"{name!r} is not a usable implicit diffrax solver (e.g. {', '.join(names)})"
+        )
+    if root_finder not in ("newton", "chord"):
+        raise ValueError(f"unknown root finder {root_finder!r} (newton, chord)")
+    tol = 0.1 * rtol**0.5
+    linear = QuadratureLU(n_quadratures)
+    finder = optx.Newton if root_finder == "newton" else optx.Chord
+    return cls(root_finder=finder(rtol=tol, atol=tol, linear_solver=linear))
