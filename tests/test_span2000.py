@@ -64,12 +64,34 @@ def test_dp_dT_matches_coolprop(grid, evaluated):
     assert _max_rel(evaluated["dpdT"], grid["dpdT"]) < 1e-5
 
 
-def test_gas_constant_and_reducing_state_match_coolprop():
-    R_cp = CP.PropsSI("gas_constant", "Nitrogen") / CP.PropsSI("molar_mass", "Nitrogen")
-    assert span2000.R == pytest.approx(R_cp, rel=1e-12)
-    assert span2000.T_C == pytest.approx(CP.PropsSI("T_reducing", "Nitrogen"), rel=1e-12)
-    rho_c = CP.PropsSI("rhomolar_reducing", "Nitrogen") * CP.PropsSI("molar_mass", "Nitrogen")
-    assert span2000.RHO_C == pytest.approx(rho_c, rel=1e-12)
+def test_critical_point_of_the_equation_is_the_papers():
+    """With the paper's reducing state and coefficients together, the equation's own pressure at
+    (T_c, rho_c) is the paper's critical pressure 3.3958 MPa (given to 5 digits), and the
+    critical isotherm has a horizontal inflection there: dp/drho and d2p/drho2 vanish, relative
+    to the ideal-gas slope R T_c and its scale R T_c / rho_c. A wrong constant or coefficient
+    moves both (rho_c off by 1e-3 makes dp/drho ~1e-6 R T_c, d2p/drho2 ~1e-3 R T_c/rho_c)."""
+    eos = Span2000()
+
+    def p_of_rho(rho):
+        return eos.pressure(span2000.T_C, 1.0 / rho)
+
+    rho_c = span2000.RHO_C
+    assert float(p_of_rho(rho_c)) == pytest.approx(span2000.P_C, rel=2e-5)
+    slope = float(jax.grad(p_of_rho)(rho_c)) / (span2000.R * span2000.T_C)
+    curvature = float(jax.grad(jax.grad(p_of_rho))(rho_c)) / (span2000.R * span2000.T_C / rho_c)
+    assert abs(slope) < 1e-6 and abs(curvature) < 1e-4
+
+
+def test_constants_agree_with_coolprop_to_the_accuracy_of_the_comparison():
+    """CoolProp carries the same equation; its constants agree with the paper's to what a state
+    point comparison means (~1e-6), whichever CoolProp version is installed (8.0 stored rho_c =
+    11.183901 mol/dm^3, 8.1 stores the paper's 11.1839)."""
+    molar_mass = CP.PropsSI("molar_mass", "Nitrogen")
+    R_cp = CP.PropsSI("gas_constant", "Nitrogen") / molar_mass
+    assert span2000.R == pytest.approx(R_cp, rel=1e-9)
+    assert span2000.T_C == pytest.approx(CP.PropsSI("T_reducing", "Nitrogen"), rel=1e-9)
+    rho_c = CP.PropsSI("rhomolar_reducing", "Nitrogen") * molar_mass
+    assert span2000.RHO_C == pytest.approx(rho_c, rel=1e-6)
 
 
 def test_jit_vmap_and_broadcasting_agree_with_scalar_calls(grid):
@@ -109,17 +131,24 @@ def test_higher_derivatives_are_finite_and_symmetric():
 
 
 def test_module_never_imports_coolprop():
-    tree = ast.parse((ROOT / "jaxacc" / "span2000.py").read_text())
+    tree = ast.parse((ROOT / "jaxacc" / "physics" / "span2000.py").read_text())
     names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
     names += [n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
     assert not any("CoolProp" in (name or "") for name in names)
 
 
-def test_json_is_reproduced_by_extraction_script():
+def test_json_coefficients_are_reproduced_by_extraction_script():
+    """The stored term lists are what the extraction script takes from the installed CoolProp
+    (any version that carries Span et al. 2000): the coefficients, molar mass and gas constant,
+    not the provenance fields (CoolProp's version) or its reducing density (see the module)."""
     spec = importlib.util.spec_from_file_location(
         "extract_span2000", ROOT / "experiments" / "extract_span2000.py"
     )
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     stored = json.loads((ROOT / "jaxacc" / "data" / "nitrogen_span2000.json").read_text())
-    assert module.extract() == stored
+    fresh = module.extract()
+    for key in ("alpha0", "alphar", "molar_mass", "gas_constant", "T_c"):
+        assert fresh[key] == stored[key], key
+    assert stored["molar_mass"] == span2000.M and stored["gas_constant"] == span2000.R_MOLAR
+    assert fresh["rhomolar_c"] == pytest.approx(span2000.RHOMOLAR_C, rel=1e-6)

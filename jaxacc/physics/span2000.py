@@ -11,10 +11,13 @@ function, taken by JAX autodiff (no hand-written derivatives):
     p   = rho R T delta (d alpha / d delta)          [= rho R T (1 + delta d alphar / d delta)]
     c_v = -R tau^2 (d^2 alpha / d tau^2)             [ideal-gas and residual parts together]
 
-and `(dp/dT)_nu` is `jax.grad` of `pressure` (base class). The coefficients are read from
-`jaxacc/data/nitrogen_span2000.json`, extracted from CoolProp 8.0's fluid file by
-`experiments/extract_span2000.py`; the molar mass and molar gas constant come from the same file,
-so R = R_molar / M matches CoolProp. CoolProp itself is never imported here.
+and `(dp/dT)_nu` is `jax.grad` of `pressure` (base class). The coefficients of alpha0 and alphar
+are read from `jaxacc/data/nitrogen_span2000.json`, extracted from CoolProp 8.0's fluid file by
+`experiments/extract_span2000.py` (they are the paper's Tables 12 and 17). The reducing state,
+the molar mass and the molar gas constant are the paper's own numbers (its section 2), written
+here, not taken from whichever CoolProp made the file: CoolProp 8.0 stored rho_c = 11.183901
+mol/dm^3 where the paper gives 11.1839 (CoolProp 8.1 went back to the paper), 1.3e-7 apart.
+CoolProp itself is never imported here.
 
 Units: T [K], nu specific volume [m^3/kg], p [Pa], c_v [J/(kg K)].
 """
@@ -37,10 +40,14 @@ def _load():
 _DATA = _load()
 
 SOURCE = _DATA["source"]
-T_C = float(_DATA["T_c"])  # reducing (critical) temperature [K]
-M = float(_DATA["molar_mass"])  # molar mass [kg/mol]
-R_MOLAR = float(_DATA["gas_constant"])  # molar gas constant of the EOS [J/(mol K)]
-RHO_C = float(_DATA["rhomolar_c"]) * M  # reducing (critical) density [kg/m^3]
+# The paper's constants (Span et al. 2000, section 2): critical temperature, density and pressure,
+# molar mass and the molar gas constant used in the fit of the equation.
+T_C = 126.192  # reducing (critical) temperature [K]
+RHOMOLAR_C = 11.1839e3  # reducing (critical) density [mol/m^3] (11.1839 mol/dm^3)
+P_C = 3.3958e6  # critical pressure [Pa]: not a parameter of the equation, a check of it
+M = 28.01348e-3  # molar mass [kg/mol]
+R_MOLAR = 8.31451  # molar gas constant of the EOS [J/(mol K)]
+RHO_C = RHOMOLAR_C * M  # reducing (critical) density [kg/m^3]
 R = R_MOLAR / M  # specific gas constant of the EOS [J/(kg K)]
 
 
