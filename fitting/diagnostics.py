@@ -32,6 +32,8 @@ from statistics import NormalDist
 
 import numpy as np
 
+from jaxacc.errors import DataError
+
 CHI2_LIMIT = 1.5
 WHITE_ALPHA = 1e-3  # family-wise false-alarm probability of the whiteness tests
 BOUND_DECADES = 3.0  # a log-transformed parameter this many decades from its start ran away
@@ -279,7 +281,7 @@ def profile(
                         iterations=iterations,
                         progress=False,
                     )
-                except Exception:  # noqa: BLE001 - a failed simulation ends the profile there
+                except DataError:  # the simulation fails at this start: the profile ends there
                     break
                 if not np.isfinite(res["loss"]):
                     break

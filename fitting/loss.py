@@ -21,6 +21,7 @@ Levenberg-Marquardt step and the covariance is always forward mode.
 """
 
 import diffrax
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -29,9 +30,8 @@ from jaxacc.io.measurements import estimate_noise
 from jaxacc.physics import parameters as P
 from jaxacc.solve import simulate
 
-from .transforms import FreeParameters
+from .transforms import FreeParameters, natural
 
-_COMPILED = {}
 POSITION_SCALE = 1e-5  # [m] per unit of a nuisance initial-position offset
 
 
@@ -43,6 +43,94 @@ def _group_key(e):
 
 def _stack(trees):
     return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+
+
+class _Structure(eqx.Module):
+    """What a compiled residual function depends on besides its arguments: per group of
+    stacked experiments `(model, settings, channels, uniform)`, and the free keys with their
+    transforms. Every field is static, so `eqx.filter_jit` keys its compile cache on them: every
+    `Problem` of the same structure shares one compiled function (data, noise and the
+    experiments' parameters are arguments, so a new noise draw or data set reuses it), and the
+    cache holds no data of any problem."""
+
+    groups: tuple = eqx.field(static=True)
+    keys: tuple = eqx.field(static=True)
+    transforms: tuple = eqx.field(static=True)
+
+    def simulated(self, u, batches, adjoint):
+        """Per group: simulated channels at the measured times, shape (members, channels, n),
+        and the worst status code."""
+        values = natural(self.keys, self.transforms, u)
+        u_ext = jnp.concatenate([u, jnp.zeros(1)])  # index -1: no nuisance offset
+        out, status = [], jnp.zeros((), int)
+        for (model, settings, channels, uniform), b in zip(self.groups, batches, strict=True):
+
+            def one(
+                params, t, k, model=model, settings=settings, channels=channels, uniform=uniform
+            ):
+                params = P.set_many(params, values)
+                if model.position_given:
+                    x0 = params.initial.position + POSITION_SCALE * u_ext[k]
+                    params = P.set(params, "initial.position", x0)
+                sol = simulate(model, params, settings, adjoint=adjoint)
+                ys = [sol.series(c) for c in channels]
+                if not uniform:
+                    ys = [jnp.interp(t, sol.ts, y) for y in ys]
+                return jnp.stack(ys), sol.status
+
+            ys, st = jax.vmap(one)(b["params"], b["t"], b["nuisance"])
+            out.append(ys)
+            status = jnp.maximum(status, jnp.max(st))
+        return out, status
+
+    def residuals(self, u, batches, adjoint):
+        sims, status = self.simulated(u, batches, adjoint)
+        r = [
+            ((y - b["data"]) * b["inv_sigma"][:, :, None]).ravel()
+            for y, b in zip(sims, batches, strict=True)
+        ]
+        return jnp.concatenate(r), status
+
+    def loss(self, u, batches, adjoint):
+        r, status = self.residuals(u, batches, adjoint)
+        return jnp.sum(r**2), status
+
+
+# The compiled pieces. Reverse mode and plain solves use simulate's default adjoint
+# (`jaxacc.solve.default_adjoint`); forward-mode derivatives `diffrax.ForwardMode()`.
+@eqx.filter_jit
+def _residuals(s, u, b):
+    return s.residuals(u, b, None)
+
+
+@eqx.filter_jit
+def _simulated(s, u, b):
+    return s.simulated(u, b, None)
+
+
+@eqx.filter_jit
+def _loss(s, u, b):
+    return s.loss(u, b, None)
+
+
+@eqx.filter_jit
+def _loss_batch(s, U, b):
+    return jax.vmap(lambda u: s.loss(u, b, None))(U)
+
+
+@eqx.filter_jit
+def _grad_reverse(s, u, b):
+    return jax.value_and_grad(lambda u: s.loss(u, b, None), has_aux=True)(u)
+
+
+@eqx.filter_jit
+def _grad_forward(s, u, b):
+    return _value_and_jacfwd(lambda u: s.loss(u, b, diffrax.ForwardMode()), u)
+
+
+@eqx.filter_jit
+def _jacobian(s, u, b):
+    return _value_and_jacfwd(lambda u: s.residuals(u, b, diffrax.ForwardMode()), u)
 
 
 class Problem:
@@ -70,12 +158,12 @@ class Problem:
         for i, e in enumerate(self.experiments):
             groups.setdefault(_group_key(e), []).append(i)
         self.groups = list(groups.values())
-        self._static = []
+        static = []
         self._batches = []
         for idx in self.groups:
             es = [self.experiments[i] for i in idx]
             e0 = es[0]
-            self._static.append((e0.model, e0.settings, e0.channels, e0.uniform))
+            static.append((e0.model, e0.settings, e0.channels, e0.uniform))
             self._batches.append(
                 dict(
                     params=_stack([e.params for e in es]),
@@ -92,69 +180,13 @@ class Problem:
                     ),
                 )
             )
+        self._structure = _Structure(
+            tuple(static), tuple(self.free.keys), tuple(self.free.transforms)
+        )
         self.n_residuals = sum(e.n_residuals for e in self.experiments)
 
-    # --- the traced pieces ------------------------------------------------------------------
-    def _simulated(self, u, batches, adjoint):
-        """Per group: simulated channels at the measured times, shape (members, channels, n),
-        and the worst status code."""
-        values = self.free.natural(u)
-        u_ext = jnp.concatenate([u, jnp.zeros(1)])  # index -1: no nuisance offset
-        out, status = [], jnp.zeros((), int)
-        for (model, settings, channels, uniform), b in zip(self._static, batches, strict=True):
-
-            def one(
-                params, t, k, model=model, settings=settings, channels=channels, uniform=uniform
-            ):
-                params = P.set_many(params, values)
-                if model.position_given:
-                    x0 = params.initial.position + POSITION_SCALE * u_ext[k]
-                    params = P.set(params, "initial.position", x0)
-                sol = simulate(model, params, settings, adjoint=adjoint)
-                ys = [sol.series(c) for c in channels]
-                if not uniform:
-                    ys = [jnp.interp(t, sol.ts, y) for y in ys]
-                return jnp.stack(ys), sol.status
-
-            ys, st = jax.vmap(one)(b["params"], b["t"], b["nuisance"])
-            out.append(ys)
-            status = jnp.maximum(status, jnp.max(st))
-        return out, status
-
-    def _residuals(self, u, batches, adjoint):
-        sims, status = self._simulated(u, batches, adjoint)
-        r = [
-            ((y - b["data"]) * b["inv_sigma"][:, :, None]).ravel()
-            for y, b in zip(sims, batches, strict=True)
-        ]
-        return jnp.concatenate(r), status
-
-    def _compiled(self, name):
-        # Shared by every Problem of the same structure (static parts, free keys and their
-        # transforms): data, noise and the experiments' parameters are arguments, so a new
-        # noise draw or data set reuses the compiled function.
-        key = (name, tuple(self._static), tuple(self.free.keys), tuple(self.free.transforms))
-        if key not in _COMPILED:
-            fwd = diffrax.ForwardMode()
-            rev = None  # simulate's default: `jaxacc.solve.default_adjoint`
-
-            def loss_fn(u, b, adjoint):
-                r, status = self._residuals(u, b, adjoint)
-                return jnp.sum(r**2), status
-
-            fns = dict(
-                residuals=lambda u, b: self._residuals(u, b, rev),
-                simulated=lambda u, b: self._simulated(u, b, rev),
-                loss=lambda u, b: loss_fn(u, b, rev),
-                loss_batch=jax.vmap(lambda u, b: loss_fn(u, b, rev), in_axes=(0, None)),
-                grad_reverse=lambda u, b: jax.value_and_grad(
-                    lambda u: loss_fn(u, b, rev), has_aux=True
-                )(u),
-                grad_forward=lambda u, b: _value_and_jacfwd(lambda u: loss_fn(u, b, fwd), u),
-                jacobian=lambda u, b: _value_and_jacfwd(lambda u: self._residuals(u, b, fwd), u),
-            )
-            _COMPILED[key] = jax.jit(fns[name])
-        return _COMPILED[key]
+    def _call(self, fn, u):
+        return fn(self._structure, jnp.asarray(u, float), self._batches)
 
     # --- public -----------------------------------------------------------------------------
     @property
@@ -181,32 +213,34 @@ class Problem:
 
     def residuals(self, u):
         """(r, status): the scaled residual vector at u and the worst solver status."""
-        return self._compiled("residuals")(jnp.asarray(u, float), self._batches)
+        return self._call(_residuals, u)
 
     def loss(self, u):
         """(loss, status) at u (forward solve only)."""
-        return self._compiled("loss")(jnp.asarray(u, float), self._batches)
+        return self._call(_loss, u)
 
     def loss_batch(self, U):
         """(losses, statuses) at every row of U, in one `jax.vmap`ped call (a multi-start
         design costs one batched solve, see `fitting.multistart`)."""
-        losses, status = self._compiled("loss_batch")(jnp.asarray(U, float), self._batches)
+        losses, status = self._call(_loss_batch, U)
         return np.asarray(losses), np.asarray(status)
 
     def loss_and_grad(self, u, mode="forward"):
         """((loss, status), dloss/du), `mode` "forward" (ForwardMode + jacfwd) or "reverse"
         (RecursiveCheckpointAdjoint + grad)."""
-        return self._compiled(f"grad_{mode}")(jnp.asarray(u, float), self._batches)
+        fn = {"forward": _grad_forward, "reverse": _grad_reverse}[mode]
+        return self._call(fn, u)
 
     def jacobian(self, u):
         """((r, status), dr/du) by forward-mode differentiation through the solver."""
-        return self._compiled("jacobian")(jnp.asarray(u, float), self._batches)
+        return self._call(_jacobian, u)
 
     def simulated(self, u):
         """`[{channel: array at the measured times}]`, one dict per experiment (for plots)."""
-        sims, _ = self._compiled("simulated")(jnp.asarray(u, float), self._batches)
+        sims, _ = self._call(_simulated, u)
         out = [None] * len(self.experiments)
-        for idx, ys, (_, _, channels, _) in zip(self.groups, sims, self._static, strict=True):
+        groups = self._structure.groups
+        for idx, ys, (_, _, channels, _) in zip(self.groups, sims, groups, strict=True):
             for m, i in enumerate(idx):
                 out[i] = {c: np.asarray(ys[m, j]) for j, c in enumerate(channels)}
         return out

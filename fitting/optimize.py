@@ -23,6 +23,7 @@ deterministic the result equals that of an uninterrupted fit.
 import json
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -34,20 +35,23 @@ from jaxacc.solve import Status
 LAMBDA0 = 1e-2  # initial damping: a cautious first step (a failed trial costs a solve)
 MAX_TRIES = 12
 PREDICTED_TOL = 1e-10  # relative loss decrease below which LM has converged
+# What a solve raises at run time instead of returning a status: XLA's runtime error and
+# equinox's (`eqx.error_if` checks inside diffrax, optimistix and lineax, e.g. a non-finite
+# linear solve, when `EQX_ON_ERROR` is not "nan"). Anything else is a bug and propagates.
+SOLVER_ERRORS = (jax.errors.JaxRuntimeError, eqx.EquinoxRuntimeError)
 
 
 def _evaluate(problem, u):
     """Residuals and Jacobian at u; a failed simulation gives loss = inf (a rejected step).
 
     Non-finite values inside the implicit solver's linear solve raise at run time (lineax)
-    rather than returning a status, so a raised runtime error also counts as a failure.
+    rather than returning a status, so a raised runtime error (`SOLVER_ERRORS`) also counts as
+    a failure.
     """
     try:
         (r, status), J = problem.jacobian(u)
         r, J = np.asarray(r), np.asarray(J)
-    except Exception as e:  # noqa: BLE001 - XlaRuntimeError or ValueError from eqx checks
-        if isinstance(e, KeyboardInterrupt):
-            raise
+    except SOLVER_ERRORS:
         return dict(r=None, J=None, loss=np.inf, status=int(Status.FAILURE))
     ok = int(status) == Status.OK and np.all(np.isfinite(r)) and np.all(np.isfinite(J))
     return dict(r=r, J=J, loss=float(r @ r) if ok else np.inf, status=int(status))
@@ -59,9 +63,7 @@ def _trial_loss(problem, u):
     try:
         r, status = problem.residuals(u)
         r = np.asarray(r)
-    except Exception as e:  # noqa: BLE001 - as in _evaluate
-        if isinstance(e, KeyboardInterrupt):
-            raise
+    except SOLVER_ERRORS:
         return np.inf
     return float(r @ r) if int(status) == 0 and np.all(np.isfinite(r)) else np.inf
 

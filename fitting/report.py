@@ -109,10 +109,9 @@ def plot_fit(path, problem, u, history, diag=None):
     it the scaled residuals (sim - meas) / sigma with the +-1 and +-3 sigma bands (red when that
     channel's chi2 / n is above the limit or its residuals are not white); then the correlation
     matrix of the free parameters and the loss history."""
-    import matplotlib
+    from matplotlib.ticker import NullFormatter
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from jaxacc.io.plots import canvas, save
 
     from .diagnostics import CHI2_LIMIT, split_residuals
 
@@ -121,7 +120,7 @@ def plot_fit(path, problem, u, history, diag=None):
     r = np.asarray(problem.residuals(u)[0]) if diag is None else diag["r"]
     blocks = split_residuals(problem, r)
     n = len(panels)
-    fig = plt.figure(figsize=(10, 3.1 * n + 3.8))
+    fig = canvas(figsize=(10, 3.1 * n + 3.8))
     outer = fig.add_gridspec(n + 1, 1, height_ratios=[3] * n + [3.2], hspace=0.45)
     for p, (i, e, c) in enumerate(panels):
         name, f = _UNIT[c]
@@ -170,15 +169,13 @@ def plot_fit(path, problem, u, history, diag=None):
         ah.plot(np.arange(1, len(history) + 1), history, "o-")
         if max(history) > 10 * min(history) > 0:  # log scale only over more than a decade
             ah.set_yscale("log")
-            ah.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+            ah.yaxis.set_minor_formatter(NullFormatter())
     ah.set_xlabel("iteration")
     ah.set_ylabel("loss")
     if diag is not None:
         ah.set_title(f"reduced chi-square {diag['reduced_chi_square']:.3g}", fontsize=8)
     fig.subplots_adjust(left=0.09, right=0.97, top=0.985, bottom=0.05)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return Path(path)
+    return save(fig, path, dpi=90, tight=False)
 
 
 INPUTS_FILE = "checkpoint.inputs.json"

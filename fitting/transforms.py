@@ -80,6 +80,11 @@ def transform_for(params, key) -> Transform:
     return Transform("affine", x0, abs(x0) or 1.0)
 
 
+def natural(keys, transforms, u):
+    """`{key: x}` (traceable) from the unconstrained vector u, entry i by `transforms[i]`."""
+    return {k: tr.forward(u[i]) for i, (k, tr) in enumerate(zip(keys, transforms, strict=True))}
+
+
 class FreeParameters:
     """The free keys of a fit, their transforms and the map u -> natural values."""
 
@@ -103,8 +108,7 @@ class FreeParameters:
 
     def natural(self, u):
         """`{key: x}` (traceable) from the unconstrained vector u."""
-        pairs = enumerate(zip(self.keys, self.transforms, strict=True))
-        return {k: tr.forward(u[i]) for i, (k, tr) in pairs}
+        return natural(self.keys, self.transforms, u)
 
     def natural_array(self, u):
         return np.array([float(v) for v in self.natural(jnp.asarray(u)).values()])

@@ -11,7 +11,7 @@ os.environ.setdefault("JAXACC_CACHE_DIR", str(Path(__file__).resolve().parents[1
 # What the `jaxacc` command does at start-up, before equinox is imported (importing jaxacc sets
 # nothing): EQX_ON_ERROR=nan, so that compiled solves can enter the persistent compilation cache,
 # float64 and the cache itself (see jaxacc/setup.py).
-from jaxacc.setup import configure_process  # noqa: E402, I001
+from jaxacc.setup import configure_process
 
 configure_process()
 

@@ -94,3 +94,25 @@ def test_cartesian_order_and_padding(mc_config):
     assert eng.chunk == 8 and eng.devices == jax.local_devices()
     padded = eng.padded(np.arange(5.0))
     assert padded[:, 0].tolist() == [0, 1, 2, 3, 4, 4, 4, 4]
+
+
+def test_a_short_chunk_pads_itself_and_matches_the_run(mc_config, batched):
+    """`run_chunk` takes the rows of one chunk as they are: the last, short one (rows 4:6 of 6,
+    half a block) comes back with exactly its rows, the same bits as in the whole run."""
+    keys, rows, res = batched
+    eng = Batch(
+        mc_config.model,
+        mc_config.params,
+        mc_config.settings,
+        keys,
+        block=4,
+        chunk=8,
+        trajectories=TRACKED,
+    )
+    part = eng.run_chunk(rows[4:6])
+    assert part["status"].shape == (2,) and part["traj"]["p_hyd"].shape == (2, 61)
+    for name in M.NAMES:
+        np.testing.assert_array_equal(part["metrics"][name], res["metrics"][name][4:6])
+    np.testing.assert_array_equal(part["traj"]["p_gas"], res["traj"]["p_gas"][4:6])
+    with pytest.raises(ValueError, match="1 to 8 rows"):
+        eng.run_chunk(rows[:0])

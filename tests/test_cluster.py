@@ -100,9 +100,9 @@ def _slow_down(seconds):
         def __init__(self, batch):
             self.batch = batch
 
-        def run_chunk(self, part, lo, real=None):
+        def run_chunk(self, part):
             time.sleep(seconds)
-            return self.batch.run_chunk(part, lo, real)
+            return self.batch.run_chunk(part)
 
     def slow(blob):
         batch, trajectories = real(blob)

@@ -98,6 +98,44 @@ def test_noise_estimate_matches_sensor(fits):
             assert e.sigma[c] == pytest.approx(sensors.pressure_noise, rel=0.15)
 
 
+def test_compiled_functions_are_shared_and_hold_no_problem(fits, truth_cfg, rig_truth):
+    """A new noise draw reuses the compiled Jacobian of the first (same structure: one entry in
+    the compile cache), and that cache keeps no `Problem` (nor its data) alive."""
+    import gc
+    import weakref
+
+    size = loss._jacobian._cached._cache_size()
+    pr = _problem(truth_cfg, rig_truth, 3)
+    (r, status), J = pr.jacobian(pr.u0())
+    assert int(status) == 0 and np.all(np.isfinite(np.asarray(J)))
+    assert loss._jacobian._cached._cache_size() == size
+    ref = weakref.ref(pr)
+    del pr
+    gc.collect()
+    assert ref() is None
+
+
+def test_a_failing_solve_is_a_rejected_step_and_a_bug_is_not():
+    """The fit loop reads the solver's runtime errors as a failed simulation (loss inf);
+    any other exception propagates."""
+    import jax
+
+    class Raising:
+        def __init__(self, error):
+            self.error = error
+
+        def jacobian(self, u):
+            raise self.error
+
+        residuals = jacobian
+
+    failing = Raising(jax.errors.JaxRuntimeError("non-finite linear solve"))
+    assert optimize._evaluate(failing, np.zeros(2))["loss"] == np.inf
+    assert optimize._trial_loss(failing, np.zeros(2)) == np.inf
+    with pytest.raises(TypeError):
+        optimize._evaluate(Raising(TypeError("a bug")), np.zeros(2))
+
+
 def test_gradients_against_finite_differences(truth_cfg):
     """dloss/du by forward mode (2 J^T r, ForwardMode) and by reverse mode
     (RecursiveCheckpointAdjoint) against central differences of the loss (h = 1e-3 in u).

@@ -156,7 +156,6 @@ def test_one_step_transition_matches_a_tight_solve(cfg):
     ramp to full flow: breakaway, sliding, gas compression), the filter's states chained from
     step to step. The discretisation error must be far below the sensor noise (measured:
     2.6 Pa, 5e-11 m, 4e-7 K over 5 s)."""
-    import dataclasses
 
     import equinox as eqx
     import jax
@@ -170,9 +169,9 @@ def test_one_step_transition_matches_a_tight_solve(cfg):
     q = scenarios.duty_cycle_flow(t, cfg)
     x0 = 0.1 * float(cfg.params.geometry.stroke)
     model, params = with_input(cfg, t, q, "flow", position=x0)
-    model = dataclasses.replace(model, energy=False, leakage=True)  # the filter's states
     leak = Leakage(coefficient=jnp.asarray(0.0), outside_pressure=jnp.asarray(101325.0))
     params = eqx.tree_at(lambda p: p.leakage, params, leak, is_leaf=lambda x: x is None)
+    model = jaxacc.Accumulator.for_parameters(model.eos, params, energy=False)  # filter's states
     settings = jaxacc.Settings(duration=2.0, sample_rate=50.0, rtol=1e-9, atol=1e-11)
     sol = jaxacc.simulate(model, params, settings)
     assert int(sol.status) == 0

@@ -33,6 +33,7 @@ import numpy as np
 
 from ..errors import ConfigError, DataError
 from ..physics import parameters as P
+from ..physics.accumulator import Accumulator
 from ..physics.inputs import Table
 from ..solve import Settings
 from .tables import INPUT_COLUMNS as INPUTS
@@ -126,7 +127,7 @@ def with_input(cfg, t, value, quantity, ambient=None, position=None):
         at = lambda p: p.initial.position  # noqa: E731 - may be None (not given in the config)
         value = jnp.asarray(position, float)
         params = eqx.tree_at(at, params, value, is_leaf=lambda x: x is None)
-        model = dataclasses.replace(model, position_given=True)  # = Accumulator.for_parameters
+        model = Accumulator.for_parameters(model.eos, params, energy=model.energy)
     return model, params
 
 

@@ -26,18 +26,24 @@ DISPLAY = dict(
 )
 
 
-def figure(nrows=1, ncols=1, **kw):
-    """`(fig, axes)` like `pyplot.subplots`, for a figure outside pyplot's registry."""
+def canvas(figsize=None):
+    """An empty figure outside pyplot's registry (for layouts of its own: grid specs)."""
     from matplotlib.figure import Figure
 
-    figsize = kw.pop("figsize", None)
-    fig = Figure(figsize=figsize)
+    return Figure(figsize=figsize)
+
+
+def figure(nrows=1, ncols=1, **kw):
+    """`(fig, axes)` like `pyplot.subplots`, for a figure outside pyplot's registry."""
+    fig = canvas(kw.pop("figsize", None))
     return fig, fig.subplots(nrows, ncols, **kw)
 
 
-def save(fig, path, dpi=100):
-    """Lay out and write `fig` as PNG; returns the path."""
-    fig.tight_layout()
+def save(fig, path, dpi=100, tight=True):
+    """Lay out (`tight_layout`, unless `tight` is False: a figure that placed its axes itself)
+    and write `fig` as PNG; returns the path."""
+    if tight:
+        fig.tight_layout()
     fig.savefig(path, dpi=dpi)
     return Path(path)
 

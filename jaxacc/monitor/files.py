@@ -53,10 +53,7 @@ def write_estimates(path, rows):
 def plot_monitor(path, rows, alarms, threshold, not_estimable, title=""):
     """`monitor.png`: precharge equivalent, friction, time constant with +-3 std bands and the
     alarms marked; estimates the data do not inform are labelled so."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from ..io.plots import figure, save
 
     t = np.array([r["t"] for r in rows])
     panels = [
@@ -65,7 +62,7 @@ def plot_monitor(path, rows, alarms, threshold, not_estimable, title=""):
         ("thermal time constant [s]", [("thermal_time_constant", 1.0)]),
         ("gas mass rate [g/min]", [("gas_mass_rate", 6e4)]),
     ]
-    fig, axes = plt.subplots(len(panels), 1, figsize=(9, 10), sharex=True)
+    fig, axes = figure(len(panels), 1, figsize=(9, 10), sharex=True)
     for ax, (label, series) in zip(axes, panels, strict=True):
         for key, scale in series:
             v = np.array([r[key] for r in rows]) * scale
@@ -86,9 +83,7 @@ def plot_monitor(path, rows, alarms, threshold, not_estimable, title=""):
     axes[0].legend(loc="best", fontsize=8)
     axes[-1].set_xlabel("t [s]")
     fig.suptitle(f"{title} (bands: +-3 std; red: alarms)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path, dpi=110)
     return path
 
 

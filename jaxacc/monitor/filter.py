@@ -39,7 +39,7 @@ import numpy as np
 
 from ..errors import ConfigError, DataError
 from ..physics import parameters as P
-from ..physics.accumulator import Derived
+from ..physics.accumulator import Accumulator, Derived
 from ..physics.gas import gas_mass
 from ..physics.inputs import Table
 from ..solve import implicit_solver
@@ -96,12 +96,6 @@ def precharge_equivalent(eos, params, mass):
     return eos.pressure(params.gas.precharge_temperature, params.geometry.gas_volume / mass)
 
 
-def _filter_model(model):
-    """The config's model with the gas mass as a state (the `[leakage]` extension, SPEC
-    section 5, with an unknown coefficient that starts at zero) and no energy bookkeeping."""
-    return dataclasses.replace(model, energy=False, leakage=True)
-
-
 class Monitor:
     """Incremental condition monitor: `update(t, u, measurements, T_amb=None)` per sample.
 
@@ -123,13 +117,14 @@ class Monitor:
         self.cfg, self.tuning, self.quantity = cfg, tuning, quantity
         self.channels = tuple(c for c in MEASURABLE if c in channels)
         self.noise = np.array([float(noise[c]) for c in self.channels])
-        self.model = model = _filter_model(cfg.model)
-        # the parameters of the filter's model: the config's, with a [leakage] table whose
-        # coefficient the filter estimates (its flags then agree: Accumulator.for_parameters)
+        # the filter's model: the config's with the gas mass as a state (a [leakage] table,
+        # SPEC section 5, whose coefficient starts at zero and is estimated) and no energy
+        # bookkeeping; its flags follow these parameters (Accumulator.for_parameters)
         no_leak = P.Leakage(coefficient=jnp.asarray(0.0), outside_pressure=jnp.asarray(P_OUT))
         self.params = p = eqx.tree_at(
             lambda q: q.leakage, cfg.params, no_leak, is_leaf=lambda x: x is None
         )
+        self.model = model = Accumulator.for_parameters(cfg.model.eos, p, energy=False)
         self.m0 = float(gas_mass(model.eos, p.gas, p.geometry.gas_volume, model.mass_given))
         d = model.derived(p)
         self.scales = np.asarray(d.scales)

@@ -13,8 +13,6 @@ State vector (physical units), in this order:
     Q_ambient [J]                                   heat wall -> ambient, if `energy` and [wall]
 """
 
-import dataclasses
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -52,9 +50,9 @@ def _flags(p: Parameters):
 def balanced_start(model: "Accumulator", p: Parameters):
     """`(model, params)` with `initial.position` not given (None), so that the piston starts
     where the gas balances the input at t = 0 (SPEC section 1's default for a line pressure):
-    the flags follow the parameters, as `Accumulator.for_parameters` derives them."""
+    the flags follow the parameters (`Accumulator.for_parameters`)."""
     p = eqx.tree_at(lambda q: q.initial.position, p, None, is_leaf=lambda x: x is None)
-    return dataclasses.replace(model, position_given=False), p
+    return Accumulator.for_parameters(model.eos, p, energy=model.energy), p
 
 
 class Derived(eqx.Module):

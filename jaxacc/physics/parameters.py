@@ -92,7 +92,7 @@ def get(params, key):
     return getattr(getattr(params, table), name)
 
 
-def set(params, key, value):  # noqa: A001 - mirrors `get`
+def set(params, key, value):  # shadows the builtin in this module: it mirrors `get`
     """A copy of `params` with the leaf named by `key` replaced by `value`."""
     table, name = _split(params, key)
     value = jnp.asarray(value, float)

@@ -186,15 +186,20 @@ class Batch:
         extra = -len(rows) % self.block
         return np.concatenate([rows, np.repeat(rows[-1:], extra, axis=0)]) if extra else rows
 
-    def run_chunk(self, padded_rows, lo, real=None):
-        """Simulate padded rows `lo : lo + chunk` (lo a multiple of `block`) -> host dict.
-        `real`: how many of those rows are real (the rest is padding, which "map" does not
-        simulate; default all)."""
-        if lo % self.block:
-            raise ValueError("a chunk must start on a block boundary")
-        part = padded_rows[lo : lo + self.chunk]
+    def run_chunk(self, part):
+        """Simulate the rows `part` of one chunk -> host dict over those rows.
+
+        `part` is `rows[lo : lo + chunk]` (at most) of a run's rows for `lo` on a block
+        boundary, so its blocks are the run's. It is padded here to whole blocks (`padded`:
+        only the last chunk of a run is short of a whole block, and the copies of its last row
+        are those of the whole run); the padding is not simulated with "map" and is dropped
+        from the results."""
+        real = len(part)
+        if not 0 < real <= self.chunk:
+            raise ValueError(f"a chunk holds 1 to {self.chunk} rows, got {real}")
+        part = self.padded(part)
         bad = self.invalid(part) != ""
-        go = ~bad & (np.arange(len(part)) < (len(part) if real is None else real))
+        go = ~bad & (np.arange(len(part)) < real)
         part = np.where(bad[:, None], self._nominal[self._cols], part)
         full = np.tile(self._nominal, (len(part), 1))
         full[:, self._cols] = part
@@ -222,17 +227,17 @@ class Batch:
         res = jax.tree.map(lambda *a: np.concatenate(a), *outs)
         res["status"] = np.where(bad, int(Status.INVALID), res["status"])
         res["steps"] = np.where(bad, 0, res["steps"])  # not simulated
-        return res
+        return jax.tree.map(lambda a: a[:real], res)
 
     def chunks(self, rows, start=0):
         """Yield `(lo, hi, result)` for the chunks of `rows` from row `start` on (a block
-        boundary); `result` covers real rows `lo:hi` only."""
-        n = len(rows)
-        padded = self.padded(rows)
-        for lo in range(start, n, self.chunk):
-            hi = min(lo + self.chunk, n)
-            res = self.run_chunk(padded, lo, hi - lo)
-            yield lo, hi, jax.tree.map(lambda a, m=hi - lo: a[:m], res)
+        boundary); `result` covers rows `lo:hi`."""
+        if start % self.block:
+            raise ValueError("a run resumes on a block boundary")
+        rows = np.asarray(rows, float).reshape(-1, len(self.keys))
+        for lo in range(start, len(rows), self.chunk):
+            hi = min(lo + self.chunk, len(rows))
+            yield lo, hi, self.run_chunk(rows[lo:hi])
 
     def run(self, rows, progress=False, desc="simulations"):
         """Simulate every row; returns `{status [n], steps [n], metrics {name: [n]}, traj}`."""

@@ -9,7 +9,7 @@
   dask-jobqueue on SLURM or PBS, dask-kubernetes; see docs/cluster.md), or `client=` an open
   `distributed.Client`.
 
-One chunk is one task, `run_chunk(job bytes, padded rows of the chunk)`: a pure function of its
+One chunk is one task, `run_chunk(job bytes, rows of the chunk)`: a pure function of its
 arguments, so a chunk lost with its worker is simply computed again elsewhere (Dask reschedules
 it) and gives the same bits. The chunk layout is that of `Batch` in every mode, and `Batch` makes
 every member's result a function of (row, row index, block) only, so the files a command writes
@@ -81,11 +81,10 @@ def _worker_batch(blob):
     return job.batch(threads=1), job.return_trajectories
 
 
-def run_chunk(blob, part, real=None):
-    """The task: simulate the padded rows `part` (one chunk, whole blocks; the first `real` of
-    them real, the rest padding) of the pickled job."""
+def run_chunk(blob, part):
+    """The task: simulate the rows `part` of one chunk (`Batch.run_chunk`) of the pickled job."""
     batch, trajectories = _worker_batch(blob)
-    res = batch.run_chunk(part, 0, real)
+    res = batch.run_chunk(part)
     if not trajectories:
         res.pop("traj", None)
     return res
@@ -125,10 +124,9 @@ def chunk_results(
                 bar.update(hi - lo)
                 yield lo, hi, res
             return
-        padded = eng.padded(rows)
         parts = [(lo, min(lo + eng.chunk, n)) for lo in range(start, n, eng.chunk)]
         with _client(workers, scheduler, client) as c:
-            yield from _on_dask(c, job, padded, parts, bar, no_worker_timeout)
+            yield from _on_dask(c, job, np.asarray(rows, float), parts, bar, no_worker_timeout)
 
 
 class _client:
@@ -178,7 +176,7 @@ def _one_line(e):
     return f"{type(e).__name__}: {text[0]}" if text else type(e).__name__
 
 
-def _on_dask(client, job, padded, parts, bar, no_worker_timeout):
+def _on_dask(client, job, rows, parts, bar, no_worker_timeout):
     import distributed
     from distributed.scheduler import KilledWorker
 
@@ -209,9 +207,8 @@ def _on_dask(client, job, padded, parts, bar, no_worker_timeout):
             window = 2 * max(n_threads, 1) + 1
             while submitted < len(parts) and submitted < nxt + window:
                 lo, hi = parts[submitted]
-                part = padded[lo : lo + job.chunk]
                 # a key of its own per run: results of another run are never taken for these
-                f = client.submit(run_chunk, blob, part, hi - lo, pure=False)
+                f = client.submit(run_chunk, blob, rows[lo:hi], pure=False)
                 pending[f] = submitted
                 submitted += 1
             try:
@@ -241,14 +238,7 @@ def _on_dask(client, job, padded, parts, bar, no_worker_timeout):
                 lo, hi = parts[nxt]
                 res = ready.pop(nxt)
                 nxt += 1
-                yield lo, hi, {k: _head(v, hi - lo) for k, v in res.items()}
+                yield lo, hi, res
     finally:
         for f in pending:
             f.cancel()
-
-
-def _head(v, m):
-    """The first m rows of a result entry (padding dropped); dicts entry by entry."""
-    if isinstance(v, dict):
-        return {k: _head(x, m) for k, x in v.items()}
-    return np.asarray(v)[:m]

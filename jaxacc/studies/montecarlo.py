@@ -37,9 +37,9 @@ from ..solve import metrics as M
 from . import sampling, sensitivity
 from .checkpoint import Checkpoint, OutLock
 from .cluster import Job, chunk_results
-from .sensitivity import local_sensitivities as local_sensitivities  # noqa: F401 (public)
-from .sensitivity import spearman as spearman  # noqa: F401 (public)
-from .sketch import BINS as BINS  # noqa: F401 (public)
+from .sensitivity import local_sensitivities as local_sensitivities
+from .sensitivity import spearman as spearman
+from .sketch import BINS as BINS
 from .sketch import PILOT, QUANTILES, TRACKED
 from .sketch import QuantileSketch as QuantileSketch
 
