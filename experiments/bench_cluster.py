@@ -16,7 +16,9 @@ task, block 16, no sensitivities or plots (those run in the client in every mode
 Also prints the checkpoint bytes written per chunk against a rewrite of the sketch's counts.
 The files of runs 1-3 are checked to be byte-identical. Prints samples per second of each.
 
-    PYTHONPATH=. python experiments/bench_cluster.py [--samples 128 --duration 10 --rate 50]
+    python experiments/bench_cluster.py [--samples 128 --duration 10 --rate 50]
+
+Results: experiments/results/bench_cluster.json.
 """
 
 import argparse
@@ -28,11 +30,13 @@ import tempfile
 import time
 from pathlib import Path
 
-import jaxacc
-from jaxacc.studies import cluster, montecarlo, sampling
-from jaxacc.studies.sketch import BINS, TRACKED
+from common import begin, write_results
 
-jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
+MACHINE = begin()
+
+import jaxacc  # noqa: E402
+from jaxacc.studies import cluster, montecarlo, sampling  # noqa: E402
+from jaxacc.studies.sketch import BINS, TRACKED  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -66,9 +70,10 @@ def main():
     cfg = dataclasses.replace(cfg, settings=settings)
     kw = dict(seed=0, chunk=args.chunk, block=16, progress=False, sensitivity=False, plots=False)
     print(
-        f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; {args.samples} samples "
-        f"of {args.duration:g} s at {args.rate:g} Hz, chunk {args.chunk}, block 16"
+        f"{args.samples} samples of {args.duration:g} s at {args.rate:g} Hz, chunk {args.chunk}, "
+        "block 16"
     )
+    figures = {}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
 
@@ -80,6 +85,7 @@ def main():
         montecarlo.run(cfg, args.samples, out=tmp / "a", **kw)
         inproc = time.perf_counter() - t
         print(f"in-process:            {inproc:7.1f} s, {args.samples / inproc:6.2f} samples/s")
+        figures["in_process"] = dict(seconds=inproc, samples_per_s=args.samples / inproc)
         chunks = sorted((tmp / "a" / "checkpoint").glob("chunk_*.npz"))
         sizes = [p.stat().st_size for p in chunks]
         sketch = len(TRACKED) * settings.n_samples * (BINS + 2) * 4  # int32 counts
@@ -89,6 +95,13 @@ def main():
             "samples; rewriting "
             f"the sketch counts after every chunk (the old design) wrote {sketch / 1e6:.2f} MB "
             f"each time, {len(chunks) * sketch / 1e6:.1f} MB in all"
+        )
+        figures["checkpoint"] = dict(
+            chunk_files=len(chunks),
+            mb_total=sum(sizes) / 1e6,
+            kb_median_per_chunk=sorted(sizes)[len(sizes) // 2] / 1e3,
+            sketch_rewrite_mb_each=sketch / 1e6,
+            sketch_rewrite_mb_total=len(chunks) * sketch / 1e6,
         )
 
         t = time.perf_counter()
@@ -109,6 +122,9 @@ def main():
                 f"samples/s (what the command does: {start:.1f} s cluster start, then each "
                 "worker traces and compiles once)"
             )
+            figures["workers_fresh"] = dict(
+                seconds=cold, samples_per_s=args.samples / cold, cluster_start_s=start
+            )
             t = time.perf_counter()
             montecarlo.run(cfg, args.samples, out=tmp / "c", client=client, **kw)
             warm = time.perf_counter() - t
@@ -116,10 +132,13 @@ def main():
                 f"--workers {args.workers} (warm):     {warm:7.1f} s, {args.samples / warm:6.2f} "
                 f"samples/s, x{inproc / warm:.2f} the in-process rate"
             )
+            figures["workers_warm"] = dict(
+                seconds=warm, samples_per_s=args.samples / warm, speedup=inproc / warm
+            )
             keys, rows = sampling.sample(cfg.params, cfg.uncertainty, args.chunk, 0)
             job = cluster.Job(cfg.model, cfg.params, cfg.settings, keys, 16, args.chunk, TRACKED)
             blob = pickle.dumps(job)
-            part = job.batch().padded(rows)
+            part = rows  # one chunk (`Batch.run_chunk` pads it to whole blocks)
             over = []
             for i in range(6):
                 t = time.perf_counter()
@@ -133,9 +152,14 @@ def main():
                 f"{1e3 * sorted(over)[len(over) // 2]:.0f} ms median over {len(over)} tasks "
                 f"(chunk of {args.chunk}: {mb:.1f} MB of trajectories back)"
             )
+            figures["chunk_overhead_ms"] = dict(
+                min=1e3 * min(over), median=1e3 * sorted(over)[len(over) // 2], tasks=len(over)
+            )
         same = files(tmp / "a") == files(tmp / "b") == files(tmp / "c")
         print(f"files byte-identical across the three runs: {same}")
         print(f"load at the end: {os.getloadavg()[0]:.1f}")
+        figures.update(files_identical=same, load_at_end=os.getloadavg()[0])
+    write_results("bench_cluster", args, MACHINE, figures)
 
 
 if __name__ == "__main__":

@@ -16,21 +16,24 @@ runs the plain Levenberg-Marquardt loop from the user's start (what `jaxacc fit`
 `--modes` the timing of one loss, gradient (reverse / forward mode) and Jacobian.
 
     python experiments/bench_fit.py [--case 80mm_4] [--starts 32] [--polish 2] [--local]
+
+Results: experiments/results/bench_fit.json (per case: the seconds, the fitted values, their
+errors and stds, the minima).
 """
 
 import argparse
-import os
-import platform
 import time
 from pathlib import Path
 
-import jax
-import numpy as np
+from common import begin, write_results
 
-import jaxacc
-from fitting import cases, loss, multistart, optimize, uncertainty
+MACHINE = begin()
 
-jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+import jaxacc  # noqa: E402
+from fitting import cases, loss, multistart, optimize, uncertainty  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -41,9 +44,13 @@ class Clock:
     def __init__(self):
         self.wall, self.cpu = time.perf_counter(), time.process_time()
 
+    def seconds(self):
+        """`{"wall": s, "cpu": s}` so far."""
+        return dict(wall=time.perf_counter() - self.wall, cpu=time.process_time() - self.cpu)
+
     def __str__(self):
-        w, c = time.perf_counter() - self.wall, time.process_time() - self.cpu
-        return f"{w:.1f} s wall, {c:.1f} s CPU"
+        s = self.seconds()
+        return f"{s['wall']:.1f} s wall, {s['cpu']:.1f} s CPU"
 
 
 def timed(f, repeat=3):
@@ -60,7 +67,8 @@ def timed(f, repeat=3):
 
 
 def modes(pr):
-    """Cost of one loss, loss+gradient in reverse and forward mode, and the Jacobian."""
+    """Cost of one loss, loss+gradient in reverse and forward mode, and the Jacobian:
+    `{name: {"first_s", "then_ms", "ratio"}}`."""
     u = pr.u0()
     rows = {
         "forward loss": lambda: pr.loss(u)[0],
@@ -68,14 +76,18 @@ def modes(pr):
         "loss+grad forward (ForwardMode, jacfwd)": lambda: pr.loss_and_grad(u, "forward"),
         "residual Jacobian (ForwardMode, jacfwd)": lambda: pr.jacobian(u),
     }
-    base = None
+    base, out = None, {}
     for name, f in rows.items():
         first, run = timed(f)
         base = base or run
         print(f"  {name:48s} first {first:6.1f} s, then {run * 1e3:8.1f} ms ({run / base:.2f}x)")
+        out[name] = dict(first_s=first, then_ms=run * 1e3, ratio=run / base)
+    return out
 
 
 def table(case, res, std):
+    """Print truth, start, fitted value, error and std per free parameter; returns them."""
+    out = {}
     print(
         f"  {'parameter':28s} {'truth':>10s} {'start':>10s} {'fitted':>11s} {'error':>8s} "
         f"{'std':>7s}"
@@ -86,19 +98,24 @@ def table(case, res, std):
             f"  {k:28s} {t:10.4g} {case.start[k]:10.4g} {v:11.5g} {100 * (v / t - 1):+7.2f}% "
             f"{100 * s / t:6.2f}%  ({abs(v - t) / s:.1f} std)"
         )
+        out[k] = dict(truth=t, start=case.start[k], fitted=v, error=v / t - 1, std=s / t)
+    return out
 
 
 def run_case(name, args):
+    """Run one case; returns its figures."""
     case = cases.CASES[name]
     cfg = jaxacc.load_config(ROOT / "configs" / case.config)
     clock = Clock()
     cols = cases.case_columns(cfg, case, args.seed)
+    out = dict(rig_data_seconds=clock.seconds())
     print(f"\n== {name}: {case.config}, runs {case.runs}; rig data made in {clock}")
     pr = loss.Problem(cases.experiments(cases.start_config(cfg, case), cols), case.free)
     print(f"  {pr.n_residuals} residuals, {pr.n_params} unknowns (nuisance x0 included)")
+    out.update(residuals=pr.n_residuals, unknowns=pr.n_params)
     n = len(case.free)
     if args.modes:
-        modes(pr)
+        out["modes"] = modes(pr)
     clock = Clock()
     res = multistart.fit_global(
         pr,
@@ -109,6 +126,7 @@ def run_case(name, args):
         log=lambda m: print("  " + m),
     )
     total = str(clock)
+    seconds = clock.seconds()
     dof = pr.n_residuals - pr.n_params
     _, std, _, _ = uncertainty.covariance(res["J"], res["r"], pr.dx_du(res["u"]))
     st = res["strategy"]
@@ -118,7 +136,17 @@ def run_case(name, args):
         f"(compile included; wall per stage: {secs}); iterations per polish {st['iterations']}; "
         f"loss {res['loss']:.6g}, reduced chi-square {res['loss'] / dof:.4f}"
     )
-    table(case, res, std[:n])
+    out["global"] = dict(
+        seconds=seconds,
+        stage_wall_seconds=st["seconds"],
+        candidates=st["candidates"],
+        polished=st["polished"],
+        iterations=st["iterations"],
+        loss=res["loss"],
+        reduced_chi_square=res["loss"] / dof,
+        parameters=table(case, res, std[:n]),
+        minima=res["minima"],
+    )
     print("  minima (loss: values):")
     for m in res["minima"]:
         print(f"    {m['loss']:.6g}: " + ", ".join(f"{k}={v:.5g}" for k, v in m["values"].items()))
@@ -131,7 +159,13 @@ def run_case(name, args):
             f"plain Levenberg-Marquardt from the start: {clock} (compiled by the global run), "
             f"{res['iterations']} iterations, loss {res['loss']:.6g}"
         )
-        table(case, res, std[:n])
+        out["local"] = dict(
+            seconds=clock.seconds(),
+            iterations=res["iterations"],
+            loss=res["loss"],
+            parameters=table(case, res, std[:n]),
+        )
+    return out
 
 
 def main():
@@ -144,12 +178,8 @@ def main():
     ap.add_argument("--local", action="store_true")
     ap.add_argument("--modes", action="store_true")
     args = ap.parse_args()
-    print(
-        f"machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
-        f"{os.cpu_count()} cpus, load average {os.getloadavg()[0]:.1f}; jax {jax.__version__}"
-    )
-    for name in args.case or list(cases.CASES):
-        run_case(name, args)
+    figures = {name: run_case(name, args) for name in args.case or list(cases.CASES)}
+    write_results("bench_fit", args, MACHINE, figures)
 
 
 if __name__ == "__main__":

@@ -9,22 +9,22 @@ trajectories at a time, so its peak does not grow with the number of samples (se
 `bench_batch.py --montecarlo`).
 
     python experiments/bench_scaling.py [--sizes 64 128 256] [--durations 7.8125 15.625 31.25]
+
+Results: experiments/results/bench_scaling.json.
 """
 
 import argparse
 import dataclasses
-import os
-import platform
 import time
 from pathlib import Path
 
-import jax
+from common import begin, write_results
 
-import jaxacc
-from jaxacc.studies import sampling
-from jaxacc.studies.batch import Batch
+MACHINE = begin()
 
-jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
+import jaxacc  # noqa: E402
+from jaxacc.studies import sampling  # noqa: E402
+from jaxacc.studies.batch import Batch  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "piston_100mm.toml"
 
@@ -49,10 +49,7 @@ def main():
     ap.add_argument("--durations", type=float, nargs="+", default=[7.8125, 15.625, 31.25])
     args = ap.parse_args()
     cfg = jaxacc.load_config(CONFIG)
-    print(
-        f"machine: {platform.platform()}, {os.cpu_count()} CPUs, JAX {jax.__version__} "
-        f"{jax.devices()}"
-    )
+    figures = dict(samples=[], horizon=[])
     d0 = args.durations[-1]
     base = None
     print(f"samples (horizon {d0} s): n, wall [s], ms/sample, ratio to the first")
@@ -60,6 +57,9 @@ def main():
         per = timed_run(cfg, n, d0) / n
         base = base or per
         print(f"  {n:6d} {per * n:8.2f} {per * 1e3:8.2f} {per / base:6.2f}")
+        figures["samples"].append(
+            dict(n=n, duration_s=d0, wall_s=per * n, ms_per_sample=per * 1e3, ratio=per / base)
+        )
     n0 = args.sizes[0]
     base = None
     print(
@@ -70,6 +70,16 @@ def main():
         per = timed_run(cfg, n0, d) / (n0 * d)
         base = base or per
         print(f"  {d:8.3f} {per * n0 * d:8.2f} {per * 1e3:8.3f} {per / base:6.2f}")
+        figures["horizon"].append(
+            dict(
+                n=n0,
+                duration_s=d,
+                wall_s=per * n0 * d,
+                ms_per_sample_second=per * 1e3,
+                ratio=per / base,
+            )
+        )
+    write_results("bench_scaling", args, MACHINE, figures)
 
 
 if __name__ == "__main__":

@@ -6,23 +6,25 @@ process with `gas.model = "bwr"` and `"span2000"`. Each model is compiled and ru
 and the min and median wall time per solve, and the span2000 / BWR ratio.
 
     python experiments/bench_span2000.py [--config FILE] [--repeats N]
+
+Results: experiments/results/bench_span2000.json.
 """
 
 import argparse
-import os
-import platform
 import statistics
 import time
 import tomllib
 from pathlib import Path
 
-import equinox as eqx
-import jax
+from common import begin, write_results
 
-import jaxacc
-from jaxacc.io import config as C
+MACHINE = begin()
 
-jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
+import equinox as eqx  # noqa: E402
+import jax  # noqa: E402
+
+import jaxacc  # noqa: E402
+from jaxacc.io import config as C  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -41,11 +43,7 @@ def main():
     args = ap.parse_args()
     path = Path(args.config)
     raw = tomllib.loads(path.read_text())
-    print(
-        f"machine: {platform.node()} {platform.machine()} {platform.processor() or ''}, "
-        f"{os.cpu_count()} CPUs, python {platform.python_version()}, jax {jax.__version__}, "
-        f"devices {jax.devices()}"
-    )
+    figures = {}
     print(f"config: {path}, duration {raw['simulation']['duration']} s, repeats {args.repeats}")
     sim = eqx.filter_jit(jaxacc.simulate)
     medians, minima = {}, {}
@@ -56,6 +54,14 @@ def main():
         times = [timed(sim, cfg.model, cfg.params, cfg.settings)[0] for _ in range(args.repeats)]
         medians[model] = statistics.median(times)
         minima[model] = min(times)
+        figures[model] = dict(
+            compile_and_first_s=first,
+            steps=int(sol.steps),
+            rejected_steps=int(sol.rejected_steps),
+            min_ms=min(times) * 1e3,
+            median_ms=medians[model] * 1e3,
+            median_us_per_step=medians[model] / int(sol.steps) * 1e6,
+        )
         print(
             f"{model:9s} compile+first {first:7.2f} s | steps {int(sol.steps):5d} "
             f"rejected {int(sol.rejected_steps):4d} | per solve min {min(times) * 1e3:8.1f} ms "
@@ -66,6 +72,9 @@ def main():
         f"span2000 / bwr: min {minima['span2000'] / minima['bwr']:.2f}, "
         f"median {medians['span2000'] / medians['bwr']:.2f}"
     )
+    figures["ratio_min"] = minima["span2000"] / minima["bwr"]
+    figures["ratio_median"] = medians["span2000"] / medians["bwr"]
+    write_results("bench_span2000", args, MACHINE, figures)
 
 
 if __name__ == "__main__":

@@ -18,24 +18,28 @@ Paper's way:
 
 Ours: F_C, F_S, F_v, tau fitted together to both runs through the solver (`fitting`).
 
-    /work/venv/bin/python experiments/calibration_compare.py
+    python experiments/calibration_compare.py
+
+Results: experiments/results/calibration_compare.json.
 """
 
 import dataclasses
 import time
 from pathlib import Path
 
-import numpy as np
-from scipy.optimize import curve_fit
-from scipy.signal import savgol_filter
+from common import begin, write_results
 
-import jaxacc
-from fitting import loss, optimize, uncertainty
-from jaxacc.io import measurements as data
-from jaxacc.physics import parameters as P
-from jaxacc.studies import rig
+MACHINE = begin()
 
-jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
+import numpy as np  # noqa: E402
+from scipy.optimize import curve_fit  # noqa: E402
+from scipy.signal import savgol_filter  # noqa: E402
+
+import jaxacc  # noqa: E402
+from fitting import loss, optimize, uncertainty  # noqa: E402
+from jaxacc.io import measurements as data  # noqa: E402
+from jaxacc.physics import parameters as P  # noqa: E402
+from jaxacc.studies import rig  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 FREE = ["friction.coulomb", "friction.static", "friction.viscous", "gas.thermal_time_constant"]
@@ -113,12 +117,24 @@ def main():
         f"{'parameter':28s} {'truth':>9s} {'one-group':>10s} {'error':>8s} {'all-at-once':>12s} "
         f"{'error':>8s} {'std':>7s}"
     )
+    table = {}
     for k, s in zip(FREE, std, strict=True):
         t, a, b = TRUTH[k], one[k], res["values"][k]
         print(
             f"{k:28s} {t:9.4g} {a:10.5g} {100 * (a / t - 1):+7.2f}% {b:12.5g} "
             f"{100 * (b / t - 1):+7.2f}% {100 * s / t:6.2f}%"
         )
+        table[k] = dict(
+            truth=t,
+            one_group=float(a),
+            one_group_error=float(a) / t - 1,
+            all_at_once=float(b),
+            all_at_once_error=float(b) / t - 1,
+            std=float(s) / t,
+        )
+    args = dict(sine_hz=SINE_F, sine_s=SINE_T, step_s=STEP_T, t_step=T_STEP, seed=0)
+    figures = dict(fit_seconds=wall, iterations=res["iterations"], parameters=table)
+    write_results("calibration_compare", args, MACHINE, figures)
 
 
 if __name__ == "__main__":

@@ -17,25 +17,28 @@ sweep 216 s, montecarlo 406 s), mostly compilation. `--only simulate|sweep|monte
 part; `--reuse` keeps the outputs of an earlier run and only copies figures and remakes tables.
 
     python experiments/docs_figures.py [--only PART] [--reuse]
+
+Results: experiments/results/docs_figures.json (the commands with their seconds and exit codes,
+the files written; the numbers themselves are in docs/snippets/).
 """
 
 import argparse
 import csv
 import json
-import platform
 import shutil
 import sys
 import time
 from pathlib import Path
 
-from jaxacc.setup import configure_process  # noqa: E402
+from common import begin, write_results
 
-configure_process()  # float64 and the compilation cache, as the CLI does
+MACHINE = begin()
 
 ROOT = Path(__file__).resolve().parents[1]
 IMG = ROOT / "docs" / "img"
 SNIPPETS = ROOT / "docs" / "snippets"
 RUNS = Path("runs") / "docs"  # relative to the repository root, as the pages show it
+RECORD = dict(commands=[], written=[])  # what this run did, for the results file
 
 SIMULATE = {
     "piston_100mm": "configs/piston_100mm.toml",
@@ -78,7 +81,9 @@ def _jaxacc(argv):
     print("$ jaxacc " + " ".join(argv), flush=True)
     start = time.perf_counter()
     rc = cli.main(argv)
-    print(f"  ({time.perf_counter() - start:.1f} s, exit {rc})", flush=True)
+    seconds = time.perf_counter() - start
+    print(f"  ({seconds:.1f} s, exit {rc})", flush=True)
+    RECORD["commands"].append(dict(command="jaxacc " + " ".join(argv), seconds=seconds, exit=rc))
     if rc != 0:
         sys.exit(f"docs_figures: `jaxacc {' '.join(argv)}` exited {rc}")
 
@@ -87,6 +92,7 @@ def _copy(src, name):
     IMG.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(src, IMG / name)
     print(f"  -> docs/img/{name}")
+    RECORD["written"].append(f"docs/img/{name}")
 
 
 def _table(header, rows):
@@ -99,6 +105,7 @@ def _write_snippet(name, text):
     SNIPPETS.mkdir(parents=True, exist_ok=True)
     (SNIPPETS / name).write_text(text)
     print(f"  -> docs/snippets/{name}")
+    RECORD["written"].append(f"docs/snippets/{name}")
 
 
 def _num(cell, fmt):
@@ -235,16 +242,12 @@ def main():
     import os
 
     os.chdir(ROOT)
-    import jax
-
-    print(
-        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-        f"JAX {jax.__version__}, devices {jax.devices()}"
-    )
     start = time.perf_counter()
     for name in args.only or PARTS:
         PARTS[name]()
-    print(f"done in {time.perf_counter() - start:.0f} s")
+    total = time.perf_counter() - start
+    print(f"done in {total:.0f} s")
+    write_results("docs_figures", args, MACHINE, dict(seconds=total, **RECORD))
 
 
 if __name__ == "__main__":

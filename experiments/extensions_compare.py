@@ -11,6 +11,8 @@ the peak gas pressure and temperature of each run, their differences from BWR, a
 temperature and piston position (after the step, the fluid volume stored as the gas cools).
 
     python experiments/extensions_compare.py [OUT_DIR]      (default runs/extensions)
+
+Results: experiments/results/extensions_compare.json.
 """
 
 import argparse
@@ -18,14 +20,16 @@ import copy
 import tomllib
 from pathlib import Path
 
-import equinox as eqx
-import jax
+from common import begin, write_results
 
-import jaxacc
-from jaxacc.io import config as C
-from jaxacc.io import report
+MACHINE = begin()
 
-jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
+import equinox as eqx  # noqa: E402
+import jax  # noqa: E402
+
+import jaxacc  # noqa: E402
+from jaxacc.io import config as C  # noqa: E402
+from jaxacc.io import plots, report  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = ROOT / "configs" / "piston_100mm.toml"
@@ -57,7 +61,8 @@ def variants():
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("out", nargs="?", default="runs/extensions", help="output folder")
-    out_dir = Path(ap.parse_args().out)
+    args = ap.parse_args()
+    out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     sim = eqx.filter_jit(jaxacc.simulate)
     results = {}
@@ -73,6 +78,7 @@ def main():
         f"{'input':6s} {'model':16s} {'p_gas max [MPa]':>16s} {'dp vs BWR':>10s} "
         f"{'T_gas max [K]':>14s} {'dT vs BWR':>10s} {'T_gas end [K]':>14s} {'x end [mm]':>11s}"
     )
+    figures = {}
     for (case, model), c in results.items():
         ref = results[(case, "bwr")]
         p, T = c["p_gas"].max(), c["T_gas"].max()
@@ -82,13 +88,16 @@ def main():
             f"{case:6s} {model:16s} {p / 1e6:16.4f} {dp:+9.3f}% {T:14.3f} {dT:+9.3f}K "
             f"{c['T_gas'][-1]:14.3f} {c['x'][-1] * 1e3:11.3f}"
         )
+        figures[f"{case}, {model}"] = dict(
+            p_gas_max_mpa=p / 1e6,
+            dp_vs_bwr_percent=dp,
+            T_gas_max_k=T,
+            dT_vs_bwr_k=dT,
+            T_gas_end_k=c["T_gas"][-1],
+            x_end_mm=c["x"][-1] * 1e3,
+        )
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(3, 2, figsize=(12, 9), sharex="col")
+    fig, axes = plots.figure(3, 2, figsize=(12, 9), sharex="col")
     for j, case in enumerate(("cycle", "step")):
         for (c_, model), c in results.items():
             if c_ != case:
@@ -108,10 +117,9 @@ def main():
         axes[0, j].legend()
         axes[1, j].legend(fontsize=8)
     fig.suptitle("100 mm accumulator: BWR vs span2000, with and without the wall node")
-    fig.tight_layout()
-    path = out_dir / "extensions_compare.png"
-    fig.savefig(path, dpi=110)
+    path = plots.save(fig, out_dir / "extensions_compare.png", dpi=110)
     print(f"wrote {path}")
+    write_results("extensions_compare", args, MACHINE, figures)
 
 
 if __name__ == "__main__":

@@ -12,19 +12,19 @@ structured residuals. `--good` fits the right (BWR) model instead, for compariso
 (the misfit's Levenberg-Marquardt run creeps: 14 iterations, the default, stop it well before
 convergence at a loss that no longer changes the picture).
 
-Writes docs/img/fit-misfit.png (or docs/img/fit-good.png) and prints the report's numbers.
+Writes docs/img/fit-misfit.png (or docs/img/fit-good.png), prints the report's numbers and
+records them in experiments/results/fit_diagnostics_example.json (fit_diagnostics_good.json with
+`--good`).
 """
 
 import argparse
-import platform
 import shutil
-import sys
 import time
 from pathlib import Path
 
-from jaxacc.setup import configure_process  # noqa: E402
+from common import begin, write_results
 
-configure_process()  # float64 and the compilation cache, as the CLI does
+MACHINE = begin()
 
 ROOT = Path(__file__).resolve().parents[1]
 TRUTH = {
@@ -84,7 +84,6 @@ def main(argv=None):
     img = ROOT / "docs" / "img" / name
     img.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(written[2], img)
-    print(f"machine: {platform.machine()} {platform.processor()} python {sys.version.split()[0]}")
     print(f"gas model fitted: {'bwr' if args.good else 'ideal'} (data: bwr), {wall:.0f} s")
     print(f"reduced chi-square {rep['reduced_chi_square']:.4g}, {rep['iterations']} iterations")
     print(f"loss history: {', '.join(f'{x:.4g}' for x in rep['loss_history'])}")
@@ -95,6 +94,13 @@ def main(argv=None):
     for w in rep["warnings"]:
         print(f"  warning: {w}")
     print(f"wrote {img}")
+    keep = ("reduced_chi_square", "iterations", "loss_history", "chi_square", "parameters")
+    figures = dict(
+        seconds=wall, gas_model="bwr" if args.good else "ideal", **{k: rep[k] for k in keep}
+    )
+    figures["warnings"] = rep["warnings"]
+    name = "fit_diagnostics_good" if args.good else "fit_diagnostics_example"
+    write_results(name, args, MACHINE, figures)
 
 
 if __name__ == "__main__":

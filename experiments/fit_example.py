@@ -8,6 +8,8 @@ as measurement CSVs, and a config with the case's starting values (F_C -50 %, F_
 recovered values against the truth.
 
     python experiments/fit_example.py [--out runs/fit_example]
+
+Results: experiments/results/fit_example.json (the report's figures, the wall time).
 """
 
 import argparse
@@ -16,9 +18,9 @@ import shutil
 import time
 from pathlib import Path
 
-from jaxacc.setup import configure_process
+from common import begin, write_results
 
-configure_process()  # EQX_ON_ERROR=nan, float64, the compilation cache: as the CLI does
+MACHINE = begin()
 
 from fitting import cases  # noqa: E402
 from fitting.report import dumps_toml, fitted_config  # noqa: E402
@@ -46,7 +48,8 @@ def main(argv=None):
     t0 = time.perf_counter()
     argv = ["fit", str(start), *(f"--data={p}" for p in data), "--free", ",".join(case.start)]
     code = cli.main([*argv, "--out", str(out / "fit")])
-    print(f"jaxacc fit: exit {code}, {time.perf_counter() - t0:.1f} s wall")
+    wall = time.perf_counter() - t0
+    print(f"jaxacc fit: exit {code}, {wall:.1f} s wall")
     rep = json.loads((out / "fit" / "report.json").read_text())
     for key, truth in case.truth.items():
         p = rep["parameters"][key]
@@ -66,6 +69,7 @@ def main(argv=None):
     snippet.parent.mkdir(parents=True, exist_ok=True)
     snippet.write_text(json.dumps(short, indent=2) + "\n")
     print(f"wrote {snippet} and docs/img/fit-80mm.png")
+    write_results("fit_example", args, MACHINE, dict(exit=code, seconds=wall, **short))
     return code
 
 

@@ -35,20 +35,21 @@ with both in the gradient). The three optima show it: p0 V0 is about 10 MPa L at
 
     python experiments/hydraulic_system.py [--quick] [--steps N] [--out docs/img]
 
-Writes docs/img/system_traces.png, system_sweep.png, system_design.png and prints the results.
+Writes docs/img/system_traces.png, system_sweep.png, system_design.png, prints the results and
+records them in experiments/results/hydraulic_system.json.
 """
 
-import os
+import argparse
+import time
+from dataclasses import replace
+from pathlib import Path
 
-# Failed checks inside compiled code (e.g. the implicit-function linear solve of a Newton
-# iteration that diverged in a step the controller then rejects) give NaN instead of raising, as
-# in the rest of jaxacc (see jaxacc/__init__.py); `optimise` refuses non-finite gradients.
-os.environ.setdefault("EQX_ON_ERROR", "nan")
+from common import begin, write_results
 
-import argparse  # noqa: E402
-import time  # noqa: E402
-from dataclasses import replace  # noqa: E402
-from pathlib import Path  # noqa: E402
+# The CLI's process settings. Among them EQX_ON_ERROR=nan: failed checks inside compiled code
+# (e.g. the implicit-function linear solve of a Newton iteration that diverged in a step the
+# controller then rejects) give NaN instead of raising; `optimise` refuses non-finite gradients.
+MACHINE = begin()
 
 import diffrax  # noqa: E402
 import equinox as eqx  # noqa: E402
@@ -57,11 +58,10 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxacc  # noqa: E402
+from jaxacc.io import plots  # noqa: E402
 from jaxacc.physics import parameters as P  # noqa: E402
 from jaxacc.physics.accumulator import balanced_start  # noqa: E402
 from jaxacc.solve import implicit_solver  # noqa: E402
-
-jax.config.update("jax_enable_x64", True)
 
 ROOT = Path(__file__).resolve().parents[1]
 DIAMETERS_MM = (60, 80, 100, 125, 140)
@@ -286,14 +286,10 @@ def best_of(history, circuit, slack=0.005):
     return min(near or history, key=lambda h: h["J"])
 
 
-def plot_traces(out, cfg, circuit, designs):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+def plot_traces(out, cfg, circuit, designs, record):
+    """system_traces.png of each design; its min p_L and energy per cycle go to `record`."""
     ts = jnp.linspace(0.0, 2 * circuit.period, 801)
-    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    fig, axes = plots.figure(3, 1, figsize=(8, 8), sharex=True)
     for label, (pre, vol) in designs.items():
         acc = accumulator_component(cfg.model, cfg.params, pre, vol)
         states, _ = eqx.filter_jit(solve)(acc, circuit, ts)
@@ -302,6 +298,7 @@ def plot_traces(out, cfg, circuit, designs):
             f"  {label}: every 10 ms: min p_L {float(p_min) / 1e6:.4f} MPa, "
             f"E {float(energy) / 1e3:.4f} kJ/cycle"
         )
+        record[label] = dict(p_min_mpa=float(p_min) / 1e6, energy_kj=float(energy) / 1e3)
         _, _, q_in, q_load = jax.vmap(circuit.flows)(ts, states["p_line"])
         axes[0].plot(ts, states["p_line"] / 1e6, label=label)
         axes[1].plot(ts, (q_in - q_load) * 6e4, label=label)
@@ -315,20 +312,11 @@ def plot_traces(out, cfg, circuit, designs):
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
     fig.suptitle("Pump, relief and check valve, accumulator, proportional-valve load")
-    fig.tight_layout()
-    path = out / "system_traces.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return plots.save(fig, out / "system_traces.png", dpi=110)
 
 
 def plot_sweep(out, precharges, energy, p_min, ok, circuit):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    fig, axes = plots.figure(1, 2, figsize=(10, 4))
     for i, d in enumerate(DIAMETERS_MM):
         feasible = np.asarray(ok[i]) & (np.asarray(p_min[i]) >= float(circuit.min_pressure))
         axes[0].plot(precharges / 1e6, energy[i] / 1e3, "-o", ms=3, label=f"D = {d} mm")
@@ -342,20 +330,11 @@ def plot_sweep(out, precharges, energy, p_min, ok, circuit):
     for a in axes:
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
-    fig.tight_layout()
-    path = out / "system_sweep.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return plots.save(fig, out / "system_sweep.png", dpi=110)
 
 
 def plot_design(out, runs, circuit):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.5))
+    fig, axes = plots.figure(1, 3, figsize=(12, 3.5))
     for vol, history in runs.items():
         k = [h["step"] for h in history]
         label = f"V0 = {vol * 1e3:.1f} L"
@@ -370,11 +349,7 @@ def plot_design(out, runs, circuit):
         a.set_xlabel("Adam step")
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
-    fig.tight_layout()
-    path = out / "system_design.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return plots.save(fig, out / "system_design.png", dpi=110)
 
 
 def main():
@@ -392,9 +367,22 @@ def main():
     t0 = time.perf_counter()
     energy, p_min, ok = sweep(circuit, precharges, design_ts(circuit))
     energy, p_min, ok = map(np.asarray, (energy, p_min, ok))
+    seconds = time.perf_counter() - t0
     print(
         f"sweep: {len(DIAMETERS_MM)} diameters x {len(precharges)} precharges under vmap, "
-        f"{time.perf_counter() - t0:.1f} s"
+        f"{seconds:.1f} s"
+    )
+    figures = dict(
+        sweep=dict(
+            seconds=seconds,
+            diameters_mm=DIAMETERS_MM,
+            precharges_mpa=precharges / 1e6,
+            energy_kj=energy / 1e3,
+            p_min_mpa=p_min / 1e6,
+            ok=ok,
+        ),
+        design={},
+        traces={},
     )
     for i, d in enumerate(DIAMETERS_MM):
         row = ", ".join(
@@ -409,7 +397,8 @@ def main():
     print(f"design (Adam on the precharge, {steps} steps per size, exterior penalty mu = {MU:g}):")
     t0 = time.perf_counter()
     runs = optimise(cfg, circuit, volumes, steps)
-    print(f"  {time.perf_counter() - t0:.1f} s")
+    figures["design_seconds"] = time.perf_counter() - t0
+    print(f"  {figures['design_seconds']:.1f} s")
     designs = {"config (5 MPa, 2 L)": (5e6, 2e-3)}
     for vol, history in runs.items():
         best = best_of(history, circuit)
@@ -418,12 +407,19 @@ def main():
             f"{best['energy'] / 1e3:.4f} kJ per cycle, min p_L {best['p_min'] / 1e6:.4f} MPa "
             f"(required {float(circuit.min_pressure) / 1e6:.1f} MPa), step {best['step']}"
         )
+        figures["design"][f"V0 {vol * 1e3:.1f} L"] = dict(
+            precharge_mpa=best["precharge"] / 1e6,
+            energy_kj=best["energy"] / 1e3,
+            p_min_mpa=best["p_min"] / 1e6,
+            step=best["step"],
+        )
         designs[f"V0 {vol * 1e3:.1f} L, optimal {best['precharge'] / 1e6:.2f} MPa"] = (
             best["precharge"],
             vol,
         )
     print(f"wrote {plot_design(out, runs, circuit)}")
-    print(f"wrote {plot_traces(out, cfg, circuit, designs)}")
+    print(f"wrote {plot_traces(out, cfg, circuit, designs, figures['traces'])}")
+    write_results("hydraulic_system", args, MACHINE, figures)
 
 
 if __name__ == "__main__":

@@ -6,20 +6,21 @@ measurements of its rigs; ours use the illustrative parameters of `configs/` (th
 publish its values), so the shapes, not the numbers, are what compares.
 
     python experiments/paper_figures.py [OUT_DIR]        (default runs/paper_figures)
+
+Results: experiments/results/paper_figures.json (steps and extremes of each run).
 """
 
 import sys
 from pathlib import Path
 
-import equinox as eqx
-import matplotlib
+from common import begin, write_results
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+MACHINE = begin()
+
+import equinox as eqx  # noqa: E402
 
 import jaxacc  # noqa: E402
-
-jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
+from jaxacc.io import plots  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -39,7 +40,7 @@ def main(out=ROOT / "runs" / "paper_figures"):
     _, s140 = run("piston_140mm")
     _, s060 = run("piston_060mm")
 
-    fig, axes = plt.subplots(2, 2, figsize=(12, 8))
+    fig, axes = plots.figure(2, 2, figsize=(12, 8))
     ax = axes[0, 0]
     ax.plot(s100.ts, s100.outputs["p_gas"] / 1e6)
     ax.set(title="Fig. 6: gas pressure, 100 mm", xlabel="t [s]", ylabel="p_gas [MPa]")
@@ -55,10 +56,18 @@ def main(out=ROOT / "runs" / "paper_figures"):
     for a in axes.flat:
         a.grid(alpha=0.3)
     fig.suptitle("Simulated counterparts of the paper's Figures 6-9 (illustrative parameters)")
-    fig.tight_layout()
-    path = out / "paper_figures_6_9.png"
-    fig.savefig(path, dpi=110)
+    path = plots.save(fig, out / "paper_figures_6_9.png", dpi=110)
     print(f"wrote {path}")
+    figures = {
+        name: dict(
+            steps=int(s.steps),
+            p_gas_max_mpa=float(s.outputs["p_gas"].max()) / 1e6,
+            p_gas_min_mpa=float(s.outputs["p_gas"].min()) / 1e6,
+            x_max_mm=float(s.states["x"].max()) * 1e3,
+        )
+        for name, s in (("piston_100mm", s100), ("piston_140mm", s140), ("piston_060mm", s060))
+    }
+    write_results("paper_figures", dict(out=str(out)), MACHINE, figures)
 
 
 if __name__ == "__main__":

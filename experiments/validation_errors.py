@@ -11,21 +11,21 @@ grids and references as the tests:
 - the LuGre steady state (`stribeck_force`) against the closed-form Stribeck curve.
 
 No ODE solve; a few seconds plus CoolProp's look-ups.  `python experiments/validation_errors.py`
+Results: experiments/results/validation_errors.json.
 """
 
-import platform
+from common import begin, write_results
 
-import CoolProp.CoolProp as CP
-import jax
-import jax.numpy as jnp
-import numpy as np
+MACHINE = begin()
 
-import jaxacc  # noqa: F401 (float64 on)
-from jaxacc.io.config import load
-from jaxacc.physics import gas
-from jaxacc.physics.span2000 import Span2000
+import CoolProp.CoolProp as CP  # noqa: E402
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
 
-jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
+from jaxacc.io.config import load  # noqa: E402
+from jaxacc.physics import gas  # noqa: E402
+from jaxacc.physics.span2000 import Span2000  # noqa: E402
 
 BWR_GRID = (
     np.array([250.0, 275.0, 300.0, 325.0, 350.0, 375.0, 400.0]),
@@ -50,16 +50,21 @@ def rel(a, b):
     return np.abs(np.asarray(a) / np.asarray(b) - 1.0)
 
 
-def where_max(err, g):
+def worst(err, g):
+    """The largest error of a grid and where it is."""
     i = int(np.argmax(err))
-    return f"{err[i]:.3e} at {g['T'][i]:g} K / {g['p'][i] / 1e6:g} MPa"
+    return dict(max=float(err[i]), T=float(g["T"][i]), p_mpa=float(g["p"][i]) / 1e6)
+
+
+def where_max(err, g):
+    w = worst(err, g)
+    return f"{w['max']:.3e} at {w['T']:g} K / {w['p_mpa']:g} MPa"
 
 
 def main():
-    print(
-        f"machine: {platform.machine()}, JAX {jax.__version__}, "
-        f"CoolProp {CP.get_global_param_string('version')}"
-    )
+    coolprop = CP.get_global_param_string("version")
+    print(f"CoolProp {coolprop}")
+    out = dict(coolprop=coolprop)
     props = jax.jit(
         jax.vmap(
             lambda eos, T, nu: (eos.pressure(T, nu), eos.cv(T, nu), eos.dp_dT(T, nu)),
@@ -71,14 +76,19 @@ def main():
     T, nu = jnp.asarray(g["T"]), jnp.asarray(g["nu"])
     p, cv_real, dpdT = (np.asarray(a) for a in props(gas.BWR(real_cv=True), T, nu))
     e = rel(p, g["p"])
+    out["bwr_pressure_rel"] = dict(
+        worst(e, g), le_10mpa=e[g["p"] <= 10e6].max(), le_20mpa=e[g["p"] <= 20e6].max()
+    )
     print("BWR (250-400 K, 1-40 MPa) vs CoolProp:")
     print(
         f"  pressure max rel {where_max(e, g)}; <= 10 MPa {e[g['p'] <= 10e6].max():.3e}, "
         f"<= 20 MPa {e[g['p'] <= 20e6].max():.3e}"
     )
     e = rel(cv_real, g["cv"])
+    out["bwr_cv_rel"] = dict(worst(e, g), le_20mpa=e[g["p"] <= 20e6].max())
     print(f"  real c_v max rel {where_max(e, g)}; <= 20 MPa {e[g['p'] <= 20e6].max():.3e}")
     e = rel(np.asarray(gas.cv_ideal(T)), g["cv"])
+    out["cv0_vs_real_cv_rel"] = worst(e, g)
     print(f"  c_v0 alone (paper) vs real-gas c_v: max rel {where_max(e, g)}")
 
     # closed forms of SPEC section 1
@@ -91,11 +101,14 @@ def main():
         + k["b"] * R * Tn / nun**3
         - 2 * k["c"] * (1 + x) * np.exp(-x) / (nun**3 * Tn**2)
     )
-    print(f"  T (dp/dT)_nu autodiff vs closed form: max rel {rel(Tn * dpdT, t_dpdt).max():.2e}")
+    out["t_dpdt_closed_form_rel"] = rel(Tn * dpdT, t_dpdt).max()
+    print(f"  T (dp/dT)_nu autodiff vs closed form: max rel {out['t_dpdt_closed_form_rel']:.2e}")
     dep = 6 * k["C0"] / (Tn**3 * nun) - 3 * k["c"] / (k["gamma"] * Tn**3) * (
         2 - (2 + x) * np.exp(-x)
     )
     ours = cv_real - np.asarray(gas.cv_ideal(T))
+    out["cv_departure_closed_form_abs"] = np.abs(ours - dep).max()
+    out["cv_departure_max"] = np.abs(dep).max()
     print(
         f"  c_v departure autodiff vs closed form: max abs {np.abs(ours - dep).max():.2e} "
         f"J/(kg K) (departure up to {np.abs(dep).max():.1f})"
@@ -104,6 +117,11 @@ def main():
     g = coolprop_grid(*SPAN_GRID)
     p, cv, dpdT = (
         np.asarray(a) for a in props(Span2000(), jnp.asarray(g["T"]), jnp.asarray(g["nu"]))
+    )
+    out["span2000_rel"] = dict(
+        pressure=worst(rel(p, g["p"]), g),
+        cv=worst(rel(cv, g["cv"]), g),
+        dp_dT=worst(rel(dpdT, g["dpdT"]), g),
     )
     print("Span et al. (2000) (200-500 K, 1-60 MPa) vs CoolProp:")
     print(f"  pressure max rel {where_max(rel(p, g['p']), g)}")
@@ -121,6 +139,7 @@ def main():
     q, s = (np.asarray(a) for a in flow(dp))
     q_t = K * np.sqrt(np.abs(np.asarray(dp))) * np.sign(np.asarray(dp))
     s_t = K / (2 * np.sqrt(np.abs(np.asarray(dp))))
+    out["orifice_transition_rel"] = dict(value=rel(q, q_t).max(), slope=rel(s, s_t).max())
     print(f"Orifice (shipped [orifice], K {K:.4e}, dp_tr {dp_tr:.1f} Pa), laminar branch at")
     print(
         f"  |dp| = dp_tr (1 - 1e-8) vs the turbulent law there: value rel {rel(q, q_t).max():.1e}, "
@@ -136,12 +155,18 @@ def main():
     z_ss = np.sign(v) * np.asarray(fr.g(jnp.asarray(v)))
     dz = np.asarray(fr.bristle_rate(jnp.asarray(v), jnp.asarray(z_ss)))
     F = np.asarray(fr.force(jnp.asarray(v), jnp.asarray(z_ss)))
+    out["lugre_steady_state"] = dict(
+        stribeck_force_rel=rel(ss, ref).max(),
+        force_at_z_ss_rel=rel(F, ref).max(),
+        max_bristle_rate=np.abs(dz).max(),
+    )
     print("LuGre steady state (shipped [friction], |v| 1e-5..1 m/s):")
     print(
         f"  stribeck_force vs closed form max rel {rel(ss, ref).max():.2e}; "
         f"force(v, z_ss) vs closed form {rel(F, ref).max():.2e}; "
         f"max |dz/dt| at z_ss {np.abs(dz).max():.1e} m/s"
     )
+    write_results("validation_errors", {}, MACHINE, out)
 
 
 if __name__ == "__main__":
