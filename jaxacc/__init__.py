@@ -44,7 +44,31 @@ _PUBLIC = {
     "simulate": (".solve", "simulate"),
 }
 
-__all__ = ["configure_process", "enable_compilation_cache", "enable_float64", *_PUBLIC]
+# a literal list, so that static analysers read it (tests/test_layers.py checks it)
+__all__ = [
+    "configure_process",
+    "enable_compilation_cache",
+    "enable_float64",
+    "parameters",
+    "Accumulator",
+    "Component",
+    "PortResult",
+    "Config",
+    "load_config",
+    "ConfigError",
+    "DataError",
+    "JaxaccError",
+    "BWR",
+    "AbstractEquationOfState",
+    "IdealGas",
+    "Parameters",
+    "STATUS",
+    "Status",
+    "Settings",
+    "Solution",
+    "energy_balance",
+    "simulate",
+]
 
 
 def __getattr__(name):
@@ -66,7 +90,7 @@ if TYPE_CHECKING:  # static analysers see the names as plain imports
     from .errors import DataError as DataError
     from .errors import JaxaccError as JaxaccError
     from .io.config import Config as Config
-    from .io.config import load as load_config  # noqa: F401 (public name)
+    from .io.config import load as load_config
     from .physics import parameters as parameters
     from .physics.accumulator import Accumulator as Accumulator
     from .physics.gas import BWR as BWR

@@ -40,14 +40,14 @@ _FIX = (
 )
 
 
-def enable_float64():
+def enable_float64() -> None:
     """Switch JAX to float64 for the whole process (`jax_enable_x64`); jaxacc needs it."""
     jax.config.update("jax_enable_x64", True)
 
 
-def require_float64(what):
+def require_float64(what: str) -> None:
     """Raise a RuntimeError naming the fix unless float64 is on (`what` names the caller)."""
-    if not jax.config.jax_enable_x64:
+    if not jax.config.read("jax_enable_x64"):
         raise RuntimeError(f"{what} needs float64, which is off in this process: {_FIX}")
 
 
@@ -60,7 +60,7 @@ def default_cache_dir():
     return path or None
 
 
-def enable_compilation_cache(path=None):
+def enable_compilation_cache(path: str | os.PathLike[str] | None = None) -> str | None:
     """Switch on JAX's persistent compilation cache in `path` (default `default_cache_dir()`)
     for every compile (no minimum compile time); returns the folder, or None when switched off
     (`JAXACC_CACHE_DIR=""`). `JAX_COMPILATION_CACHE_DIR`, JAX's own variable, wins when set.
@@ -95,7 +95,7 @@ def _backends_initialized():
         return True
 
 
-def enable_small_loop_kernels(byte_threshold=1 << 30):
+def enable_small_loop_kernels(byte_threshold: int = 1 << 30) -> bool:
     """Raise XLA:CPU's size limit for compiling a while loop into one kernel to
     `byte_threshold` bytes (module docstring), through `XLA_FLAGS`. Returns True when the flag
     is in force for this process's CPU backend. Does nothing (and returns False) when
@@ -115,11 +115,11 @@ def enable_small_loop_kernels(byte_threshold=1 << 30):
     return True
 
 
-def configure_process():
+def configure_process() -> str | None:
     """What the `jaxacc` command and the tests do at start-up: `EQX_ON_ERROR=nan` (unless the
     environment sets it; effective only before equinox is imported), single-kernel solver
     loops (effective only before JAX initialises its backends), float64, and the compilation
-    cache of `default_cache_dir()`."""
+    cache of `default_cache_dir()`. Returns the cache folder (None: no cache)."""
     if "equinox" not in sys.modules:  # afterwards the variable would claim what is not so
         os.environ.setdefault("EQX_ON_ERROR", "nan")
     enable_small_loop_kernels()

@@ -107,3 +107,15 @@ def test_the_rule_catches_a_violation(tmp_path, monkeypatch):
         "jaxacc.physics.bad imports jaxacc.solve.solver",
         "jaxacc.physics.bad imports jaxacc.solve.solver.simulate",
     ]
+
+
+def test_all_lists_every_public_name():
+    """`jaxacc.__all__` is a literal list (static analysers read it): it names exactly the lazy
+    public names and the set-up functions, and each resolves."""
+    import jaxacc
+
+    setup_names = {"configure_process", "enable_compilation_cache", "enable_float64"}
+    assert set(jaxacc.__all__) == set(jaxacc._PUBLIC) | setup_names
+    assert len(jaxacc.__all__) == len(set(jaxacc.__all__))
+    for name in jaxacc.__all__:
+        assert getattr(jaxacc, name) is not None, name

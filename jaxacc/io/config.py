@@ -11,6 +11,7 @@ An absent table (`[wall]`, `[leakage]`, `[orifice]`) or a value the config does 
 derived from that (`Accumulator.for_parameters`).
 """
 
+import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,7 +58,7 @@ class Config:
     raw: dict = field(default_factory=dict)
     path: Path | None = None
 
-    def require_active(self, key, origin):
+    def require_active(self, key: str, origin: str) -> None:
         """Raise a ConfigError naming `origin` (e.g. "--set") if `key` is not a numeric
         parameter of this config or has no effect in it (see `inactive_keys`)."""
         require_active(self.model, self.params, key, origin)
@@ -175,15 +176,20 @@ def _input(raw, base_dir):
     f = lambda k: jnp.asarray(values[k], float)  # noqa: E731
     if shape == "sine":
         quantity = "flow" if kind.startswith("flow") else "pressure"
-        return Sine(f("amplitude"), f("frequency"), f("offset"), quantity=quantity)
+        return Sine(
+            amplitude=f("amplitude"),
+            frequency=f("frequency"),
+            offset=f("offset"),
+            quantity=quantity,
+        )
     if shape == "step":
         quantity = "flow" if kind.startswith("flow") else "pressure"
-        return Step(f("initial"), f("final"), f("time"), quantity=quantity)
+        return Step(initial=f("initial"), final=f("final"), time=f("time"), quantity=quantity)
     path = (base_dir / values["path"]).resolve()
     data, quantity = read_input_table(path)
     value = data["q"] if quantity == "flow" else data["p_line"]
     amb = jnp.asarray(data["T_amb"]) if "T_amb" in data else None
-    return Table(jnp.asarray(data["t"]), jnp.asarray(value), amb, quantity=quantity)
+    return Table(t=jnp.asarray(data["t"]), value=jnp.asarray(value), ambient=amb, quantity=quantity)
 
 
 def _uncertainty(raw, model, params, where="uncertainty"):
@@ -210,7 +216,7 @@ def _uncertainty(raw, model, params, where="uncertainty"):
     return out
 
 
-def from_dict(raw, base_dir=Path("."), path=None) -> Config:
+def from_dict(raw: dict, base_dir: Path = Path("."), path: Path | None = None) -> Config:
     """Build a `Config` from parsed TOML (`raw`); file paths are relative to `base_dir`."""
     require_float64("jaxacc.load_config")
     known = set(SCHEMA) | {"input"} | set(OPTIONAL_TABLES)
@@ -265,20 +271,21 @@ def from_dict(raw, base_dir=Path("."), path=None) -> Config:
     else:
         eos = BWR(real_cv=gas["cv_model"] == "real")
     a = lambda v: None if v is None else jnp.asarray(v, float)  # noqa: E731
-    block = lambda cls, vals: None if vals is None else cls(**{k: a(v) for k, v in vals.items()})  # noqa: E731
+    make = lambda cls, vals: cls(**{k: a(v) for k, v in vals.items()})  # noqa: E731
+    block = lambda cls, vals: None if vals is None else make(cls, vals)  # noqa: E731
     gas_vals = {
         k: gas[k]
         for k in ("precharge_pressure", "precharge_temperature", "thermal_time_constant", "mass")
     }
     params = P.Parameters(
-        geometry=block(Geometry, t["geometry"]),
-        gas=block(Gas, gas_vals),
-        friction=block(LuGre, t["friction"]),
-        fluid=block(Fluid, t["fluid"]),
+        geometry=make(Geometry, t["geometry"]),
+        gas=make(Gas, gas_vals),
+        friction=make(LuGre, t["friction"]),
+        fluid=make(Fluid, t["fluid"]),
         orifice=block(Orifice, t["orifice"]),
-        stops=block(EndStops, t["stops"]),
-        ambient=block(Ambient, t["ambient"]),
-        initial=block(P.Initial, t["initial"]),
+        stops=make(EndStops, t["stops"]),
+        ambient=make(Ambient, t["ambient"]),
+        initial=make(P.Initial, t["initial"]),
         input=inp,
         wall=block(P.Wall, t["wall"]),
         leakage=block(P.Leakage, t["leakage"]),
@@ -288,7 +295,7 @@ def from_dict(raw, base_dir=Path("."), path=None) -> Config:
     return Config(model, params, settings, _uncertainty(raw, model, params), raw, path)
 
 
-def load(path) -> Config:
+def load(path: str | os.PathLike[str]) -> Config:
     """Read and validate a TOML config file."""
     path = Path(path)
     try:

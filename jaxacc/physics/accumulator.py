@@ -13,6 +13,8 @@ State vector (physical units), in this order:
     Q_ambient [J]                                   heat wall -> ambient, if `energy` and [wall]
 """
 
+from typing import Any
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -74,7 +76,7 @@ class Accumulator(eqx.Module):
     gas_temperature_given: bool = eqx.field(static=True, default=False)
 
     @property
-    def state_names(self):
+    def state_names(self) -> tuple[str, ...]:
         names = BASE_STATES
         if self.wall:
             names += ("T_wall",)
@@ -100,11 +102,13 @@ class Accumulator(eqx.Module):
         depends on them, so the implicit solver may treat them as quadratures."""
         return sum(n in ENERGY_STATES + WALL_ENERGY_STATES for n in self.state_names)
 
-    def index(self, name):
+    def index(self, name: str) -> int:
         return self.state_names.index(name)
 
     @classmethod
-    def for_parameters(cls, eos, p: Parameters, energy=True):
+    def for_parameters(
+        cls, eos: AbstractEquationOfState, p: Parameters, energy: bool = True
+    ) -> "Accumulator":
         """The model whose flags match `p`: an extension is on when its table is present, a
         value is given when it is not None (`config.from_dict`, `jaxacc.io.measurements`)."""
         return cls(eos=eos, energy=energy, **_flags(p))
@@ -129,7 +133,8 @@ class Accumulator(eqx.Module):
             if not self.mass_given
             else (self.eos.pressure(t_ref, g.gas_volume / mass))
         )
-        ref = dict(
+        # Any: p_ref is the (Optional-typed) precharge pressure where the mass is not given
+        ref: dict[str, Any] = dict(
             x=g.stroke,
             v=p.friction.stribeck_velocity,
             z=p.friction.static / p.friction.stiffness,
@@ -142,7 +147,7 @@ class Accumulator(eqx.Module):
         scales = jnp.stack([ref.get(n, e_ref) for n in self.state_names])
         return Derived(gas_mass=mass, scales=scales)
 
-    def initial_state(self, p: Parameters, d: Derived):
+    def initial_state(self, p: Parameters, d: Derived) -> jax.Array:
         """Physical initial state: piston at rest, z = 0, force balance without friction, for
         the config's input at t = 0 (`initial_state_port`)."""
         u0, t_amb0 = p.input(0.0), p.input.ambient_temperature(0.0, p.ambient)

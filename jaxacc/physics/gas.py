@@ -60,14 +60,14 @@ class AbstractEquationOfState(eqx.Module):
     """p(T, nu) and c_v(T, nu) of the gas. Subclasses are field-less and final."""
 
     @abc.abstractmethod
-    def pressure(self, T, nu):
+    def pressure(self, T, nu) -> jax.Array:
         """Pressure [Pa] at temperature T [K] and specific volume nu [m^3/kg]."""
 
     @abc.abstractmethod
-    def cv(self, T, nu):
+    def cv(self, T, nu) -> jax.Array:
         """Isochoric specific heat capacity [J/(kg K)]."""
 
-    def dp_dT(self, T, nu):
+    def dp_dT(self, T, nu) -> jax.Array:
         """(dp/dT)_nu by automatic differentiation of `pressure`."""
         return jax.grad(self.pressure, argnums=0)(T, nu)
 
@@ -171,9 +171,10 @@ class Gas(eqx.Module):
     mass: jax.Array | None
 
 
-def gas_mass(eos, gas: Gas, gas_volume, mass_given: bool):
+def gas_mass(eos: AbstractEquationOfState, gas: Gas, gas_volume, mass_given: bool):
     """Gas mass [kg]: `gas.mass` if given, else the mass whose EOS pressure at V_g0 and the
     precharge temperature equals the precharge pressure (SPEC section 1)."""
     if mass_given:
+        assert gas.mass is not None, "mass_given without gas.mass"  # Accumulator._check
         return gas.mass
     return gas_volume / specific_volume(eos, gas.precharge_temperature, gas.precharge_pressure)

@@ -8,9 +8,13 @@ Choices that change the shape of the computation (gas model, input kind) live in
 `Accumulator`, whose extension flags follow from the None values (`Accumulator.for_parameters`).
 """
 
+from collections.abc import Mapping
+from typing import Any
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 
 from ..errors import ConfigError
 from .fluid import Fluid
@@ -69,7 +73,7 @@ def _split(params, key):
     return table, name
 
 
-def keys(params):
+def keys(params: Parameters) -> list[str]:
     """Every dotted key of a numeric leaf (scalars only: tabulated inputs are not keys; None
     values and absent tables are not keys)."""
     out = []
@@ -86,20 +90,21 @@ def keys(params):
     return out
 
 
-def get(params, key):
+def get(params: Parameters, key: str) -> Any:
     """The leaf named by a dotted key."""
     table, name = _split(params, key)
     return getattr(getattr(params, table), name)
 
 
-def set(params, key, value):  # shadows the builtin in this module: it mirrors `get`
+# `set` shadows the builtin in this module: it mirrors `get`
+def set(params: Parameters, key: str, value: ArrayLike) -> Parameters:
     """A copy of `params` with the leaf named by `key` replaced by `value`."""
     table, name = _split(params, key)
     value = jnp.asarray(value, float)
     return eqx.tree_at(lambda p: getattr(getattr(p, table), name), params, value)
 
 
-def set_many(params, values):
+def set_many(params: Parameters, values: Mapping[str, ArrayLike]) -> Parameters:
     """Apply `set` for each `{key: value}`."""
     for key, value in values.items():
         params = set(params, key, value)

@@ -21,6 +21,7 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 
 from ..errors import ConfigError
 from ..physics.accumulator import Accumulator, Derived, balanced_start
@@ -123,7 +124,7 @@ class Component(eqx.Module):
     @classmethod
     def from_config(
         cls, cfg, quantity: str = "pressure", energy: bool = True, balanced: bool = False
-    ):
+    ) -> "Component":
         """The component of a loaded config (`jaxacc.load_config`). Its `[input]` is not used:
         the port takes its place. `energy=False` drops the energy-bookkeeping integrals from the
         states (a circuit usually does its own bookkeeping). `balanced=True` ignores the config's
@@ -138,23 +139,23 @@ class Component(eqx.Module):
         return cls(model, params, quantity)
 
     @property
-    def state_names(self):
+    def state_names(self) -> tuple[str, ...]:
         """Names of the accumulator's states, the order of `y` and of `PortResult.rates`."""
         return self.model.state_names
 
     @property
-    def scales(self):
+    def scales(self) -> jax.Array:
         """Typical size of each state (`Accumulator.derived`): solve for `y / scales`."""
         return self.derived.scales
 
-    def initial_state(self, port0, T_amb):
+    def initial_state(self, port0: ArrayLike, T_amb: ArrayLike) -> jax.Array:
         """Physical initial state for the port value at t = 0 (`p_line` [Pa], or the flow for
         `quantity="flow"`) and the ambient temperature [K]: piston at rest where the gas balances
         the line pressure (unless the config gives `initial.position`), SPEC section 1."""
         port0, T_amb = jnp.asarray(port0, float), jnp.asarray(T_amb, float)
         return self.model.initial_state_port(self.params, self.derived, port0, T_amb, self.quantity)
 
-    def __call__(self, y, port, T_amb) -> PortResult:
+    def __call__(self, y: jax.Array, port: ArrayLike, T_amb: ArrayLike) -> PortResult:
         """Rates, port flow and outputs at the physical state `y` for the port value `port`
         (line pressure [Pa], or flow [m^3/s] for `quantity="flow"`) and ambient temperature
         `T_amb` [K]."""

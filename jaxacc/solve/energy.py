@@ -1,6 +1,7 @@
 """Energy bookkeeping of a finished run (SPEC eqs. of the energy balance, docs/model.md): what went
 in, what was dissipated, what is stored, and the residual."""
 
+import jax
 import jax.numpy as jnp
 
 from ..physics.accumulator import Accumulator
@@ -8,7 +9,7 @@ from ..physics.parameters import Parameters
 from .solution import Solution
 
 
-def energy_balance(model: Accumulator, params: Parameters, sol: Solution):
+def energy_balance(model: Accumulator, params: Parameters, sol: Solution) -> dict[str, jax.Array]:
     """Energy bookkeeping at the end of the run [J].
 
     Residual = E_in - (heat out + friction + orifice + stop damping + leak work)

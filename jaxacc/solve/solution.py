@@ -22,6 +22,8 @@ class Status(enum.IntEnum):
     simulated (its message is the rule's, see `io.schema.member_errors`). docs/errors.md lists them.
     """
 
+    message: str  # what the code means, for people (set per member by __new__)
+
     def __new__(cls, value, message):
         obj = int.__new__(cls, value)
         obj._value_ = value
@@ -62,13 +64,13 @@ class Settings(eqx.Module):
     dense_output: str = eqx.field(static=True, default="projected")  # see `jaxacc.solve.dense`
 
     @property
-    def n_samples(self):
+    def n_samples(self) -> int:
         """Number of saved samples: every 1/sample_rate from 0, and a last one at `duration`."""
         whole, extra = _intervals(self.duration, self.sample_rate)
         return whole + 1 + extra
 
     @property
-    def ts(self):
+    def ts(self) -> jax.Array:
         """Save times [s]: k / sample_rate from 0, the last one at `duration`.
 
         When `duration` is not a whole number of sample intervals, the samples at k / sample_rate
@@ -78,7 +80,7 @@ class Settings(eqx.Module):
         return jnp.asarray(self.sample_times)
 
     @property
-    def sample_times(self):
+    def sample_times(self) -> np.ndarray:
         """`ts` as a numpy array (static: known before tracing)."""
         whole, extra = _intervals(self.duration, self.sample_rate)
         ts = np.arange(whole + 1) / self.sample_rate
@@ -100,18 +102,18 @@ class Solution(eqx.Module):
     status code (see `Status`). `series(name)` reads any named series."""
 
     ts: jax.Array
-    states: dict
-    outputs: dict
+    states: dict[str, jax.Array]
+    outputs: dict[str, jax.Array]
     status: jax.Array
     steps: jax.Array
     rejected_steps: jax.Array
 
     @property
-    def names(self):
+    def names(self) -> tuple[str, ...]:
         """Every series name `series` accepts: "t", the states, then the outputs."""
         return ("t", *self.states, *self.outputs)
 
-    def series(self, name):
+    def series(self, name: str) -> jax.Array:
         """The saved series `name`: "t", a state (`x`, `p_hyd`, ...) or an output (`p_gas`,
         `q`, ...), in physical units, shape `[n_t]` (`[..., n_t]` for a batch)."""
         if name == "t":

@@ -69,7 +69,7 @@ def _cavitation_event(model):
     return diffrax.Event(lambda t, y, args, **kwargs: y[i] < 0.0)
 
 
-def default_adjoint(settings: Settings):
+def default_adjoint(settings: Settings) -> diffrax.AbstractAdjoint:
     """Reverse-mode differentiation of `simulate`: `RecursiveCheckpointAdjoint` with a
     checkpoint at every step (`settings.max_steps`), so that the backward pass never recomputes
     a run of steps from an earlier checkpoint. With single-kernel loops
@@ -82,7 +82,12 @@ def default_adjoint(settings: Settings):
     return diffrax.RecursiveCheckpointAdjoint(checkpoints=settings.max_steps)
 
 
-def simulate(model: Accumulator, params: Parameters, settings: Settings, adjoint=None) -> Solution:
+def simulate(
+    model: Accumulator,
+    params: Parameters,
+    settings: Settings,
+    adjoint: diffrax.AbstractAdjoint | None = None,
+) -> Solution:
     """Solve the accumulator ODE over `settings.duration` and save at `settings.ts`.
 
     Needs float64 (`jaxacc.enable_float64()`); raises a RuntimeError naming the fix otherwise.
