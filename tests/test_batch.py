@@ -27,19 +27,15 @@ def mc_config(config_100mm):
     return dataclasses.replace(config_100mm, settings=settings)
 
 
+def _engine(cfg, keys):
+    """Blocks of 4, chunks of 8, the tracked trajectories (one compiled block for the file)."""
+    return Batch(cfg.model, cfg.params, cfg.settings, keys, block=4, chunk=8, trajectories=TRACKED)
+
+
 @pytest.fixture(scope="module")
 def batched(mc_config):
     keys, rows = sampling.sample(mc_config.params, mc_config.uncertainty, N, seed=1)
-    eng = Batch(
-        mc_config.model,
-        mc_config.params,
-        mc_config.settings,
-        keys,
-        block=4,
-        chunk=8,
-        trajectories=TRACKED,
-    )
-    return keys, rows, eng.run(rows)
+    return keys, rows, _engine(mc_config, keys).run(rows)
 
 
 def test_batched_equals_one_by_one(mc_config, batched, simulate_jit):
@@ -100,15 +96,7 @@ def test_a_short_chunk_pads_itself_and_matches_the_run(mc_config, batched):
     """`run_chunk` takes the rows of one chunk as they are: the last, short one (rows 4:6 of 6,
     half a block) comes back with exactly its rows, the same bits as in the whole run."""
     keys, rows, res = batched
-    eng = Batch(
-        mc_config.model,
-        mc_config.params,
-        mc_config.settings,
-        keys,
-        block=4,
-        chunk=8,
-        trajectories=TRACKED,
-    )
+    eng = _engine(mc_config, keys)
     part = eng.run_chunk(rows[4:6])
     assert part["status"].shape == (2,) and part["traj"]["p_hyd"].shape == (2, 61)
     for name in M.NAMES:
