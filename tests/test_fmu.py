@@ -1,6 +1,8 @@
 """`jaxacc export-fmu`: an FMI 2.0 co-simulation FMU, run in fmpy (a real FMI master) and
 compared with `jaxacc.simulate` on the same input."""
 
+import time
+
 import numpy as np
 import pytest
 from helpers import CONFIGS, DATA
@@ -36,17 +38,19 @@ def test_model_description(fmu):
     assert float(start["p_line"]) == 6.0e6 and float(start["T_amb"]) == 293.15
 
 
-@pytest.mark.slow  # 2000 communication steps and a compiled simulate: over a minute when busy
 def test_fmu_in_fmpy_matches_simulate(fmu, simulate_jit):
     """fmpy drives the FMU with the config's p_line(t) sampled at each communication point (held
-    over the step) and a constant T_amb; simulate integrates the continuous signal. The FMU's
-    p_hyd and p_gas stay within 2e-3 of the maximum pressure of simulate's, from t = 0 on."""
+    over the step) and a constant T_amb; simulate integrates the continuous signal at rtol 1e-6
+    with adaptive steps. The FMU's p_hyd and p_gas (fixed 1 ms Kvaerno3 steps) stay within 2e-3
+    of the maximum pressure of simulate's, from t = 0 on. Prints the cost per step (not
+    asserted: the machine may be loaded; experiments/bench_fmu.py measures it)."""
     cfg = jaxacc.load_config(CONFIG)
     t = np.arange(0.0, DURATION + STEP / 2, STEP)
     signal = np.array(
         [(ti, float(cfg.params.input(ti)), 293.15) for ti in t],
         dtype=[("time", float), ("p_line", float), ("T_amb", float)],
     )
+    start = time.process_time()
     res = fmpy.simulate_fmu(
         str(fmu),
         stop_time=DURATION,
@@ -55,6 +59,8 @@ def test_fmu_in_fmpy_matches_simulate(fmu, simulate_jit):
         input=signal,
         output=["p_hyd", "p_gas", "x", "q", "T_gas"],
     )
+    cpu = time.process_time() - start  # instantiation (a compile, or a cache load) included
+    print(f"fmpy run: {1e3 * cpu / (len(t) - 1):.3f} ms of CPU per 1 ms step, all included")
     assert res["time"][0] == 0.0 and abs(res["time"][-1] - DURATION) < 1e-9
     sol = simulate_jit(cfg.model, cfg.params, cfg.settings)  # saved every 10 ms
     assert int(sol.status) == 0

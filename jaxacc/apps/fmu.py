@@ -2,22 +2,26 @@
 
 Two parts:
 
-- `Stepper`: the co-simulation itself, independent of any FMI library. It compiles one solve of
-  the accumulator over a communication step when it is created, keeps the state between steps,
-  and integrates each step with the same implicit solver and tolerances as `jaxacc simulate`
-  (`[simulation]` solver, rtol, atol, max_steps) on the same vector field (`Component`, which
-  calls `Accumulator.evaluate_port`), with the inputs held over the step (zero-order hold, the
-  usual co-simulation semantics; the FMU does not interpolate inputs).
+- `Stepper`: the co-simulation itself, independent of any FMI library. It compiles one program
+  per communication step when it is created and keeps the state between steps. A step is the
+  accumulator's vector field (`Component`, which calls `Accumulator.evaluate_port`, the physics
+  of `jaxacc simulate`) integrated with the fixed-step L-stable Kvaerno3 of the monitor
+  (`jaxacc.solve.implicit.fixed_steps`) at internal steps of at most 1 ms, with the inputs held
+  over the step (zero-order hold, the usual co-simulation semantics; the FMU does not
+  interpolate inputs), and the outputs evaluated in the same compiled call (docs/system.md#fmu
+  has the cost per step).
 - `export_fmu`: packs the config and `fmu_slave.py` (a `pythonfmu.Fmi2Slave` that drives a
   `Stepper`) into an FMU with pythonfmu's binaries.
 
 The FMU embeds Python: the machine that runs it needs a Python with jaxacc (and its
 dependencies) importable, the same Python whose shared library the FMI tool loads. pythonfmu ships
 the FMI wrapper binaries for linux64 and win64. The compile at instantiation takes seconds; with
-JAX's persistent compilation cache (see `jaxacc/__init__.py`) a second instantiation is faster.
+JAX's persistent compilation cache (`jaxacc.setup`, which the FMU switches on) a later
+instantiation of the same config skips it.
 """
 
 import json
+import math
 import sys
 import tempfile
 from dataclasses import replace
@@ -29,11 +33,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import ConfigError, JaxaccError
-from ..solve import implicit_solver
+from ..solve.compiled import compile_cached
 from ..solve.component import Component
+from ..solve.implicit import FIXED_STEP_SOLVER, fixed_steps, implicit_solver
 
 CONFIG_RESOURCE = "jaxacc_config.json"  # the config inside the FMU's resources folder
 OUTPUTS = ("p_hyd", "q", "x", "v", "p_gas", "T_gas", "F_friction")
+INTERNAL_STEP = 1e-3  # [s] longest internal step of the FMU's fixed-step solver
+NEWTON_RTOL = 1e-8  # the rtol that sets the stage equations' Newton tolerance (as the monitor)
 
 
 def port_name(quantity):
@@ -42,105 +49,120 @@ def port_name(quantity):
     return "p_line" if quantity == "pressure" else "q"
 
 
-def _advance(acc: Component, y, t0, t1, u, t_amb, solver, controller, max_steps):
-    """Integrate the scaled state `y` from t0 to t1 with the port input `u` and ambient
-    temperature `t_amb` held. Returns (y at t1, ok)."""
+def _port_outputs(acc: Component, y, u, t_amb):
+    """The FMU's outputs (`OUTPUTS`) at the scaled state `y` and the inputs held."""
+    phys = y * acc.scales
+    res = acc(phys, u, t_amb)
+    s = dict(zip(acc.state_names, phys, strict=True))
+    values = dict(s, q=res.q, p_gas=res.outputs["p_gas"], F_friction=res.outputs["F_friction"])
+    return jnp.stack([values[n] for n in OUTPUTS])
+
+
+def _advance(acc: Component, solver, packed):
+    """One communication step, all of it compiled: `packed` is (y, t, dt, u, T_amb, substeps),
+    `y` the scaled state at t; returns (y at t + dt, `OUTPUTS` there, ok) as one array. The
+    inputs are held over the step; `substeps` fixed steps of `solver` (a float, cast here, so
+    that one program serves every step size); `dt = 0` gives the outputs at y for new inputs."""
+    n = len(acc.state_names)
+    y, (t, dt, u, t_amb, substeps) = packed[:n], packed[n:]
 
     def rhs(t, y, args):
         return acc(y * acc.scales, u, t_amb).rates / acc.scales
 
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(rhs),
+    y1, ok, out = fixed_steps(
         solver,
-        t0,
-        t1,
-        t1 - t0,
+        diffrax.ODETerm(rhs),
+        t,
+        t + dt,
         y,
-        saveat=diffrax.SaveAt(t1=True),
-        stepsize_controller=controller,
-        max_steps=max_steps,
-        throw=False,
+        None,
+        substeps.astype(jnp.int32),
+        lambda y: _port_outputs(acc, y, u, t_amb),
     )
-    y1 = sol.ys[-1]
-    p_hyd = y1[acc.model.index("p_hyd")] * acc.scales[acc.model.index("p_hyd")]
-    ok = (sol.result == diffrax.RESULTS.successful) & jnp.all(jnp.isfinite(y1)) & (p_hyd >= 0.0)
-    return y1, ok
-
-
-def _outputs(acc: Component, y, u, t_amb):
-    """The FMU's outputs at the scaled state `y` and the current inputs."""
-    phys = y * acc.scales
-    res = acc(phys, u, t_amb)
-    s = dict(zip(acc.state_names, phys, strict=True))
-    return jnp.stack(
-        [
-            s["p_hyd"],
-            res.q,
-            s["x"],
-            s["v"],
-            res.outputs["p_gas"],
-            s["T_gas"],
-            res.outputs["F_friction"],
-        ]
-    )
+    ok = ok & (out[OUTPUTS.index("p_hyd")] >= 0.0)
+    return jnp.concatenate([y1, out, ok.astype(y1.dtype)[None]])
 
 
 class Stepper:
-    """Co-simulation of one configured accumulator: `reset(u0, T_amb0)` sets the initial state
-    (piston at rest, SPEC section 1), `step(t, dt)` advances it by one communication step with
-    the current inputs `u` (line pressure or flow, `quantity`) and `t_amb` held, `outputs()`
-    gives `OUTPUTS` at the current state and inputs. Both compiled functions are compiled here,
-    once, so that no step pays a compile."""
+    """Co-simulation of one configured accumulator: `reset(time)` sets the initial state for
+    the current inputs (piston at rest, SPEC section 1), `step(t, dt)` advances it by one
+    communication step with the current inputs `u` (line pressure or flow, `quantity`) and
+    `t_amb` held, `outputs()` gives `OUTPUTS` at the current state and inputs.
 
-    def __init__(self, cfg):
+    `key`: the config as text (the FMU's JSON), which keys the traced programs on disk so that
+    a new process skips the tracing (`jaxacc.solve.compiled.compile_cached`); without it they
+    are traced here.
+
+    A step is one call of one compiled program (`_advance`), compiled here, once: the fixed-step
+    L-stable `FIXED_STEP_SOLVER` (Kvaerno3, as the monitor's transition) at internal steps of at
+    most `internal_step` [s] (default `INTERNAL_STEP`), the outputs evaluated in the same call;
+    the state stays a NumPy array between calls. On the 6 +- 1 MPa line-pressure test case the
+    FMU's p_hyd is within 2e-4 of the maximum pressure of `jaxacc simulate` at 1 ms steps
+    (tests/test_fmu.py). Adaptive steps would resolve the ~2 kHz piston-on-oil mode (~15
+    internal steps per 1 ms, measured) for accuracy that the held inputs do not have anyway."""
+
+    def __init__(self, cfg, internal_step=None, key=None):
         self.quantity = cfg.params.input.quantity
         model = replace(cfg.model, energy=False)  # the FMU's outputs need no energy integrals
-        self.component = Component(model, cfg.params, self.quantity)
-        s = cfg.settings
-        solver = implicit_solver(s.solver, s.rtol)
-        controller = diffrax.PIDController(rtol=s.rtol, atol=s.atol)
+        acc = Component(model, cfg.params, self.quantity)
+        self.component = acc
+        self.internal_step = INTERNAL_STEP if internal_step is None else float(internal_step)
+        solver = implicit_solver(FIXED_STEP_SOLVER, NEWTON_RTOL)
         p = cfg.params
         self.u = float(p.input(0.0))
         self.t_amb = float(p.input.ambient_temperature(0.0, p.ambient))
         self.time = 0.0
         self.failed = None  # the time of a failed step, once one fails
+        self._n = n = len(model.state_names)
         f = jnp.float64
-        y = jnp.zeros(len(model.state_names), f)
+        packed = np.zeros(n + 5)
+        # the programs depend on the config (closed over) and the solver settings: with `key`
+        # (the config as text) a fresh process loads them traced (`compile_cached`)
+        key = None if key is None else f"{key}\n{self.quantity} {FIXED_STEP_SOLVER} {NEWTON_RTOL}"
 
-        def advance(acc, y, t0, t1, u, t_amb):
-            return _advance(acc, y, t0, t1, u, t_amb, solver, controller, s.max_steps)
+        def compile_(name, fn, *args):
+            if key is None:
+                return jax.jit(fn).lower(*args).compile()
+            return compile_cached(f"fmu-{name}", fn, args, key)
 
-        def initial(acc, u, t_amb):
-            return acc.initial_state(u, t_amb) / acc.scales
-
-        acc, u, t_amb = self.component, f(self.u), f(self.t_amb)
-        self._advance = jax.jit(advance).lower(acc, y, f(0.0), f(1e-3), u, t_amb).compile()
-        self._outputs = jax.jit(_outputs).lower(acc, y, u, t_amb).compile()
-        self._initial = jax.jit(initial).lower(acc, u, t_amb).compile()
+        self._advance = compile_("advance", lambda q: _advance(acc, solver, q), packed)
+        initial = lambda u, t_amb: acc.initial_state(u, t_amb) / acc.scales  # noqa: E731
+        self._initial = compile_("initial", initial, f(self.u), f(self.t_amb))
+        self._packed = packed
+        self._out = None
         self.reset()
 
     def reset(self, time=0.0):
         """Initial state for the current inputs, at `time` [s]."""
         f = jnp.float64
-        self.y = self._initial(self.component, f(self.u), f(self.t_amb))
+        self._packed[: self._n] = np.asarray(self._initial(f(self.u), f(self.t_amb)))
         self.time = float(time)
         self.failed = None
+        self._out = None
+
+    def _call(self, t, dt, substeps):
+        q = self._packed
+        q[self._n :] = (t, dt, self.u, self.t_amb, substeps)
+        return np.asarray(self._advance(q))
 
     def step(self, t, dt):
         """Advance from t to t + dt; False (and the state kept at t) when the solve fails
-        (step limit, Newton divergence, non-finite state or cavitation: p_hyd < 0)."""
-        f = jnp.float64
-        y1, ok = self._advance(self.component, self.y, f(t), f(t + dt), f(self.u), f(self.t_amb))
-        if not bool(ok):
+        (Newton divergence, non-finite state or cavitation: p_hyd < 0)."""
+        out = self._call(t, dt, max(1, math.ceil(dt / self.internal_step - 1e-9)))
+        if not out[-1]:
             self.failed = t
+            self._out = None
             return False
-        self.y, self.time = y1, t + dt
+        self._packed[: self._n] = out[: self._n]
+        self._out = (self.u, self.t_amb, out)
+        self.time = t + dt
         return True
 
     def outputs(self):
         """`{name: value}` of `OUTPUTS` at the current state and inputs (SI)."""
-        f = jnp.float64
-        values = np.asarray(self._outputs(self.component, self.y, f(self.u), f(self.t_amb)))
+        if self._out is None or self._out[:2] != (self.u, self.t_amb):
+            self._out = (self.u, self.t_amb, self._call(self.time, 0.0, 1))
+        values = self._out[2][self._n : self._n + len(OUTPUTS)]
         return dict(zip(OUTPUTS, values.tolist(), strict=True))
 
 

@@ -12,8 +12,13 @@ from pathlib import Path
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 
 # The FMU is an application: it chooses the process-wide JAX settings jaxacc needs, as the CLI
-# does (float64; failed checks in compiled code as NaN, so that a failed step is a status, and
-# the compiled solve can enter JAX's persistent cache).
+# does (`jaxacc.setup.configure_process`: failed checks in compiled code as NaN, so that a failed
+# step is a status and the compiled step can enter JAX's persistent cache; single-kernel solver
+# loops; float64; the compilation cache), and runs CPU programs synchronously: a step is ~50 us
+# of work, and handing it to JAX's dispatch thread and waiting for it costs more than that on a
+# loaded machine (measured: ~170 us instead of ~60 us of CPU per step). JAX reads that setting
+# when it creates its CPU client: a Python master that has used JAX before instantiating the FMU
+# sets it itself (experiments/bench_fmu.py does).
 os.environ.setdefault("EQX_ON_ERROR", "nan")
 
 DESCRIPTIONS = {
@@ -37,12 +42,16 @@ class JaxaccAccumulator(Fmi2Slave):
         super().__init__(**kwargs)
         import jax
 
-        jax.config.update("jax_enable_x64", True)
+        from jaxacc.setup import configure_process
+
+        configure_process()
+        jax.config.update("jax_cpu_enable_async_dispatch", False)
         from jaxacc.apps.fmu import CONFIG_RESOURCE, OUTPUTS, Stepper, port_name
         from jaxacc.io.config import from_dict
 
         resources = Path(self.resources)
-        cfg = from_dict(json.loads((resources / CONFIG_RESOURCE).read_text()), resources)
+        text = (resources / CONFIG_RESOURCE).read_text()
+        cfg = from_dict(json.loads(text), resources)
         self._port = port_name(cfg.params.input.quantity)
         p = cfg.params
         self._start = {
@@ -51,7 +60,7 @@ class JaxaccAccumulator(Fmi2Slave):
         }
         # pythonfmu instantiates the class once while building the FMU, to write
         # modelDescription.xml; only a real instance compiles (once, here) and simulates.
-        self._stepper = None if self.instance_name == "dummyInstance" else Stepper(cfg)
+        self._stepper = None if self.instance_name == "dummyInstance" else Stepper(cfg, key=text)
         self._values = None
         for name in (self._port, "T_amb"):
             self.register_variable(

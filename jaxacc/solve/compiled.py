@@ -69,10 +69,15 @@ def _split(model, params, settings):
         f"{leaf.shape}{leaf.dtype}" if a else repr(leaf)
         for leaf, a in zip(leaves, is_array, strict=True)
     ]
+    return leaves, treedef, is_array, arrays, _key([repr(treedef), *desc])
+
+
+def _key(parts):
+    """Hash of `parts` (strings) and of everything else a traced program depends on: the
+    library versions, the jaxacc sources, the backend and the process settings."""
     key = "\n".join(
         [
-            repr(treedef),
-            *desc,
+            *parts,
             *_versions(),
             _source_hash(),
             jax.default_backend(),
@@ -80,7 +85,47 @@ def _split(model, params, settings):
             os.environ.get("EQX_ON_ERROR", ""),
         ]
     )
-    return leaves, treedef, is_array, arrays, hashlib.sha256(key.encode()).hexdigest()[:32]
+    return hashlib.sha256(key.encode()).hexdigest()[:32]
+
+
+def _load_or_export(path, export_fn):
+    """The pickled `(serialised program, extra)` at `path`, written by `export_fn()` first when
+    it is not there (atomically: a concurrent reader never sees half a file)."""
+    if path.exists():
+        with open(path, "rb") as f:
+            return pickle.load(f)
+    record = export_fn()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    with open(tmp, "wb") as f:
+        pickle.dump(record, f)
+    os.replace(tmp, path)
+    return record
+
+
+def compile_cached(name, fn, args, key):
+    """`jax.jit(fn).lower(*args).compile()` for a function of arrays `fn` whose program depends
+    on nothing but `args`' shapes and the string `key` (what `fn` closes over, e.g. a config),
+    with the traced program kept on disk like `simulate_cached`'s: a fresh process then skips
+    the tracing, and the XLA compile hits the persistent compilation cache."""
+    folder = _folder()
+    if folder is not None:
+        shapes = [f"{np.shape(a)}{np.asarray(a).dtype}" for a in args]
+        path = folder / f"{name}-{_key([name, key, *shapes])}.pkl"
+        try:
+            from jax import export
+
+            def export_fn():
+                return export.export(jax.jit(fn))(*args).serialize(), None
+
+            blob, _ = _load_or_export(path, export_fn)
+            program = export.deserialize(bytearray(blob))
+            return jax.jit(program.call).lower(*args).compile()
+        except Exception as e:  # noqa: BLE001 - any failure of the cache falls back
+            logging.getLogger(__name__).info(
+                "exported-program cache not used for %s (%s: %s)", name, type(e).__name__, e
+            )
+    return jax.jit(fn).lower(*args).compile()
 
 
 def _flatten(sol: Solution):
@@ -140,16 +185,7 @@ def simulate_cached(model, params, settings) -> Solution:
     try:
         from jax import export
 
-        if path.exists():
-            with open(path, "rb") as f:
-                blob, names = pickle.load(f)
-        else:
-            blob, names = _export(leaves, treedef, is_array, arrays)
-            folder.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(f".{os.getpid()}.tmp")
-            with open(tmp, "wb") as f:
-                pickle.dump((blob, names), f)
-            os.replace(tmp, path)  # atomic: a concurrent reader never sees half a file
+        blob, names = _load_or_export(path, lambda: _export(leaves, treedef, is_array, arrays))
         program = export.deserialize(bytearray(blob))
         out = jax.jit(program.call)(*arrays)
     except Exception as e:  # noqa: BLE001 - any failure of the cache falls back to the plain path

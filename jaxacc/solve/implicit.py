@@ -108,3 +108,39 @@ def implicit_solver(name, rtol=1e-6, n_quadratures=0, root_finder=None):
     linear = QuadratureLU(n_quadratures)
     finder = optx.Newton if root_finder == "newton" else optx.Chord
     return cls(root_finder=finder(rtol=tol, atol=tol, linear_solver=linear))
+
+
+# The fixed-step method of the real-time uses (the monitor's transition over one sample
+# interval, the FMU's communication step): L-stable and stiffly accurate, so that one step much
+# longer than the piston-on-oil period (~0.5 ms) damps that mode to its quasi-static value
+# instead of resolving it, while the slow states keep the method's third order.
+FIXED_STEP_SOLVER = "Kvaerno3"
+
+
+def fixed_steps(solver, term, t0, t1, y0, args, n, observe=None):
+    """`n` equal steps of the diffrax `solver` on `term` from `t0` to `t1` (no error control,
+    no step rejection), starting at `y0`. Returns `(y1, ok, observed)`: the state at t1, True
+    when every step's root finding succeeded and y1 is finite, and `observe(y1)` (None without
+    `observe`).
+
+    The steps are a `lax.fori_loop` (`n` may be traced) and `observe` is evaluated inside the
+    loop's body, after each step, rather than once after it: with single-kernel loops
+    (`jaxacc.setup.enable_small_loop_kernels`) XLA:CPU then runs the whole call as one kernel,
+    where the same evaluation outside the loop runs as hundreds of small kernels (measured on
+    the FMU's step: ~1 ms per call instead of ~50 us)."""
+    h = (t1 - t0) / n
+
+    def body(k, carry):
+        y, ok, _ = carry
+        ta = t0 + k * h
+        tb = jnp.where(k == n - 1, t1, ta + h)
+        state = solver.init(term, ta, tb, y, args)
+        y, _, _, _, result = solver.step(term, ta, tb, y, args, state, False)
+        ok = ok & (result == diffrax.RESULTS.successful) & jnp.all(jnp.isfinite(y))
+        return y, ok, None if observe is None else observe(y)
+
+    seen = None
+    if observe is not None:
+        shapes = jax.eval_shape(observe, y0)
+        seen = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+    return jax.lax.fori_loop(0, n, body, (y0, jnp.asarray(True), seen))
