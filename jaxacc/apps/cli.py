@@ -138,9 +138,39 @@ def _montecarlo(args):
     return 0 if res["n_ok"] else 1
 
 
+def _monitor_fleet(args):
+    from ..monitor.files import run_fleet_files
+
+    summary, paths = run_fleet_files(
+        args.config, args.data, args.out, args.precharge_alarm, plot=not args.no_plot
+    )
+    print(f"wrote {len(paths)} files under {paths[-1].parent}")
+    failed = 0
+    for name, s in summary["streams"].items():
+        if s["status"] != "ok":
+            failed += 1
+            print(f"jaxacc: stream {name}: {s['status']}: {s['error']}", file=sys.stderr)
+        elif s["suspect_data"]:
+            print(
+                f"jaxacc: warning: stream {name}: suspect data (see its monitor.json)",
+                file=sys.stderr,
+            )
+        if s.get("alarms"):
+            print(f"stream {name}: {s['alarms']} alarms")
+    rate = summary["sample_rate_sustained"]
+    print(
+        f"{len(summary['streams'])} streams, {failed} failed; {summary['samples']} samples"
+        + (f" at {rate:.0f} samples/s" if rate else "")
+    )
+    return 1 if failed else 0
+
+
 def _monitor(args):
     from ..monitor import FilterDivergence, run_files
 
+    if len(args.data) > 1:
+        return _monitor_fleet(args)
+    args.data = args.data[0]
     try:
         summary, paths = run_files(args.config, args.data, args.out, args.precharge_alarm)
     except FilterDivergence as e:
@@ -219,9 +249,18 @@ def parser():
     m.set_defaults(func=_montecarlo)
     c = sub.add_parser("monitor", help="condition monitoring of a measurement stream")
     c.add_argument("config")
-    c.add_argument("--data", required=True, help="measurement CSV (SPEC section 3)")
+    c.add_argument(
+        "--data",
+        action="append",
+        required=True,
+        help="measurement CSV (SPEC section 3); repeat for a fleet (DIR/<stream>/ each)",
+    )
     c.add_argument("--precharge-alarm", type=float, default=0.95, help="fraction of precharge")
-    c.add_argument("--out", help="output folder (default runs/monitor_<data name>)")
+    c.add_argument(
+        "--out",
+        help="output folder (default runs/monitor_<data name>, runs/monitor_fleet_<config name>)",
+    )
+    c.add_argument("--no-plot", action="store_true", help="fleet: no monitor.png per stream")
     c.set_defaults(func=_monitor)
     e = sub.add_parser("export-fmu", help="FMI 2.0 co-simulation FMU of the config (pythonfmu)")
     e.add_argument("config")

@@ -1,11 +1,13 @@
 """The files of `jaxacc monitor`: a measurement stream through a `Monitor`, estimates.csv,
-alarms.json, monitor.json and monitor.png (docs/monitor.md)."""
+alarms.json, monitor.json and monitor.png (docs/monitor.md); several streams through `Fleet`s,
+the same files under DIR/<stream>/ and DIR/fleet.json."""
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, DataError
 from ..io.measurements import estimate_noise
-from .filter import Monitor, Tuning
+from .filter import REPORTED, Monitor, Tuning
+from .fleet import Fleet
 
 COLUMNS = (
     ("gas_mass", "gas_mass"),
@@ -39,26 +41,42 @@ def run_stream(cfg, measurement, alarm=0.95, noise=None, tuning=None, progress=N
 
 def write_estimates(path, rows):
     """`estimates.csv`: t, then each estimate and its std (SPEC section 6), then `nis`."""
+    return _write_estimate_columns(path, _columns(rows))
+
+
+def _columns(rows):
+    """`{key: array}` of a list of `Monitor.update` estimates."""
+    return {k: np.array([r[k] for r in rows]) for k in rows[0] if k != "unidentified"}
+
+
+def _fleet_columns(t, rows):
+    """`{key: array}` of one stream's `Fleet.update` rows (values, stds, nis) at times t."""
+    n = len(REPORTED)
+    cols = {"t": np.asarray(t), "nis": rows[:, 2 * n]}
+    for i, k in enumerate(REPORTED):
+        cols[k], cols[k + "_std"] = rows[:, i], rows[:, n + i]
+    return cols
+
+
+def _write_estimate_columns(path, cols):
     names = ["t"] + [f"{c}{s}" for c, _ in COLUMNS for s in ("", "_std")] + ["nis"]
-    data = np.array(
-        [
-            [r["t"]] + [r[f"{k}{s}"] for _, k in COLUMNS for s in ("", "_std")] + [r["nis"]]
-            for r in rows
-        ]
-    )
+    keys = ["t"] + [f"{k}{s}" for _, k in COLUMNS for s in ("", "_std")] + ["nis"]
+    data = np.stack([cols[k] for k in keys], axis=1)
     np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
     return path
 
 
 def plot_monitor(path, rows, alarms, threshold, not_estimable, title=""):
     """`monitor.png`: precharge equivalent, friction, time constant with +-3 std bands and the
-    alarms marked; estimates the data do not inform are labelled so."""
+    alarms marked; estimates the data do not inform are labelled so. `rows`: the list of
+    estimates, or `{key: array}`."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    t = np.array([r["t"] for r in rows])
+    cols = rows if isinstance(rows, dict) else _columns(rows)
+    t = cols["t"]
     panels = [
         ("precharge equivalent [MPa]", [("precharge_equivalent", 1e-6)]),
         ("friction [N]", [("coulomb", 1.0), ("static", 1.0)]),
@@ -68,8 +86,7 @@ def plot_monitor(path, rows, alarms, threshold, not_estimable, title=""):
     fig, axes = plt.subplots(len(panels), 1, figsize=(9, 10), sharex=True)
     for ax, (label, series) in zip(axes, panels, strict=True):
         for key, scale in series:
-            v = np.array([r[key] for r in rows]) * scale
-            s = np.array([r[key + "_std"] for r in rows]) * scale
+            v, s = cols[key] * scale, cols[key + "_std"] * scale
             name = {"coulomb": "Coulomb F_C", "static": "static F_S"}.get(key, key)
             if key in not_estimable:
                 name += " (NOT ESTIMABLE)"
@@ -139,3 +156,189 @@ def run_files(config, data, out=None, alarm=0.95):
         )
     )
     return summary, paths
+
+
+GAP_FACTOR = 3.0  # a sample interval this many times the median one is a gap in the stream
+STUCK_SAMPLES = 50  # this many equal consecutive values of a channel: a stuck sensor (1 s at 50 Hz)
+
+
+def data_flags(m):
+    """Suspect data in a stream (`Measurement`), by row (the header is row 1): gaps in time
+    (an interval over `GAP_FACTOR` x the median; `row` the first sample after it), channels
+    stuck at one value for at least `STUCK_SAMPLES` samples (`row` the first of them). The monitor still takes these samples (a gap is one long
+    prediction; a stuck value is a measurement), so its estimates there are suspect, not
+    refused: `{"gaps": [...], "stuck": {...}}` for the stream's monitor.json."""
+    dt = np.diff(m.t)
+    gaps = [
+        dict(row=int(k) + 3, t=float(m.t[k + 1]), interval=float(dt[k]))
+        for k in np.nonzero(dt > GAP_FACTOR * np.median(dt))[0]
+    ]
+    stuck = {}
+    for c, v in m.channels.items():
+        same = np.concatenate([[False], v[1:] == v[:-1], [False]])
+        edges = np.flatnonzero(np.diff(same.astype(int)))
+        runs = [(a, b - a + 1) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+        long = [(a, n) for a, n in runs if n >= STUCK_SAMPLES]
+        if long:
+            a, n = max(long, key=lambda r: r[1])
+            stuck[c] = dict(row=int(a) + 2, samples=int(n), value=float(v[a]))
+    return dict(gaps=gaps, stuck=stuck)
+
+
+def _padded(values, k):
+    """The 1-d arrays `values` as rows of an (n, k) array, NaN after each one's end."""
+    a = np.full((len(values), k), np.nan)
+    for i, v in enumerate(values):
+        a[i, : len(v)] = v
+    return a
+
+
+def run_fleet(cfg, measurements, alarm=0.95, tuning=None):
+    """Feed the streams `measurements` (`{name: Measurement}`) through `Fleet`s, one per group
+    of streams with the same channels, input quantity and ambient column, sample k of every
+    stream in one compiled call; each stream's noise estimated from its data as in
+    `run_stream`. Returns `{name: (columns, fleet, index, noise)}`: the stream's estimates
+    (`{key: array}`, up to its last good sample) and its fleet and index in it."""
+    tuning = Tuning() if tuning is None else tuning
+    groups = {}
+    for name, m in measurements.items():
+        key = (tuple(m.channels), m.quantity, m.ambient is not None)
+        groups.setdefault(key, []).append(name)
+    out = {}
+    for (channels, quantity, ambient), names in groups.items():
+        ms = [measurements[n] for n in names]
+        noise = [{c: estimate_noise(v) for c, v in m.channels.items()} for m in ms]
+        fleet = Fleet(
+            cfg,
+            channels,
+            [[nz[c] for c in channels] for nz in noise],
+            quantity,
+            tuning,
+            alarm,
+            ambient,
+        )
+        order = [channels.index(c) for c in fleet.channels]
+        lengths = np.array([len(m.t) for m in ms])
+        k_max = int(lengths.max())
+
+        t, u = _padded([m.t for m in ms], k_max), _padded([m.input for m in ms], k_max)
+        z = np.stack([_padded([m.channels[c] for m in ms], k_max) for c in channels], axis=2)
+        z = z[..., order]
+        ta = _padded([m.ambient for m in ms], k_max) if ambient else None
+        rows = np.full((k_max, len(ms), 2 * len(REPORTED) + 1), np.nan)
+        for k in range(k_max):
+            rows[k], _ = fleet.update(
+                t[:, k], u[:, k], z[:, k], None if ta is None else ta[:, k], k < lengths
+            )
+        for i, (n, m) in enumerate(zip(names, ms, strict=True)):
+            good = np.isfinite(rows[: lengths[i], i, 0])
+            out[n] = (_fleet_columns(m.t[good], rows[: lengths[i], i][good]), fleet, i, noise[i])
+    return out
+
+
+def _json(path, obj):
+    from ..io.report import write_json
+
+    write_json(path, obj)
+    return path
+
+
+def stream_names(paths):
+    """Folder names of the streams: each file's stem, made unique with `_2`, `_3`, ..."""
+    from pathlib import Path
+
+    names = []
+    for p in paths:
+        stem, k = Path(p).stem, 1
+        while (name := stem if k == 1 else f"{stem}_{k}") in names:
+            k += 1
+        names.append(name)
+    return names
+
+
+def run_fleet_files(config, data, out=None, alarm=0.95, plot=True):
+    """`jaxacc monitor CONFIG --data A.csv --data B.csv ...`: every readable stream through
+    `run_fleet`, then DIR/<stream>/ estimates.csv, alarms.json, monitor.json (with
+    `data_flags` and, for a stream that stopped, `stopped`), monitor.png (unless `plot` is
+    False), and DIR/fleet.json. A stream that cannot be read (DataError) gets only a
+    monitor.json with its `error`; the others go on. Returns `(fleet summary, written paths)`."""
+    import time
+    from pathlib import Path
+
+    from ..io.config import load
+    from ..io.measurements import read_measurement
+
+    if not (0.0 < alarm < 10.0):
+        raise ConfigError(f"--precharge-alarm: {alarm:g} is not a fraction of the precharge")
+    cfg = load(config)
+    names = stream_names(data)
+    out = Path(out or Path("runs") / f"monitor_fleet_{Path(config).stem}")
+    measurements, errors = {}, {}
+    for name, path in zip(names, data, strict=True):
+        try:
+            measurements[name] = read_measurement(path)
+        except DataError as e:
+            errors[name] = str(e)
+    start = time.perf_counter()
+    results = run_fleet(cfg, measurements, alarm) if measurements else {}
+    wall = time.perf_counter() - start
+    paths, streams = [], {}
+    for name in names:
+        folder = out / name
+        folder.mkdir(parents=True, exist_ok=True)
+        if name in errors:
+            paths.append(_json(folder / "monitor.json", dict(error=errors[name])))
+            streams[name] = dict(status="refused", error=errors[name])
+            continue
+        m = measurements[name]
+        cols, fleet, i, noise = results[name]
+        unknown = fleet.not_estimable(i)
+        stopped = None
+        if np.isfinite(fleet.failed[i]):
+            stopped = dict(t=float(fleet.failed[i]), error=fleet.errors[i])
+        summary = dict(
+            samples=len(cols["t"]),
+            duration=float(cols["t"][-1] - cols["t"][0]) if len(cols["t"]) else 0.0,
+            channels=list(fleet.channels),
+            noise=noise,
+            alarm_threshold=fleet.alarm_threshold,
+            not_estimable=unknown,
+            final={k: float(v[-1]) for k, v in cols.items()} if len(cols["t"]) else {},
+            data_flags=data_flags(m),
+            stopped=stopped,
+        )
+        written = [
+            _write_estimate_columns(folder / "estimates.csv", cols),
+            _json(folder / "alarms.json", fleet.alarms[i]),
+            _json(folder / "monitor.json", summary),
+        ]
+        if plot and len(cols["t"]):
+            title = Path(m.path).name
+            written.append(
+                plot_monitor(
+                    folder / "monitor.png",
+                    cols,
+                    fleet.alarms[i],
+                    fleet.alarm_threshold,
+                    unknown,
+                    title,
+                )
+            )
+        paths += written
+        flags = summary["data_flags"]
+        streams[name] = dict(
+            status="stopped" if stopped else "ok",
+            samples=summary["samples"],
+            alarms=len(fleet.alarms[i]),
+            suspect_data=bool(flags["gaps"] or flags["stuck"]),
+            **({"error": stopped["error"]} if stopped else {}),
+        )
+    total = sum(s.get("samples", 0) for s in streams.values())
+    fleet_summary = dict(
+        streams=streams,
+        samples=total,
+        wall_time=wall,
+        sample_rate_sustained=total / wall if wall > 0 else None,
+    )
+    paths.append(_json(out / "fleet.json", fleet_summary))
+    return fleet_summary, paths

@@ -42,7 +42,7 @@ from ..physics import parameters as P
 from ..physics.accumulator import Derived
 from ..physics.gas import gas_mass
 from ..physics.inputs import Table
-from ..solve import implicit_solver
+from ..solve.implicit import FIXED_STEP_SOLVER, implicit_solver
 
 MEASURABLE = ("p_gas", "p_hyd", "x")
 AUGMENTED = ("leak", "log_coulomb", "log_static", "log_tau")  # parameters in the filter state
@@ -58,7 +58,6 @@ ESTIMATES = {
 REPORTED = (*ESTIMATES, "T_gas", "x")  # in the order of `Monitor.update`'s packed output
 P_OUT = 101325.0  # [Pa] pressure outside the gas valve
 IDENTIFIED_RATIO = 0.5  # posterior/prior std above which a quantity counts as not estimable
-SOLVER = "Kvaerno3"  # diffrax ESDIRK of the transition (L-stable)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,8 +147,11 @@ class Monitor:
             flat = [values[k] for k in REPORTED] + [stds[k] for k in REPORTED] + [nis]
             return s, P, jnp.concatenate([jnp.stack(flat), jnp.sqrt(jnp.diag(P))])
 
-        self._first = jax.jit(lambda s, P: packed(s, P, jnp.zeros(())))
-        self._step = jax.jit(lambda *a: packed(*step(*a)))
+        # unjitted as well, for `Fleet`'s vmap over streams
+        self.packed_first = lambda s, P: packed(s, P, jnp.zeros(()))
+        self.packed_step = lambda *a: packed(*step(*a))
+        self._first = jax.jit(self.packed_first)
+        self._step = jax.jit(self.packed_step)
         self.state = None
         self.prior_std = self.std = None
         self.alarms = []
@@ -192,7 +194,7 @@ class Monitor:
         n = self.tuning.substeps
         sol = diffrax.diffeqsolve(
             diffrax.ODETerm(self.model),
-            implicit_solver(SOLVER, 1e-8),
+            implicit_solver(FIXED_STEP_SOLVER, 1e-8),
             t0=t0,
             t1=t1,
             dt0=(t1 - t0) / n,
@@ -201,7 +203,7 @@ class Monitor:
             saveat=diffrax.SaveAt(t1=True),
             stepsize_controller=diffrax.ConstantStepSize(),
             max_steps=n,
-            adjoint=diffrax.ForwardMode(),
+            adjoint=diffrax.ForwardMode(),  # for the transition's jacfwd (fixed_steps has none)
             throw=False,
         )
         return jnp.concatenate([sol.ys[-1], s[self.n_base :]])
@@ -304,22 +306,24 @@ class Monitor:
         return summary
 
     # --- the incremental API ---------------------------------------------------------------
-    def _initial(self, t, u, z, ta):
-        """Filter state and covariance at the first sample: at rest at the measurements."""
+    def _initial(self, t, u, z, ta, noise=None):
+        """Filter state and covariance at the first sample: at rest at the measurements, known
+        to their sensor noise (`noise`, default this monitor's)."""
         tn, model = self.tuning, self.model
+        noise = self.noise if noise is None else noise
         p = self.params
         g = p.geometry
         meas = dict(zip(self.channels, z, strict=True))
         t_amb = float(ta) if ta is not None else float(p.ambient.temperature)
         if "x" in meas and np.isfinite(meas["x"]):
-            x0, sx = float(meas["x"]), float(self.noise[self.channels.index("x")])
+            x0, sx = float(meas["x"]), float(noise[self.channels.index("x")])
         else:
             x0 = float(p.initial.position) if model.position_given else 0.0
             sx = tn.position_prior * float(g.stroke)
         nu0 = float(g.gas_volume_at(x0)) / self.m0
         p_gas0 = float(model.eos.pressure(t_amb, nu0))
         if "p_hyd" in meas and np.isfinite(meas["p_hyd"]):
-            ph, sp = float(meas["p_hyd"]), float(self.noise[self.channels.index("p_hyd")])
+            ph, sp = float(meas["p_hyd"]), float(noise[self.channels.index("p_hyd")])
         else:
             ph, sp = p_gas0 + float(g.weight_pressure), tn.mass_prior * p_gas0
         f = p.friction
@@ -365,19 +369,10 @@ class Monitor:
         if self.state is None:
             s, P, out = self._first(*self._initial(t, u, z, T_amb))
         else:
-            t0, u0, ta0 = self._last
-            if not t > t0:
-                raise DataError(f"monitor: time {t:g} s does not follow {t0:g} s")
-            ta = None if T_amb is None or ta0 is None else np.array([ta0, T_amb], float)
-            s, P, out = self._step(
-                *self.state, float(t0), float(t), np.array([u0, u], float), ta, z, self.noise
-            )
+            s, P, out = self._step(*self.state, *self.step_args(self._last, t, u, T_amb, z))
         out = np.asarray(out)
         if not np.all(np.isfinite(out)):
-            raise FilterDivergence(
-                f"monitor: the filter update at t = {t:g} s is not finite (implicit step failed "
-                "or the data are far outside the model); estimates end at the previous sample"
-            )
+            raise FilterDivergence(divergence_message(t))
         self.state = (s, P)
         n = len(REPORTED)
         self.std = out[2 * n + 1 :]
@@ -391,25 +386,21 @@ class Monitor:
         est["unidentified"] = self.not_estimable()
         return est, self._check_alarms(est)
 
+    def step_args(self, last, t, u, T_amb, z):
+        """The compiled step's arguments after the state: the interval from the previous sample
+        `last` = (t0, u0, T_amb0) to this one, the input over it, the measurements `z`."""
+        t0, u0, ta0 = last
+        if not t > t0:
+            raise DataError(f"monitor: time {t:g} s does not follow {t0:g} s")
+        ta = None if T_amb is None or ta0 is None else np.array([ta0, T_amb], float)
+        return float(t0), float(t), np.array([u0, u], float), ta, z, self.noise
+
     def not_estimable(self):
         """`{quantity: reason}` for the estimates the data have not informed so far: posterior
         std above `IDENTIFIED_RATIO` x prior std (nothing said before the first update)."""
         if self.state is None:
             return {}
-        std = self.std
-        out = {}
-        for name, n in ESTIMATES.items():
-            ratio = std[self.i(n)] / self.prior_std[self.i(n)]
-            if ratio > IDENTIFIED_RATIO:
-                out[name] = (
-                    f"posterior std is {ratio:.0%} of the prior std: not informed by the data"
-                )
-        if "x" not in self.channels:
-            out["x"] = (
-                "not measured: the piston position is dead-reckoned from the input, assumed "
-                f"exact to {self.tuning.input_error:.0%}; an input bias reads as a gas leak"
-            )
-        return out
+        return not_estimable(self, self.std, self.prior_std)
 
     def _check_alarms(self, est):
         """`precharge_low` when the upper 3-sigma bound of the precharge equivalent falls below
@@ -417,25 +408,58 @@ class Monitor:
         The alarm stays on until the lower 3-sigma bound is back above the threshold (the
         precharge is fine with confidence), so an estimate that hovers at the threshold raises
         it once."""
-        new = []
         p, s = est["precharge_equivalent"], est["precharge_equivalent_std"]
-        upper, lower = p + 3.0 * s, p - 3.0 * s
         known = "precharge_equivalent" not in est["unidentified"]
-        if not self._alarm_on and known and upper < self.alarm_threshold:
-            self._alarm_on = True
-            new.append(
-                dict(
-                    t=est["t"],
-                    kind="precharge_low",
-                    message=(
-                        f"precharge equivalent {p / 1e6:.4g} MPa (+3 std {upper / 1e6:.4g} MPa) "
-                        f"is below {self.alarm_threshold / 1e6:.4g} MPa"
-                    ),
-                    value=p,
-                    threshold=self.alarm_threshold,
-                )
-            )
-        elif self._alarm_on and lower > self.alarm_threshold:
-            self._alarm_on = False
+        on, raised = alarm_transition(self._alarm_on, p, s, known, self.alarm_threshold)
+        self._alarm_on = bool(on)
+        new = [alarm_record(est["t"], p, s, self.alarm_threshold)] if raised else []
         self.alarms += new
         return new
+
+
+def divergence_message(t):
+    """The `FilterDivergence` message of a non-finite update at t [s]."""
+    return (
+        f"monitor: the filter update at t = {t:g} s is not finite (implicit step failed or the "
+        "data are far outside the model); estimates end at the previous sample"
+    )
+
+
+def not_estimable(monitor, std, prior_std):
+    """`{quantity: reason}` of `Monitor.not_estimable` for the filter-state stds `std` and their
+    priors `prior_std` of a stream monitored by `monitor`'s design."""
+    out = {}
+    for name, n in ESTIMATES.items():
+        ratio = std[monitor.i(n)] / prior_std[monitor.i(n)]
+        if ratio > IDENTIFIED_RATIO:
+            out[name] = f"posterior std is {ratio:.0%} of the prior std: not informed by the data"
+    if "x" not in monitor.channels:
+        out["x"] = (
+            "not measured: the piston position is dead-reckoned from the input, assumed "
+            f"exact to {monitor.tuning.input_error:.0%}; an input bias reads as a gas leak"
+        )
+    return out
+
+
+def alarm_transition(on, p, s, known, threshold):
+    """`precharge_low` logic of `Monitor._check_alarms`, elementwise (scalars or NumPy arrays of
+    streams): returns `(on after this sample, raised by this sample)` for the alarm state `on`,
+    the precharge equivalent `p` and its std `s`, and whether it is estimable (`known`)."""
+    upper, lower = p + 3.0 * s, p - 3.0 * s
+    raised = ~np.asarray(on) & np.asarray(known) & (upper < threshold)
+    cleared = np.asarray(on) & (lower > threshold)
+    return (np.asarray(on) | raised) & ~cleared, raised
+
+
+def alarm_record(t, p, s, threshold):
+    """The alarms.json entry of a `precharge_low` alarm raised at t [s]."""
+    return dict(
+        t=float(t),
+        kind="precharge_low",
+        message=(
+            f"precharge equivalent {p / 1e6:.4g} MPa (+3 std {(p + 3.0 * s) / 1e6:.4g} MPa) "
+            f"is below {threshold / 1e6:.4g} MPa"
+        ),
+        value=float(p),
+        threshold=float(threshold),
+    )
