@@ -165,9 +165,10 @@ STUCK_SAMPLES = 50  # this many equal consecutive values of a channel: a stuck s
 def data_flags(m):
     """Suspect data in a stream (`Measurement`), by row (the header is row 1): gaps in time
     (an interval over `GAP_FACTOR` x the median; `row` the first sample after it), channels
-    stuck at one value for at least `STUCK_SAMPLES` samples (`row` the first of them). The monitor still takes these samples (a gap is one long
-    prediction; a stuck value is a measurement), so its estimates there are suspect, not
-    refused: `{"gaps": [...], "stuck": {...}}` for the stream's monitor.json."""
+    stuck at one value for at least `STUCK_SAMPLES` samples (`row` the first of them). The
+    monitor still takes these samples (a gap is one long prediction, a stuck value a
+    measurement), so its estimates there are suspect, not refused: `{"gaps": [...],
+    "stuck": {...}}` for the stream's monitor.json."""
     dt = np.diff(m.t)
     gaps = [
         dict(row=int(k) + 3, t=float(m.t[k + 1]), interval=float(dt[k]))
