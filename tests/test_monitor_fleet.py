@@ -29,7 +29,8 @@ def _read(path):
 @pytest.fixture(scope="module")
 def streams(tmp_path_factory):
     """The good streams and the bad ones: `nan` (a NaN in row 31: unreadable), `gap` (50
-    samples dropped: a 1 s hole) and `stuck` (x frozen for 60 samples)."""
+    samples dropped: a 1 s hole), `stuck` (x frozen for 60 samples) and `wild` (p_hyd = 900
+    MPa in row 102, inside the reader's plausible range: the filter's update diverges)."""
     tmp = tmp_path_factory.mktemp("fleet")
     paths = {n: DATA / "monitor_fleet" / f"{n}.csv" for n in GOOD}
     lines = paths["healthy_1"].read_text().splitlines()
@@ -40,7 +41,9 @@ def streams(tmp_path_factory):
         ",".join(row.split(",")[:3] + [lines[120].split(",")[3]]) for row in lines[121:181]
     ]
     stuck += lines[181:]
-    for name, text in (("nan", nan), ("gap", gap), ("stuck", stuck)):
+    wild = lines.copy()
+    wild[101] = ",".join(wild[101].split(",")[:2] + ["9e8"] + wild[101].split(",")[3:])
+    for name, text in (("nan", nan), ("gap", gap), ("stuck", stuck), ("wild", wild)):
         paths[name] = tmp / f"{name}.csv"
         paths[name].write_text("\n".join(text) + "\n")
     return tmp, paths
@@ -51,7 +54,7 @@ def fleet_run(streams):
     tmp, paths = streams
     out = tmp / "fleet"
     args = ["monitor", CONFIG, "--out", str(out), "--no-plot"]
-    for name in ("healthy_1", "nan", "leak_2", "gap", "healthy_3", "stuck"):
+    for name in ("healthy_1", "nan", "leak_2", "gap", "healthy_3", "stuck", "wild"):
         args += ["--data", str(paths[name])]
     rc = cli.main(args)
     return rc, out
@@ -63,7 +66,7 @@ def test_fleet_estimates_equal_single_runs(streams, fleet_run, capsys):
     reported std (an estimate near zero, e.g. the gas mass rate, is compared on its std)."""
     tmp, paths = streams
     rc, out = fleet_run
-    assert rc == 1  # one stream (nan) could not be monitored: a failed run, the others done
+    assert rc == 1  # two streams (nan, wild) could not be monitored: a failed run
     for name in GOOD[:2]:  # two single runs suffice: the third is in the fleet only
         single = tmp / f"single_{name}"
         assert cli.main(["monitor", CONFIG, "--data", str(paths[name]), "--out", str(single)]) == 0
@@ -99,6 +102,11 @@ def test_bad_streams_flagged_in_their_own_files(fleet_run):
     assert "row 31" in nan["error"] and "'p_hyd'" in nan["error"] and "not finite" in nan["error"]
     assert not (out / "nan" / "estimates.csv").exists()
     assert fleet["nan"]["status"] == "refused"
+    # a divergence: that stream stops at the sample, its estimates end before it
+    wild = json.loads((out / "wild" / "monitor.json").read_text())
+    assert wild["stopped"]["t"] == pytest.approx(2.0) and "not finite" in wild["stopped"]["error"]
+    assert wild["samples"] == 100 and len(_read(out / "wild" / "estimates.csv")) == 100
+    assert fleet["wild"]["status"] == "stopped"
     # a gap: monitored across it (one long prediction), the hole named by row and length
     gap = json.loads((out / "gap" / "monitor.json").read_text())
     (g,) = gap["data_flags"]["gaps"]
