@@ -55,7 +55,7 @@ class Fleet:
         self.state = np.zeros((n, ns)), np.zeros((n, ns, ns))
         self.started = np.zeros(n, bool)
         self.failed = np.full(n, np.nan)  # time [s] of the update that diverged
-        self.errors = [None] * n
+        self.errors: list[str | None] = [None] * n
         self.last = np.zeros((n, 3))  # t, u, T_amb of each stream's previous sample
         self.std = np.full((n, ns), np.nan)
         self.prior_std = np.full((n, ns), np.nan)
