@@ -8,8 +8,8 @@ Two parts:
   of `jaxacc simulate`) integrated with the fixed-step L-stable Kvaerno3 of the monitor
   (`jaxacc.solve.implicit.fixed_steps`) at internal steps of at most 1 ms, with the inputs held
   over the step (zero-order hold, the usual co-simulation semantics; the FMU does not
-  interpolate inputs), and the outputs evaluated in the same compiled call (docs/system.md#fmu
-  has the cost per step).
+  interpolate inputs), and the outputs evaluated in the same compiled call (the cost per step:
+  docs/system.md, "The FMU").
 - `export_fmu`: packs the config and `fmu_slave.py` (a `pythonfmu.Fmi2Slave` that drives a
   `Stepper`) into an FMU with pythonfmu's binaries.
 

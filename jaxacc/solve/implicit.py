@@ -125,9 +125,10 @@ def fixed_steps(solver, term, t0, t1, y0, args, n, observe=None):
 
     The steps are a `lax.fori_loop` (`n` may be traced) and `observe` is evaluated inside the
     loop's body, after each step, rather than once after it: with single-kernel loops
-    (`jaxacc.setup.enable_small_loop_kernels`) XLA:CPU then runs the whole call as one kernel,
-    where the same evaluation outside the loop runs as hundreds of small kernels (measured on
-    the FMU's step: ~1 ms per call instead of ~50 us)."""
+    (`jaxacc.setup.enable_small_loop_kernels`) XLA:CPU compiles the loop, `observe` included,
+    into one kernel, where code outside a loop runs kernel by kernel. Measured on the FMU's
+    outputs (docs/system.md#3-the-fmu): ~0.4 ms as a separate compiled call (the previous
+    FMU), ~0.1 us per evaluation inside a compiled loop."""
     h = (t1 - t0) / n
 
     def body(k, carry):
