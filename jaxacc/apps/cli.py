@@ -168,6 +168,45 @@ def _export_fmu(args):
     return 0
 
 
+def _size(args):
+    from ..io.config import load
+    from ..studies import sizing
+
+    cfg = load(args.config)
+    temps = sizing.temperatures(
+        args.temperature, args.t_min, args.t_max, float(cfg.params.ambient.temperature)
+    )
+    duty = sizing.Duty(
+        p_min=args.p_min,
+        p_max=args.p_max,
+        volume=args.volume,
+        time=args.time,
+        temperatures=temps,
+        precharge=args.precharge,
+    )
+    out = Path(args.out or Path("runs") / f"size_{Path(args.config).stem}")
+    print(f"sizing {Path(args.config).name}: compiling the duty's batched solve (first run)...")
+    try:
+        sized = sizing.size(cfg, duty, rtol=args.rtol)
+    except sizing.SizingError as e:
+        print(f"jaxacc: {e}", file=sys.stderr)
+        return 1
+    for p in sizing.write(out, sized, title=Path(args.config).stem):
+        print(f"wrote {p}")
+    print(sizing.table(sized.result))
+    return 0
+
+
+def _precharge(args):
+    from ..io.config import load
+    from ..studies import sizing
+
+    cfg = load(args.config)
+    rows = sizing.precharge_table(cfg, args.to, pressure=args.pressure, at=args.at)
+    print(sizing.precharge_text(rows))
+    return 0
+
+
 def parser():
     ap = argparse.ArgumentParser(prog="jaxacc", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -223,6 +262,31 @@ def parser():
     c.add_argument("--precharge-alarm", type=float, default=0.95, help="fraction of precharge")
     c.add_argument("--out", help="output folder (default runs/monitor_<data name>)")
     c.set_defaults(func=_monitor)
+    z = sub.add_parser("size", help="smallest accumulator of the config's family for a duty")
+    z.add_argument("config")
+    z.add_argument("--p-min", type=float, required=True, metavar="PA", help="lowest port pressure")
+    z.add_argument("--p-max", type=float, required=True, metavar="PA", help="charge pressure")
+    z.add_argument("--volume", type=float, required=True, metavar="M3", help="oil to deliver")
+    z.add_argument("--time", type=float, default=10.0, metavar="S", help="discharge time")
+    g = z.add_mutually_exclusive_group()
+    g.add_argument("--temperature", type=float, metavar="K", help="operating temperature")
+    g.add_argument("--t-min", type=float, metavar="K", help="lowest operating temperature")
+    z.add_argument("--t-max", type=float, metavar="K", help="highest operating temperature")
+    z.add_argument(
+        "--precharge",
+        type=float,
+        metavar="PA",
+        help="precharge at gas.precharge_temperature (default: 0.9 p_min at the hottest)",
+    )
+    z.add_argument("--rtol", type=float, default=1e-3, help="relative bracket on the gas volume")
+    z.add_argument("--out", help="output folder (default runs/size_<config name>)")
+    z.set_defaults(func=_size)
+    r = sub.add_parser("precharge", help="a precharge at other temperatures (real-gas EOS)")
+    r.add_argument("config")
+    r.add_argument("--to", type=float, nargs="+", required=True, metavar="K", help="temperatures")
+    r.add_argument("--pressure", type=float, metavar="PA", help="default gas.precharge_pressure")
+    r.add_argument("--at", type=float, metavar="K", help="default gas.precharge_temperature")
+    r.set_defaults(func=_precharge)
     e = sub.add_parser("export-fmu", help="FMI 2.0 co-simulation FMU of the config (pythonfmu)")
     e.add_argument("config")
     e.add_argument("--out", help="FMU file (default <config name>.fmu)")

@@ -146,3 +146,37 @@ def histograms(path, metrics_ok):
         ax.hist(metrics_ok[:, M.NAMES.index(name)], bins=30)
         ax.set_title(f"{name} [{M.UNITS[name]}]", fontsize=9)
     return save(fig, path, dpi=90)
+
+
+def sizing(path, duty, curves, title=""):
+    """sizing.png: the accumulator characteristic, port pressure against the oil volume
+    delivered at the duty's flow, with the duty marked (`p_min`, `p_max`, the volume).
+    `curves`: `[(label, volume [m^3][n_t], p_hyd [Pa][n_t], style)]`, each drawn up to the
+    first sample below p_min."""
+    unit, f = DISPLAY["p_hyd"]
+    fig, ax = figure(figsize=(7.5, 5))
+    for label, vol, p, style in curves:
+        vol, p = np.asarray(vol), np.asarray(p)
+        ok = np.isfinite(p)
+        stop = int(np.argmax(~ok | (p < duty.p_min))) if np.any(~ok | (p < duty.p_min)) else len(p)
+        stop = min(len(p), stop + 1)
+        ax.plot(vol[:stop] * 1e3, p[:stop] * f, style, label=label, lw=1.2)
+    ax.axhline(duty.p_min * f, color="k", lw=0.8, ls=":")
+    ax.axhline(duty.p_max * f, color="k", lw=0.8, ls=":")
+    ax.axvline(duty.volume * 1e3, color="k", lw=0.8, ls=":")
+    ax.fill_between(
+        [0.0, duty.volume * 1e3], duty.p_min * f, duty.p_max * f, color="tab:green", alpha=0.08
+    )
+    ax.annotate(
+        f"duty: {duty.volume * 1e3:.3g} L in {duty.time:g} s, p >= {duty.p_min * f:.3g} {unit}",
+        (duty.volume * 1e3, duty.p_min * f),
+        textcoords="offset points",
+        xytext=(4, -14),
+        fontsize=8,
+    )
+    ax.set_xlabel("oil delivered at the duty's flow [L]")
+    ax.set_ylabel(f"port pressure p_hyd [{unit}]")
+    ax.ticklabel_format(useOffset=False)
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7)
+    return save(fig, path, dpi=110)
