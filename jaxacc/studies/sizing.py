@@ -358,7 +358,7 @@ def first_passage(ts, p, p_min):
     return float(ts[k - 1] + f * (ts[k] - ts[k - 1])), ""
 
 
-def search(sizer: Sizer, precharge, start, rtol=1e-3, candidates=8, max_rounds=12):
+def search(sizer: Sizer, precharge, start, rtol=1e-3, candidates=8, max_rounds=8):
     """The smallest simulated gas volume that holds the duty, bracketed to `rtol`: rounds of
     `candidates` sizes, geometric between the bracket's ends (module docstring), from `start =
     (lo, hi)`, widened by 4x while it does not bracket. Returns `(gas_volume, evaluation of the
@@ -386,6 +386,9 @@ def search(sizer: Sizer, precharge, start, rtol=1e-3, candidates=8, max_rounds=1
             if failing is None or vols[k] > failing[0]:
                 failing = (vols[k], ev, k)
         rounds.append((float(vols.min()), float(vols.max())))
+        physical = [c == "" or c == "horizon" for row in ev.cause for c in row]
+        if passing is None and not any(physical):
+            raise SizingError(f"no run of the duty reached p_min: {_why(ev, len(vols) - 1)}")
         if passing is None:
             lo, hi = hi, hi * 4.0
         elif failing is None:
