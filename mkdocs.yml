@@ -82,8 +82,12 @@ nav:
       - fit: fit.md
       - "fit: diagnostics": fit-diagnostics.md
       - monitor: monitor.md
+      - "size and precharge": sizing.md
       - "export-fmu and the component API": system.md
       - "sweep and montecarlo on a cluster": cluster.md
+  - Bring your own accumulator:
+      - Config reference: config-reference.md
+      - Measurement CSV format: measurement-csv.md
   - Errors and status codes: errors.md
   - Python API: api.md
   - Validation: validation.md
