@@ -13,8 +13,12 @@ call (see `batch`) and only these scalars, not the trajectories, leave the devic
   takes up while charging from its lowest to its highest pressure (for a flow input `E_in` is
   the integral of `p_hyd q`; with an orifice it is `p_line q`, so orifice losses count as input).
 - `heat_loss_per_cycle` [J]: heat from the gas to the wall (`Q_out`, paper eq. 1's
-  `(T_wall - T)/tau` term times `m c_v`) over the run, divided by the number of cycles.
-- `friction_loss_per_cycle` [J]: seal friction work `∫ F_mu v dt` (eqs. 6-10) per cycle.
+  `(T_wall - T)/tau` term times `m c_v`) over the *last full cycle* of the run, [t_end - 1/f,
+  t_end] (`last_cycle`): the start-up, in which the gas first settles from its initial
+  temperature, is not averaged in. Over a run shorter than one period, the run's heat scaled
+  to a period; for a non-sine input, the whole run.
+- `friction_loss_per_cycle` [J]: seal friction work `∫ F_mu v dt` (eqs. 6-10) over the last
+  full cycle, likewise.
 - `cycle_efficiency` [-]: energy given back through the port over energy taken in, both over
   the whole run: with the signed port work `E_in` and its total variation `M = Σ|ΔE_in|`
   between saved samples, taken in = (M + E_in)/2 and given back = (M - E_in)/2. For a run over
@@ -85,6 +89,19 @@ def cycles(params, ts):
     return jnp.ones(())
 
 
+def last_cycle(params, ts, integral):
+    """The increase of a running integral (`Q_out`, `W_friction`, sampled at `ts`) over the last
+    full input period [t_end - 1/f, t_end], linear between samples; over a run shorter than
+    a period, the whole increase divided by the run's cycles; for a non-sine input, the
+    whole increase."""
+    whole = integral[-1] - integral[0]
+    if not isinstance(params.input, Sine):
+        return whole
+    t0 = ts[-1] - 1.0 / params.input.frequency
+    last = integral[-1] - jnp.interp(t0, ts, integral)
+    return jnp.where(t0 >= ts[0], last, whole / cycles(params, ts))
+
+
 def design_metrics(model, params, sol):
     """The metrics of the module docstring, `{name: scalar}` (traced; no Python control flow on
     values)."""
@@ -92,7 +109,6 @@ def design_metrics(model, params, sol):
     p_hyd, x = s("p_hyd"), s("x")
     e = energy_balance(model, params, sol)
     e_in = s("E_in")
-    n = cycles(params, sol.ts)
     moved, net = e["energy_moved"], e["energy_in"]
     taken = jnp.maximum(0.5 * (moved + net), 0.0)
     given = jnp.maximum(0.5 * (moved - net), 0.0)  # >= 0 up to round-off
@@ -109,8 +125,8 @@ def design_metrics(model, params, sol):
         stroke_used=stroke_used,
         stroke_fraction=stroke_used / params.geometry.stroke,
         energy_stored=jnp.abs(e_in[jnp.argmax(p_hyd)] - e_in[jnp.argmin(p_hyd)]),
-        heat_loss_per_cycle=e["heat_out"] / n,
-        friction_loss_per_cycle=e["friction_work"] / n,
+        heat_loss_per_cycle=last_cycle(params, sol.ts, s("Q_out")),
+        friction_loss_per_cycle=last_cycle(params, sol.ts, s("W_friction")),
         cycle_efficiency=jnp.where(taken > 0, given / jnp.where(taken > 0, taken, 1.0), 1.0),
         **{
             k: e[k]
