@@ -33,7 +33,8 @@ def _simulate_into(args, cfg, out):
     from ..solve.compiled import simulate_cached
 
     start = time.perf_counter()
-    sol = simulate_cached(cfg.model, cfg.params, cfg.settings)
+    announce = lambda m: print(f"jaxacc: {m}", file=sys.stderr, flush=True)  # noqa: E731
+    sol = simulate_cached(cfg.model, cfg.params, cfg.settings, announce=announce)
     sol.ts.block_until_ready()
     wall = time.perf_counter() - start
     summary = report.summary(cfg.model, cfg.params, sol, wall_time=wall)
@@ -207,8 +208,30 @@ def _precharge(args):
     return 0
 
 
+class _Defaults(argparse.ArgumentDefaultsHelpFormatter):
+    """Help with each option's default, except where there is none to show (None, False) or
+    the help text says it already."""
+
+    def _get_help_string(self, action):
+        if action.default is None or action.default is False or "default" in (action.help or ""):
+            return action.help
+        return super()._get_help_string(action)
+
+
+def _version():
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("jaxacc")
+    except PackageNotFoundError:  # a source checkout that was never installed
+        return "unknown (not installed)"
+
+
 def parser():
-    ap = argparse.ArgumentParser(prog="jaxacc", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(
+        prog="jaxacc", description=__doc__.splitlines()[0], formatter_class=_Defaults
+    )
+    ap.add_argument("--version", action="version", version=f"jaxacc {_version()}")
     sub = ap.add_subparsers(dest="command", required=True)
     s = sub.add_parser("simulate", help="simulate one config")
     s.add_argument("config")
@@ -258,7 +281,7 @@ def parser():
     m.set_defaults(func=_montecarlo)
     c = sub.add_parser("monitor", help="condition monitoring of a measurement stream")
     c.add_argument("config")
-    c.add_argument("--data", required=True, help="measurement CSV (SPEC section 3)")
+    c.add_argument("--data", required=True, help="measurement CSV (docs/measurement-csv.md)")
     c.add_argument("--precharge-alarm", type=float, default=0.95, help="fraction of precharge")
     c.add_argument("--out", help="output folder (default runs/monitor_<data name>)")
     c.set_defaults(func=_monitor)
@@ -291,6 +314,8 @@ def parser():
     e.add_argument("config")
     e.add_argument("--out", help="FMU file (default <config name>.fmu)")
     e.set_defaults(func=_export_fmu)
+    for p in sub.choices.values():
+        p.formatter_class = _Defaults
     return ap
 
 

@@ -130,13 +130,19 @@ def _export(leaves, treedef, is_array, arrays):
     return exported.serialize(), out_names[0]
 
 
-def simulate_cached(model, params, settings) -> Solution:
-    """`simulate(model, params, settings)`, compiled, with the traced program cached on disk."""
+def simulate_cached(model, params, settings, announce=None) -> Solution:
+    """`simulate(model, params, settings)`, compiled, with the traced program cached on disk.
+    `announce(message)`, if given, is called before a compile from scratch (no traced program
+    on disk), so that a command can say why the next minute is silent."""
     folder = _folder()
+    path = None
+    if folder is not None:
+        leaves, treedef, is_array, arrays, key = _split(model, params, settings)
+        path = folder / f"simulate-{key}.pkl"
+    if announce is not None and (path is None or not path.exists()):
+        announce("compiling the solve for this model and settings (cached afterwards)...")
     if folder is None:
         return eqx.filter_jit(simulate)(model, params, settings)
-    leaves, treedef, is_array, arrays, key = _split(model, params, settings)
-    path = folder / f"simulate-{key}.pkl"
     try:
         from jax import export
 

@@ -527,6 +527,8 @@ def temperatures(temperature=None, t_min=None, t_max=None, default=None):
     """The duty's temperatures [K]: one, or a range's ends and its middle (the delivered volume
     is checked at each), or `default` (the config's ambient temperature)."""
     if temperature is not None:
+        if t_min is not None or t_max is not None:
+            raise ConfigError("--temperature: give it or --t-min and --t-max, not both")
         return (float(temperature),)
     if t_min is not None or t_max is not None:
         if t_min is None or t_max is None:
