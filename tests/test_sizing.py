@@ -2,12 +2,15 @@
 answers in the ideal-gas limits, against simulations of the neighbouring sizes with the real
 model, and the precharge conversion against CoolProp's reference nitrogen."""
 
+import contextlib
+import io
 import json
 import math
+import re
 
 import numpy as np
 import pytest
-from helpers import CONFIGS, config_with
+from helpers import CONFIGS, ROOT, config_with
 
 import jaxacc
 from jaxacc.apps import cli
@@ -73,7 +76,10 @@ def sized_100mm(tmp_path_factory):
         *("--p-min", str(P_MIN), "--p-max", str(P_MAX), "--volume", str(VOLUME)),
         *("--time", str(TIME), "--t-min", "283.15", "--t-max", "313.15", "--out", str(out)),
     ]
-    assert cli.main(argv) == 0
+    stdout = io.StringIO()
+    with contextlib.redirect_stdout(stdout):
+        assert cli.main(argv) == 0
+    (out / "stdout.txt").write_text(stdout.getvalue())
     return out
 
 
@@ -188,3 +194,38 @@ def test_bad_duty_is_one_line(capsys, args, words):
     assert cli.main(["size", str(CONFIGS / "piston_100mm.toml"), *args]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and all(w in err for w in words), err
+
+
+def _numbers(text):
+    return [float(x) for x in re.findall(r"[-+]?\d+\.?\d*(?:e[-+]?\d+)?", text)]
+
+
+def _quoted_output(command_start):
+    """The ```text block that follows the ```bash block starting with `command_start` on
+    docs/sizing.md."""
+    page = (ROOT / "docs" / "sizing.md").read_text()
+    m = re.search(re.escape(command_start) + r"[^\n]*\n```\n\n```text\n(.*?)```", page, re.S)
+    assert m, f"no quoted output after {command_start!r}"
+    return m.group(1)
+
+
+def test_precharge_output_is_quoted_on_the_page(capsys):
+    for args in (
+        ["--to", "253.15", "273.15", "293.15", "313.15", "333.15"],
+        ["--pressure", "15e6", "--to", "253.15", "333.15"],
+    ):
+        assert cli.main(["precharge", "configs/piston_100mm.toml", *args]) == 0
+        out = capsys.readouterr().out
+        quoted = _quoted_output("jaxacc precharge configs/piston_100mm.toml " + " ".join(args))
+        assert out.strip() == quoted.strip()
+
+
+def test_size_numbers_on_the_page_are_the_commands(sized_100mm):
+    """The page's table, number by number, against the test run of the same command (the
+    duty of tests/test_sizing.py is the page's), to 1e-3 (the bracket)."""
+    quoted = _quoted_output("jaxacc size configs/piston_100mm.toml")
+    out = (sized_100mm / "stdout.txt").read_text()
+    got = out[out.index("duty:") :]
+    a, b = _numbers(quoted), _numbers(got)
+    assert len(a) == len(b)
+    np.testing.assert_allclose(b, a, rtol=1e-3)
