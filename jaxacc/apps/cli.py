@@ -192,6 +192,13 @@ def _size(args):
     except sizing.SizingError as e:
         print(f"jaxacc: {e}", file=sys.stderr)
         return 1
+    if args.samples:
+        if not cfg.uncertainty:
+            print(
+                "jaxacc: warning: --samples: the config has no [uncertainty] table", file=sys.stderr
+            )
+        else:
+            sized.result["margin"] = sizing.margin(sized, args.samples, args.seed)
     for p in sizing.write(out, sized, title=Path(args.config).stem):
         print(f"wrote {p}")
     print(sizing.table(sized.result))
@@ -302,6 +309,10 @@ def parser():
         help="precharge at gas.precharge_temperature (default: 0.9 p_min at the hottest)",
     )
     z.add_argument("--rtol", type=float, default=1e-3, help="relative bracket on the gas volume")
+    z.add_argument(
+        "--samples", type=int, default=0, help="Monte Carlo margin over [uncertainty] (0: off)"
+    )
+    z.add_argument("--seed", type=int, default=0, help="of the Monte Carlo draws")
     z.add_argument("--out", help="output folder (default runs/size_<config name>)")
     z.set_defaults(func=_size)
     r = sub.add_parser("precharge", help="a precharge at other temperatures (real-gas EOS)")

@@ -585,6 +585,14 @@ def table(result):
             f"{name:<12}{r['gas_volume'] * 1e3:>10.4g}{r['precharge_pressure'] / 1e5:>10.4g}"
             f"{bound:>4}{got * 1e3:>10.4g}{got / need:>9.0%}  {verdict}"
         )
+    m = result.get("margin")
+    if m and m.get("samples"):
+        est = m["gas_volume_p95_estimate"]
+        lines.append(
+            f"Monte Carlo over {', '.join(m['keys'])} ({m['samples']} samples): holds in "
+            f"{m['holds_fraction']:.0%}, 5 % quantile delivers {m['delivered_p05'] * 1e3:.4g} L; "
+            f"~{est * 1e3 if est else float('nan'):.4g} L for 95 % (scaled estimate, not simulated)"
+        )
     lines.append(
         f"precharge at {result['precharge_temperature']:g} K; bracket "
         f"{result['bracket'][0] * 1e3 if result['bracket'][0] else float('nan'):.5g}.."
@@ -663,3 +671,78 @@ def precharge_text(table):
             f"{r['pressure']:>14.6g}{r['ideal_gas'] / 1e5:>17.5g}{r['difference']:>+12.2%}"
         )
     return "\n".join(lines)
+
+
+def margin(sized: Sized, samples, seed=0):
+    """Monte Carlo margin of the chosen size over the config's `[uncertainty]` table: `samples`
+    draws (`jaxacc.studies.sampling`, around the config's values), each applied to the sized
+    accumulator as the same *relative* deviation (a 2 % precharge spread stays 2 %), each run
+    through the duty at every temperature. Keys the duty sets itself (the temperatures, the
+    initial state, the input) or that have no effect in it are left out, by name. Returns
+    `{"samples", "seed", "keys", "left_out", "holds_fraction", "delivered_p05",
+    "delivered_median", "gas_volume_p95_estimate"}`; the last is the chosen size scaled by
+    volume / delivered_p05 (delivery is close to proportional to the size): an estimate, not a
+    simulated size."""
+    from ..io.config import inactive_keys
+    from . import sampling
+
+    sizer, res = sized.sizer, sized.result
+    cfg = sizer.cfg
+    duty_cfg = sizer.duty_cfg
+    off = inactive_keys(duty_cfg.model, duty_cfg.params)
+    fixed = {k for k in KEYS if k not in SCALING} | {k for k in cfg.uncertainty if k in off}
+    fixed |= {k for k in cfg.uncertainty if k.startswith(("input.", "initial.", "ambient."))}
+    keys = [k for k in cfg.uncertainty if k not in fixed]
+    left_out = sorted(set(cfg.uncertainty) - set(keys))
+    if not keys:
+        return dict(samples=0, seed=seed, keys=[], left_out=left_out)
+    draw_keys, draws = sampling.sample(
+        cfg.params, {k: cfg.uncertainty[k] for k in keys}, samples, seed
+    )
+    nominal = np.array([float(_get(cfg.params, k)) for k in draw_keys])
+    rel = draws / nominal
+    v, p0 = res["gas_volume"], res["precharge_pressure"]
+    base = sizer.rows([v], [p0])  # one row per temperature
+    temps = np.asarray(sizer.duty.temperatures, float)
+    rows = np.repeat(base, samples, axis=0).reshape(len(temps), samples, -1)
+    rows = np.transpose(rows, (1, 0, 2)).reshape(samples * len(temps), -1)  # temperature fastest
+    extra = [k for k in draw_keys if k not in KEYS]
+    sized_values = {k: float(_get(duty_cfg.params, k)) for k in extra}
+    cols = np.zeros((len(rows), len(extra)))
+    for j, k in enumerate(draw_keys):
+        r = np.repeat(rel[:, j], len(temps))
+        if k in KEYS:
+            rows[:, KEYS.index(k)] *= r
+        else:
+            cols[:, extra.index(k)] = sized_values[k] * r
+    # a drawn precharge or geometry changes the charged position
+    vol = rows[:, KEYS.index("geometry.gas_volume")]
+    pre = rows[:, KEYS.index("gas.precharge_pressure")]
+    t = rows[:, KEYS.index("ambient.temperature")]
+    rows[:, KEYS.index("initial.position")] = sizer.charged(vol, pre, t)[0]
+    batch = Batch(
+        duty_cfg.model,
+        duty_cfg.params,
+        duty_cfg.settings,
+        (*KEYS, *extra),
+        block=sizer.block,
+        chunk=sizer.block * 8,
+        trajectories=("p_hyd",),
+    )
+    out = batch.run(np.column_stack([rows, cols]))
+    ts = duty_cfg.settings.sample_times
+    delivered = np.array(
+        [sizer.duty.flow * first_passage(ts, p, sizer.duty.p_min)[0] for p in out["traj"]["p_hyd"]]
+    ).reshape(samples, len(temps))
+    worst = delivered.min(axis=1)
+    p05 = float(np.quantile(worst, 0.05))
+    return dict(
+        samples=int(samples),
+        seed=int(seed),
+        keys=list(draw_keys),
+        left_out=left_out,
+        holds_fraction=float(np.mean(worst >= sizer.duty.volume)),
+        delivered_p05=p05,
+        delivered_median=float(np.median(worst)),
+        gas_volume_p95_estimate=float(v * sizer.duty.volume / p05) if p05 > 0 else None,
+    )
