@@ -78,3 +78,43 @@ def test_snippet_not_run_still_parses_and_imports(name, i, code):
                 assert hasattr(mod, alias.name) or importlib.util.find_spec(
                     f"{node.module}.{alias.name}"
                 ), f"{name} block {i}: from {node.module} import {alias.name}"
+
+
+SHELL = re.compile(r"^```(?:bash|sh|shell|console)\n(.*?)^```", re.S | re.M)
+
+
+def shell_commands():
+    """Every `jaxacc ...` command of a shell block (continuation lines joined, `&&` chains
+    split), with its page."""
+    out = []
+    for page in PAGES:
+        for m in SHELL.finditer(page.read_text()):
+            text = m.group(1).replace("\\\n", " ")
+            for line in text.splitlines():
+                line = line.split(" #")[0]
+                for part in line.split("&&"):
+                    part = part.strip()
+                    if part.startswith("jaxacc "):
+                        out.append((page.name, part))
+    return out
+
+
+@pytest.mark.parametrize("page, command", shell_commands())
+def test_shell_command_is_a_valid_command_line(page, command):
+    """Every jaxacc command on the pages parses (subcommand, option names, types), and the
+    files it names exist in the repository. Running them all is the slow tests' and the
+    experiments' job (full-length simulations, fits)."""
+    import shlex
+
+    from jaxacc.apps import cli
+
+    argv = shlex.split(command)[1:]
+    try:
+        args = cli.parser().parse_args(argv)
+    except SystemExit as e:
+        pytest.fail(f"{page}: {command!r} does not parse (exit {e.code})")
+    for name in ("config", "data"):
+        paths = getattr(args, name, None) or []
+        for path in [paths] if isinstance(paths, str) else paths:
+            if not path.startswith(("cfg.", "runs/")):
+                assert (ROOT / path).exists(), f"{page}: {command!r}: no file {path}"
