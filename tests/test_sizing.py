@@ -75,6 +75,7 @@ def sized_100mm(tmp_path_factory):
         str(CONFIGS / "piston_100mm.toml"),
         *("--p-min", str(P_MIN), "--p-max", str(P_MAX), "--volume", str(VOLUME)),
         *("--time", str(TIME), "--t-min", "283.15", "--t-max", "313.15", "--out", str(out)),
+        *("--samples", "32"),
     ]
     stdout = io.StringIO()
     with contextlib.redirect_stdout(stdout):
@@ -102,6 +103,13 @@ def test_size_command_writes_the_spec_files(sized_100mm, capsys):
     assert res["limiting_temperature"] == 283.15
     for alt in res["alternatives"].values():
         assert not alt["holds"] and alt["delivered_by_model"] < VOLUME
+    # the Monte Carlo margin over the config's four uncertain keys: the chosen size holds at the
+    # nominal values just, so draws fall short and exceed it, and the median is near the duty
+    m = res["margin"]
+    assert sorted(m["keys"]) == sorted(cfg.uncertainty) and m["left_out"] == []
+    assert 0.0 < m["holds_fraction"] < 1.0
+    assert m["delivered_p05"] < VOLUME and m["delivered_median"] == pytest.approx(VOLUME, rel=0.05)
+    assert m["gas_volume_p95_estimate"] > res["gas_volume"]
 
 
 def test_neighbouring_sizes_with_the_real_model(sized_100mm):
