@@ -43,6 +43,7 @@ fails.
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -51,6 +52,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..io.config import from_dict
+from ..physics import parameters
 from ..physics.gas import specific_volume
 from ..physics.piston import G
 from ..solve import Status
@@ -242,10 +244,10 @@ class Sizer:
         sim.update(duration=horizon, sample_rate=SAMPLES / horizon)
         raw["simulation"] = sim
         self.raw = raw
-        where = cfg.path.parent if cfg.path is not None else None
-        self.duty_cfg = from_dict(raw, **({"base_dir": where} if where else {}))
+        base = Path(cfg.path).parent if cfg.path is not None else Path(".")
+        self.duty_cfg = from_dict(raw, base, cfg.path)
         p = self.duty_cfg.params
-        self.reference = {k: float(_get(p, k)) for k in SCALING}
+        self.reference = {k: float(parameters.get(p, k)) for k in SCALING}
         self.inclination = float(p.geometry.inclination)
         self.batch = Batch(
             self.duty_cfg.model,
@@ -331,12 +333,6 @@ class Sizer:
             ts=ts,
             flow=self.duty.flow,
         )
-
-
-def _get(params, key):
-    from ..physics import parameters
-
-    return parameters.get(params, key)
 
 
 def first_passage(ts, p, p_min):
@@ -604,8 +600,6 @@ def table(result):
 
 def write(out, sized: Sized, title=""):
     """DIR/sizing.json, DIR/sized.toml, DIR/sizing.png; returns the paths."""
-    from pathlib import Path
-
     from ..io import plots
     from ..io.report import write_json
     from ..io.toml_text import dumps_toml
@@ -700,7 +694,7 @@ def margin(sized: Sized, samples, seed=0):
     draw_keys, draws = sampling.sample(
         cfg.params, {k: cfg.uncertainty[k] for k in keys}, samples, seed
     )
-    nominal = np.array([float(_get(cfg.params, k)) for k in draw_keys])
+    nominal = np.array([float(parameters.get(cfg.params, k)) for k in draw_keys])
     rel = draws / nominal
     v, p0 = res["gas_volume"], res["precharge_pressure"]
     base = sizer.rows([v], [p0])  # one row per temperature
@@ -708,7 +702,7 @@ def margin(sized: Sized, samples, seed=0):
     rows = np.repeat(base, samples, axis=0).reshape(len(temps), samples, -1)
     rows = np.transpose(rows, (1, 0, 2)).reshape(samples * len(temps), -1)  # temperature fastest
     extra = [k for k in draw_keys if k not in KEYS]
-    sized_values = {k: float(_get(duty_cfg.params, k)) for k in extra}
+    sized_values = {k: float(parameters.get(duty_cfg.params, k)) for k in extra}
     cols = np.zeros((len(rows), len(extra)))
     for j, k in enumerate(draw_keys):
         r = np.repeat(rel[:, j], len(temps))
