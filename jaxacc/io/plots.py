@@ -100,6 +100,14 @@ def simulation(out_dir, model, params, sol, title=""):
     return written
 
 
+def axis_label(key):
+    """`"friction.coulomb [N]"`: a dotted key with its unit (the config reference's `GUIDE`)."""
+    from .reference import GUIDE
+
+    unit = GUIDE.get(key, ("",))[0]
+    return f"{key} [{unit}]" if unit and unit != "-" else key
+
+
 def sweep(out, keys, rows, mat, ok):
     """sweep_<metric>.png: each design metric against each swept key, one line per combination
     of the other keys; returns the paths written."""
@@ -115,8 +123,9 @@ def sweep(out, keys, rows, mat, ok):
                 order = np.argsort(rows[sel, j])
                 label = ", ".join(f"{keys[i]}={v:g}" for i, v in zip(others, g, strict=True))
                 ax.plot(rows[sel, j][order], mat[sel, m][order], "o-", label=label or None)
-            ax.set_xlabel(key)
+            ax.set_xlabel(axis_label(key))
             ax.set_ylabel(f"{name} [{M.UNITS[name]}]")
+            ax.ticklabel_format(axis="y", useOffset=False)
             if others and len(groups) <= 8:
                 ax.legend(fontsize=7)
         written.append(save(fig, Path(out) / f"sweep_{name}.png", dpi=90))
