@@ -38,6 +38,7 @@ import numpy as np
 
 from jaxacc.errors import ConfigError, DataError
 from jaxacc.physics import parameters as P
+from jaxacc.physics.gas_spring import is_gas_spring
 
 from .optimize import fit
 
@@ -161,7 +162,8 @@ def data_start(problem):
             est = stribeck_fit(v, f, v_s)
             if est is not None:
                 out.update({k: float(est[k]) for k in fric if est[k] > 0.0})
-    if PRECHARGE in keys and not problem.experiments[0].model.mass_given:
+    model0 = problem.experiments[0].model
+    if PRECHARGE in keys and not model0.mass_given and not is_gas_spring(model0):
         vals = [pc for e in problem.experiments if (pc := precharge_from_rest(e)) is not None]
         if vals:
             out[PRECHARGE] = float(np.median(vals))

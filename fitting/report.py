@@ -101,7 +101,7 @@ def report_dict(free, result, diag):
     return rep
 
 
-_UNIT = {"x": ("mm", 1e3), "p_gas": ("MPa", 1e-6), "p_hyd": ("MPa", 1e-6)}
+_UNIT = {"x": ("mm", 1e3), "p_gas": ("MPa", 1e-6), "p_hyd": ("MPa", 1e-6), "T_gas": ("K", 1.0)}
 
 
 def plot_fit(path, problem, u, history, diag=None):

@@ -11,6 +11,8 @@ An absent table (`[wall]`, `[leakage]`, `[orifice]`) or a value the config does 
 derived from that (`Accumulator.for_parameters`).
 """
 
+import dataclasses
+import sys
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,7 +26,8 @@ from ..physics.accumulator import Accumulator
 from ..physics.fluid import Fluid
 from ..physics.friction import LuGre
 from ..physics.gas import BWR, Gas, IdealGas
-from ..physics.inputs import Ambient, Sine, Step, Table
+from ..physics.gas_spring import GasSpring
+from ..physics.inputs import Ambient, Position, Sine, Step, Table
 from ..physics.orifice import Orifice
 from ..physics.piston import EndStops, Geometry
 from ..setup import require_float64
@@ -32,6 +35,8 @@ from ..solve import Settings, implicit_solver
 from .schema import (
     DISTRIBUTIONS,
     EXTENSION_TABLES,
+    GAS_SPRING_UNUSED_GEOMETRY,
+    GAS_SPRING_UNUSED_TABLES,
     INPUT_KINDS,
     INPUT_SCHEMA,
     MAX_SAMPLES,
@@ -42,7 +47,7 @@ from .schema import (
     bound_error,
     rule_errors,
 )
-from .tables import read_input_table
+from .tables import read_input_table, read_position_table
 
 
 @dataclass
@@ -50,7 +55,7 @@ class Config:
     """A loaded config: the static model, the parameter pytree, the solver settings, the
     `[uncertainty]` table and the raw TOML (for writing a fitted copy)."""
 
-    model: Accumulator
+    model: Accumulator | GasSpring  # GasSpring for a position input (SPEC section 7)
     params: P.Parameters
     settings: Settings
     uncertainty: dict = field(default_factory=dict)
@@ -72,6 +77,14 @@ ABSENT = {
     "gas.precharge_temperature": "gas.mass is given",
     "initial.position": "initial.position is not set in the config",
     "initial.gas_temperature": "initial.gas_temperature is not set in the config",
+    "initial.gas_pressure": "initial.gas_pressure is not set in the config",
+    "friction": "a position input has no piston dynamics",
+    "fluid": "a position input has no fluid side",
+    "stops": "a position input has no piston dynamics",
+    "geometry.gas_dead_volume": "a position input does not use it",
+    "geometry.fluid_dead_volume": "a position input has no fluid side",
+    "geometry.piston_mass": "a position input has no piston dynamics",
+    "geometry.inclination": "a position input has no piston dynamics",
 }
 
 
@@ -90,6 +103,9 @@ def inactive_keys(model, p: P.Parameters):
             key = f"{table}.{name}"
             if key not in present and names[name].kind == "float":
                 off[key] = ABSENT.get(key) or ABSENT.get(table) or "not given"
+    if p.initial.gas_pressure is not None:
+        sets = "initial.gas_pressure sets the charge"
+        off.update({f"gas.{n}": sets for n in ("precharge_pressure", "precharge_temperature")})
     if p.orifice is not None and p.input.quantity == "flow":
         bypassed = "a flow input bypasses the orifice"
         off.update({f"orifice.{n}": bypassed for n in SCHEMA["orifice"]})
@@ -169,7 +185,7 @@ def _input(raw, base_dir):
     kind = table.get("kind")
     if kind not in INPUT_KINDS:
         raise ConfigError(f"input.kind: {kind!r} is not one of {', '.join(INPUT_KINDS)}")
-    shape = "csv" if kind == "csv" else kind.split("_")[1]
+    shape = kind if kind in ("csv", "position") else kind.split("_")[1]
     rest = {k: v for k, v in table.items() if k != "kind"}
     values = _table({"input": rest}, "input", INPUT_SCHEMA[shape])
     f = lambda k: jnp.asarray(values[k], float)  # noqa: E731
@@ -179,6 +195,10 @@ def _input(raw, base_dir):
     if shape == "step":
         quantity = "flow" if kind.startswith("flow") else "pressure"
         return Step(f("initial"), f("final"), f("time"), quantity=quantity)
+    if shape == "position":
+        data = read_position_table((base_dir / values["file"]).resolve())
+        amb = jnp.asarray(data["T_amb"]) if "T_amb" in data else None
+        return Position(jnp.asarray(data["t"]), jnp.asarray(data["x"]), amb)
     path = (base_dir / values["path"]).resolve()
     data, quantity = read_input_table(path)
     value = data["q"] if quantity == "flow" else data["p_line"]
@@ -217,21 +237,42 @@ def from_dict(raw, base_dir=Path("."), path=None) -> Config:
     for name in raw:
         if name not in known:
             raise ConfigError(f"[{name}]: unknown table (known: {', '.join(sorted(known))})")
+    spring = isinstance(raw.get("input"), dict) and raw["input"].get("kind") == "position"
     t = {}
     for name, schema in SCHEMA.items():
         if name in EXTENSION_TABLES and name not in raw:
             t[name] = None  # off
+        elif spring and name in GAS_SPRING_UNUSED_TABLES:
+            t[name] = None  # no piston, friction, fluid or orifice: only the gas is solved
+        elif spring and name == "geometry":
+            opt = {
+                k: dataclasses.replace(schema[k], default=None) for k in GAS_SPRING_UNUSED_GEOMETRY
+            }
+            t[name] = _table(raw, name, {**schema, **opt}) | dict.fromkeys(opt)
         else:
             t[name] = _table(raw, name, schema, required=name not in OPTIONAL_TABLES)
+    if spring:
+        _note_unused(raw)
     inp = _input(raw, base_dir)
     gas = t["gas"]
+    charge_given = t["initial"]["gas_pressure"] is not None
+    if charge_given and not spring:
+        raise ConfigError('initial.gas_pressure: only for [input] kind = "position"')
+    if spring and t["initial"]["position"] is not None:
+        raise ConfigError("initial.position: a position input gives x(0) (its first row)")
     mass_given = gas["mass"] is not None
     pre = [gas["precharge_pressure"] is not None, gas["precharge_temperature"] is not None]
     if mass_given and any(pre):
         raise ConfigError("gas.mass: give either gas.mass or the precharge keys, not both")
-    if not mass_given and not all(pre):
+    if charge_given and (mass_given or any(pre)):
+        raise ConfigError(
+            "initial.gas_pressure: give either it or the charge (gas.mass or the precharge keys)"
+        )
+    if not mass_given and not charge_given and not all(pre):
         missing = "gas.precharge_pressure" if not pre[0] else "gas.precharge_temperature"
         raise ConfigError(f"{missing}: missing required key (or give gas.mass)")
+    if spring:
+        _check_volume(t["geometry"], inp, raw["input"]["file"])
     if inp.quantity == "pressure" and t["orifice"] is None:
         raise ConfigError("[orifice]: required for a pressure input")
     given = {
@@ -283,9 +324,36 @@ def from_dict(raw, base_dir=Path("."), path=None) -> Config:
         wall=block(P.Wall, t["wall"]),
         leakage=block(P.Leakage, t["leakage"]),
     )
-    model = Accumulator.for_parameters(eos, params)
+    if spring:
+        model = GasSpring.for_parameters(eos, params)
+    else:
+        model = Accumulator.for_parameters(eos, params)
     settings = Settings(**sim)
     return Config(model, params, settings, _uncertainty(raw, model, params), raw, path)
+
+
+def _note_unused(raw):
+    """One line on stderr naming what a position input ignores, if the config gives any."""
+    unused = [f"[{n}]" for n in GAS_SPRING_UNUSED_TABLES if n in raw]
+    geometry = raw.get("geometry", {})
+    unused += [f"geometry.{n}" for n in GAS_SPRING_UNUSED_GEOMETRY if n in geometry]
+    if unused:
+        print(
+            f'jaxacc: note: input.kind = "position" solves the gas side only; ignored: '
+            f"{', '.join(unused)}",
+            file=sys.stderr,
+        )
+
+
+def _check_volume(geometry, inp: Position, file):
+    """Refuse a position table that drives the gas volume V_g0 - A x to zero or below."""
+    g = Geometry(**{k: None if v is None else jnp.asarray(v) for k, v in geometry.items()})
+    x_max = float(jnp.max(inp.x))
+    if not float(g.gas_volume_at(x_max)) > 0.0:
+        raise ConfigError(
+            f"input.file {file}: x reaches {x_max:g} m, where the gas volume geometry.gas_volume"
+            f" - A x = {float(g.gas_volume_at(x_max)):g} m^3 is not positive"
+        )
 
 
 def load(path) -> Config:

@@ -33,12 +33,13 @@ import numpy as np
 
 from ..errors import ConfigError, DataError
 from ..physics import parameters as P
-from ..physics.inputs import Table
+from ..physics.gas_spring import is_gas_spring
+from ..physics.inputs import Position, Table
 from ..solve import Settings
 from .tables import INPUT_COLUMNS as INPUTS
-from .tables import read_input_table
+from .tables import read_input_table, read_table
 
-CHANNELS = ("p_gas", "p_hyd", "x")
+CHANNELS = ("p_gas", "p_hyd", "x", "T_gas")
 COLUMNS = ("t", *INPUTS, "T_amb", *CHANNELS)
 UNIFORM_RTOL = 1e-6  # relative spread of the sample spacing below which it counts as uniform
 MIN_ROWS = 20  # a fit estimates each channel's noise from the data: it needs some samples
@@ -51,6 +52,7 @@ PLAUSIBLE = {
     "p_gas": (0.0, 1e9, "Pa"),
     "p_hyd": (0.0, 1e9, "Pa"),
     "T_amb": (1.0, 2000.0, "K"),
+    "T_gas": (1.0, 2000.0, "K"),
 }
 X_MARGIN = 0.05  # measured x may lie this fraction of the stroke outside [0, stroke] (noise)
 
@@ -61,16 +63,53 @@ class Measurement:
 
     path: Path
     t: np.ndarray
-    quantity: str  # "flow" (column q) or "pressure" (column p_line)
+    quantity: str  # "flow" (column q), "pressure" (column p_line) or "position" (column x)
     input: np.ndarray
     ambient: np.ndarray | None
     channels: dict  # {name: values} for the measured outputs, in CHANNELS order
 
 
-def read_measurement(path) -> Measurement:
-    """Read and validate a measurement CSV (SPEC section 3)."""
+def _is_position_log(path):
+    """Whether the CSV's header has `x` and neither `q` nor `p_line`: the measurement of a gas
+    spring (SPEC section 7), whose input is the position."""
+    try:
+        with Path(path).open(encoding="utf-8-sig") as f:
+            header = {h.strip() for h in f.readline().split(",")}
+    except (OSError, UnicodeDecodeError):
+        return False  # read_input_table names the problem
+    return "x" in header and not header & set(INPUTS)
+
+
+def read_position_measurement(path) -> Measurement:
+    """A gas spring's measurement (SPEC section 7): `t`, the input `x` [m], optionally `T_amb`
+    [K], and the measured `p_gas` [Pa] and/or `T_gas` [K] (positive, absolute)."""
     path = Path(path)
-    table, quantity = read_input_table(path, outputs=CHANNELS)
+    outputs = ("p_gas", "T_gas")
+    table = read_table(path, ("t", "x", "T_amb", *outputs), ("t", "x"), need_one_of=outputs)
+    for name in ("p_gas", "T_gas", "T_amb"):
+        if name in table:
+            bad = np.nonzero(table[name] <= 0)[0]
+            if bad.size:
+                raise DataError(
+                    f"{path}: row {int(bad[0]) + 2}, column {name!r}: {table[name][bad[0]]:g} is "
+                    "not a positive absolute value (SI units expected)"
+                )
+    return Measurement(
+        path=path,
+        t=table["t"],
+        quantity="position",
+        input=table["x"],
+        ambient=table.get("T_amb"),
+        channels={n: table[n] for n in outputs if n in table},
+    )
+
+
+def read_measurement(path) -> Measurement:
+    """Read and validate a measurement CSV (SPEC section 3; a gas spring's: section 7)."""
+    path = Path(path)
+    if _is_position_log(path):
+        return read_position_measurement(path)
+    table, quantity = read_input_table(path, outputs=CHANNELS[:3])
     channels = {n: table[n] for n in CHANNELS if n in table}
     if not channels:
         raise DataError(f"{path}: row 1: no measured output (needs one of {', '.join(CHANNELS)})")
@@ -114,12 +153,11 @@ class Experiment:
 def with_input(cfg, t, value, quantity, ambient=None, position=None):
     """`(model, params)` of `cfg` driven by the tabulated input `value` at times `t` (and the
     ambient temperature `ambient`, if given), starting at rest at `position` when given."""
-    inp = Table(
-        jnp.asarray(t),
-        jnp.asarray(value),
-        None if ambient is None else jnp.asarray(ambient),
-        quantity=quantity,
-    )
+    amb = None if ambient is None else jnp.asarray(ambient)
+    if quantity == "position":
+        inp = Position(jnp.asarray(t), jnp.asarray(value), amb)
+    else:
+        inp = Table(jnp.asarray(t), jnp.asarray(value), amb, quantity=quantity)
     params = eqx.tree_at(lambda p: p.input, cfg.params, inp)
     model = cfg.model
     if position is not None:
@@ -134,12 +172,26 @@ def experiment(cfg, measurement: Measurement, sigma=None) -> Experiment:
     """The `Experiment` of `measurement` under the config `cfg` (a `jaxacc.Config`)."""
     m = measurement
     t = m.t - m.t[0]
+    spring = is_gas_spring(cfg.model)
+    if spring != (m.quantity == "position"):
+        raise DataError(
+            f"{m.path}: row 1: "
+            + (
+                'a position input (input.kind = "position") is measured as '
+                "t, x, p_gas (no q or p_line column)"
+                if spring
+                else "a column 'x' without 'q' or "
+                "'p_line' is a gas spring's log: it needs a config with input.kind = \"position\""
+            )
+        )
+    if spring:
+        _check_volume(cfg, m)
     if m.quantity == "pressure" and cfg.params.orifice is None:
         raise ConfigError(
             f"{m.path}: a line-pressure input ('p_line') needs an [orifice] table in the config"
         )
     x0 = None
-    if "x" in m.channels:
+    if "x" in m.channels:  # a measured output (not the input of a gas spring)
         x0 = float(m.channels["x"][0])
         stroke = float(cfg.params.geometry.stroke)
         if not 0.0 <= x0 <= stroke:
@@ -169,6 +221,17 @@ def experiment(cfg, measurement: Measurement, sigma=None) -> Experiment:
     )
 
 
+def _check_volume(cfg, m: Measurement):
+    """Refuse positions where the gas spring's volume V_g0 - A x is not positive."""
+    V = np.asarray(cfg.params.geometry.gas_volume_at(jnp.asarray(m.input)))
+    bad = np.nonzero(~(V > 0.0))[0]
+    if bad.size:
+        raise DataError(
+            f"{m.path}: row {int(bad[0]) + 2}, column 'x': {m.input[bad[0]]:g} m leaves a gas "
+            f"volume of {V[bad[0]]:g} m^3 (geometry.gas_volume - A x must be positive)"
+        )
+
+
 def check_fittable(m: Measurement, cfg=None):
     """Refuse (`DataError`, naming the file, row and column) a measurement that cannot be fitted
     although it is well-formed: fewer than `MIN_ROWS` rows, a constant measured channel (no
@@ -186,10 +249,14 @@ def check_fittable(m: Measurement, cfg=None):
             f"{m.path}: row {n + 1}, column 't': the record spans {span:g} s (more than "
             f"{MAX_DURATION:g} s): is t in seconds?"
         )
-    cols = {"p_line" if m.quantity == "pressure" else "q": m.input, **m.channels}
+    name = {"pressure": "p_line", "flow": "q", "position": "x"}[m.quantity]
+    cols = {name: m.input, **m.channels}
     if m.ambient is not None:
         cols["T_amb"] = m.ambient
-    stroke = None if cfg is None else float(cfg.params.geometry.stroke)
+    if cfg is not None and m.quantity == "position":
+        _check_volume(cfg, m)
+    spring = m.quantity == "position" or (cfg is not None and is_gas_spring(cfg.model))
+    stroke = None if cfg is None or spring else float(cfg.params.geometry.stroke)
     for c, v in cols.items():
         v = np.asarray(v, float)
         if c == "x":

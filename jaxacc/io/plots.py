@@ -49,7 +49,8 @@ def scaled(name, values):
 
 
 def simulation(out_dir, model, params, sol, title=""):
-    """timeseries.png, pv_chart.png, friction.png of one run; returns the paths written."""
+    """timeseries.png, pv_chart.png, friction.png (not for a gas spring) of one run; returns
+    the paths written."""
     import equinox as eqx
 
     from .report import columns
@@ -60,16 +61,19 @@ def simulation(out_dir, model, params, sol, title=""):
     if len(c["t"]) < 2:
         return written  # nothing to draw: the solve failed at its first step
 
+    spring = "p_hyd" not in c  # a gas spring (position input): no fluid, no friction
     fig, axes = figure(3, 1, figsize=(9, 8), sharex=True)
     axes[0].plot(c["t"], scaled("p_gas", c["p_gas"])[0], label="p_gas")
-    axes[0].plot(c["t"], scaled("p_hyd", c["p_hyd"])[0], label="p_hyd", ls="--")
-    if np.all(np.isfinite(c["p_line"])):
+    if not spring:
+        axes[0].plot(c["t"], scaled("p_hyd", c["p_hyd"])[0], label="p_hyd", ls="--")
+    if not spring and np.all(np.isfinite(c["p_line"])):
         axes[0].plot(c["t"], scaled("p_line", c["p_line"])[0], label="p_line", ls=":")
     axes[0].set_ylabel(f"pressure [{DISPLAY['p_gas'][0]}]")
     axes[0].legend()
     x, unit = scaled("x", c["x"])
     axes[1].plot(c["t"], x)
-    axes[1].axhline(scaled("x", float(params.geometry.stroke))[0], color="grey", lw=0.5)
+    if not spring:
+        axes[1].axhline(scaled("x", float(params.geometry.stroke))[0], color="grey", lw=0.5)
     axes[1].set_ylabel(f"piston position [{unit}]")
     axes[2].plot(c["t"], c["T_gas"] - 273.15, label="T_gas")
     if "T_wall" in c:
@@ -86,6 +90,8 @@ def simulation(out_dir, model, params, sol, title=""):
     ax.set_ylabel(f"gas pressure [{DISPLAY['p_gas'][0]}]")
     ax.set_title(f"pV chart {title}")
     written.append(save(fig, out_dir / "pv_chart.png", dpi=110))
+    if spring:
+        return written
 
     fig, ax = figure(figsize=(6, 5))
     ax.plot(scaled("v", c["v"])[0], c["F_friction"], lw=0.8, label="simulated")

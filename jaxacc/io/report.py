@@ -36,6 +36,7 @@ def columns(model, sol):
     the trajectory ends at the last computed sample instead of carrying non-finite rows.
     """
     names = TRAJECTORY_COLUMNS + tuple(c for c in EXTENSION_COLUMNS if c in model.state_names)
+    names = tuple(c for c in names if c in sol.names)  # a gas spring: t, x, v, T_gas, p_gas, V_gas
     states = np.stack([np.asarray(v) for v in sol.states.values()], axis=-1)
     bad = np.nonzero(~np.all(np.isfinite(states), axis=-1))[0]
     n = int(bad[0]) if bad.size else len(states)
@@ -47,7 +48,7 @@ def summary(model, params, sol, wall_time=None):
     cols = columns(model, sol)
     code = int(sol.status)
     out = {}
-    for name in ("p_gas", "p_hyd", "T_gas", "x"):
+    for name in (n for n in ("p_gas", "p_hyd", "T_gas", "x") if n in cols):
         out[f"{name}_max"] = float(np.max(cols[name])) if len(cols["t"]) else None
         out[f"{name}_min"] = float(np.min(cols[name])) if len(cols["t"]) else None
     n = len(cols["t"])

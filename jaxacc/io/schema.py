@@ -78,6 +78,9 @@ SCHEMA = {
     "initial": {
         "position": Key(default=None, **NONNEG, doc="[m]"),
         "gas_temperature": Key(default=None, **POS, doc="[K]"),
+        "gas_pressure": Key(
+            default=None, **POS, doc="[Pa] at t = 0, sets the charge (position input only)"
+        ),
     },
     "simulation": {
         "duration": Key(**POS, doc="[s]"),
@@ -102,12 +105,17 @@ SCHEMA = {
         "outside_pressure": Key(default=101325.0, **NONNEG, doc="[Pa]"),
     },
 }
-INPUT_KINDS = ("flow_sine", "flow_step", "pressure_sine", "pressure_step", "csv")
+INPUT_KINDS = ("flow_sine", "flow_step", "pressure_sine", "pressure_step", "csv", "position")
 INPUT_SCHEMA = {
     "sine": {"amplitude": Key(), "frequency": Key(**POS, doc="[Hz]"), "offset": Key(default=0.0)},
     "step": {"initial": Key(), "final": Key(), "time": Key(**NONNEG, doc="[s]")},
     "csv": {"path": Key("str")},
+    "position": {"file": Key("str", doc="CSV with columns t [s], x [m] (optionally T_amb [K])")},
 }
+# A position input (a gas spring, SPEC section 7) solves the gas side only: these tables and
+# geometry keys are not needed, and are ignored (with one note) when given.
+GAS_SPRING_UNUSED_TABLES = ("friction", "fluid", "orifice", "stops")
+GAS_SPRING_UNUSED_GEOMETRY = ("gas_dead_volume", "fluid_dead_volume", "piston_mass", "inclination")
 OPTIONAL_TABLES = ("stops", "initial", "wall", "leakage", "orifice", "uncertainty")
 # Tables whose absence switches something off (the orifice is bypassed by a flow input).
 EXTENSION_TABLES = ("wall", "leakage", "orifice")

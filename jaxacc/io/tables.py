@@ -88,3 +88,18 @@ def read_input_table(path, outputs=()):
                     f"not a positive {unit} value (SI units expected)"
                 )
     return table, "flow" if "q" in table else "pressure"
+
+
+def read_position_table(path):
+    """The prescribed piston position of a gas spring (`[input] kind = "position"`, SPEC
+    section 7): columns `t` [s], `x` [m], an optional `T_amb` [K] (positive)."""
+    path = Path(path)
+    table = read_table(path, allowed=("t", "x", "T_amb"), required=("t", "x"))
+    if "T_amb" in table:
+        bad = np.nonzero(table["T_amb"] <= 0)[0]
+        if bad.size:
+            raise DataError(
+                f"{path}: row {int(bad[0]) + 2}, column 'T_amb': {table['T_amb'][bad[0]]:g} is "
+                "not a positive kelvin value (SI units expected)"
+            )
+    return table

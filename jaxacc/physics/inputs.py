@@ -1,5 +1,6 @@
 """Input signals of the accumulator: a flow into the port or a line pressure before the orifice,
-and the ambient temperature (paper section 3.5, SPEC section 1).
+and the ambient temperature (paper section 3.5, SPEC section 1); or a prescribed piston position
+(`Position`, a gas spring: SPEC section 7, `jaxacc.physics.gas_spring`).
 
 A signal's `quantity` ("flow" [m^3/s] or "pressure" [Pa]) is static: it decides whether the
 orifice is in the loop. Steps are right-continuous and report their instant as a jump time so
@@ -12,7 +13,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-QUANTITIES = ("flow", "pressure")
+QUANTITIES = ("flow", "pressure", "position")
 
 
 class Ambient(eqx.Module):
@@ -81,6 +82,32 @@ class Table(AbstractInput):
 
     def __call__(self, t):
         return jnp.interp(t, self.t, self.value)
+
+    def ambient_temperature(self, t, ambient: Ambient):
+        if self.ambient is None:
+            return ambient.temperature
+        return jnp.interp(t, self.t, self.ambient)
+
+
+class Position(AbstractInput):
+    """A prescribed piston position x(t) [m] (`[input] kind = "position"`, SPEC section 7): linear
+    between samples, held constant outside them; its velocity dx/dt [m/s] is the slope of the
+    same interpolant (right-continuous at the samples, zero outside the table). An optional
+    `T_amb` column gives the ambient temperature as for `Table`."""
+
+    t: jax.Array
+    x: jax.Array
+    ambient: jax.Array | None
+    quantity: str = eqx.field(static=True, default="position")
+
+    def __call__(self, t):
+        return jnp.interp(t, self.t, self.x)
+
+    def velocity(self, t):
+        """dx/dt of the linear interpolant at t [m/s]."""
+        i = jnp.clip(jnp.searchsorted(self.t, t, side="right") - 1, 0, self.t.shape[-1] - 2)
+        slope = (self.x[i + 1] - self.x[i]) / (self.t[i + 1] - self.t[i])
+        return jnp.where((t >= self.t[0]) & (t < self.t[-1]), slope, 0.0)
 
     def ambient_temperature(self, t, ambient: Ambient):
         if self.ambient is None:

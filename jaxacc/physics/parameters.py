@@ -23,10 +23,13 @@ from .piston import EndStops, Geometry
 
 class Initial(eqx.Module):
     """`[initial]`: piston position [m] and gas temperature [K], each None unless the config
-    gives it (then the defaults of SPEC section 1 apply, see `Accumulator`)."""
+    gives it (then the defaults of SPEC section 1 apply, see `Accumulator`); and, for a gas
+    spring only (`GasSpring`, SPEC section 7), the gas pressure at t = 0 [Pa] that sets the
+    charge instead of the precharge."""
 
     position: jax.Array | None
     gas_temperature: jax.Array | None
+    gas_pressure: jax.Array | None = None
 
 
 class Wall(eqx.Module):
@@ -48,10 +51,10 @@ class Parameters(eqx.Module):
 
     geometry: Geometry
     gas: Gas
-    friction: LuGre
-    fluid: Fluid
+    friction: LuGre | None  # None for a position input (a gas spring: no piston dynamics)
+    fluid: Fluid | None  # likewise
     orifice: Orifice | None  # None: no [orifice] table (a flow input needs none)
-    stops: EndStops
+    stops: EndStops | None  # likewise
     ambient: Ambient
     initial: Initial
     input: AbstractInput

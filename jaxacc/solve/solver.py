@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 
 from ..physics.accumulator import Accumulator
+from ..physics.gas_spring import GasSpring
 from ..physics.parameters import Parameters
 from ..setup import require_float64
 from . import dense
@@ -22,7 +23,8 @@ def _status(result, states, steps, before):
     """Map diffrax's result, the saved states and the pre-step code `before` to a `Status`."""
     R = diffrax.RESULTS
     S = Status
-    p_hyd = states["p_hyd"]
+    # A gas spring (`GasSpring`: no fluid, nothing to cavitate) is watched through its T_gas.
+    p_hyd = states["p_hyd"] if "p_hyd" in states else states["T_gas"]
     finite = jnp.all(jnp.isfinite(p_hyd))
     cavitated = jnp.any(jnp.where(jnp.isfinite(p_hyd), p_hyd, 1.0) < 0.0)
     conditions = [
@@ -45,6 +47,9 @@ def _before_first_step(model, params, derived, y0):
     mass) and the initial state (finite, position within [0, stroke], positive pressures)."""
     S = Status
     mass_ok = jnp.isfinite(derived.gas_mass) & (derived.gas_mass > 0)
+    if "x" not in model.state_names:  # a gas spring: the position is the input
+        state_ok = jnp.all(jnp.isfinite(y0)) & (y0[model.index("T_gas")] > 0.0)
+        return jnp.where(~mass_ok, S.PRECHARGE, jnp.where(state_ok, S.OK, S.INITIAL_STATE))
     x0 = y0[model.index("x")]
     stroke = params.geometry.stroke
     state_ok = (
@@ -65,6 +70,8 @@ def _cavitation_event(model):
     before the next saved sample. Stopping marks the run as cavitated; the samples after the
     event are reported as not computed (status 3), never returned as if valid.
     """
+    if "p_hyd" not in model.state_names:  # a gas spring has no fluid
+        return None
     i = model.index("p_hyd")
     return diffrax.Event(lambda t, y, args, **kwargs: y[i] < 0.0)
 
@@ -82,7 +89,9 @@ def default_adjoint(settings: Settings):
     return diffrax.RecursiveCheckpointAdjoint(checkpoints=settings.max_steps)
 
 
-def simulate(model: Accumulator, params: Parameters, settings: Settings, adjoint=None) -> Solution:
+def simulate(
+    model: Accumulator | GasSpring, params: Parameters, settings: Settings, adjoint=None
+) -> Solution:
     """Solve the accumulator ODE over `settings.duration` and save at `settings.ts`.
 
     Needs float64 (`jaxacc.enable_float64()`); raises a RuntimeError naming the fix otherwise.
@@ -101,7 +110,7 @@ def simulate(model: Accumulator, params: Parameters, settings: Settings, adjoint
     if jumps is not None:
         controller = diffrax.ClipStepSizeController(controller, jump_ts=jumps)
     solver = implicit_solver(settings.solver, settings.rtol, model.n_quadratures)
-    projected = settings.dense_output == "projected"
+    projected = settings.dense_output == "projected" and bool(model.fast_states)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(lambda t, y, args: jnp.where(go, model(t, y, args), 0.0)),
         dense.dense_solver(solver, settings.dense_output),
