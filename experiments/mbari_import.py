@@ -67,6 +67,24 @@ def chamber(log, name):
     )
 
 
+def pressure_lag(data, max_lag=0.6):
+    """How many samples the pressure channel lags the position: the shift k in [0, max_lag]
+    that maximises the correlation of the increments dx[i] and dp[i + k] (the sign of
+    dp/dx is the same at every stroke: compression raises p). 0 on a log without lag."""
+    dt = float(np.mean(np.diff(data["t"])))
+    dx, dp = np.diff(data["x"]), np.diff(data["p_gas"])
+    scores = [np.corrcoef(dx[: len(dx) - k], dp[k:])[0, 1] for k in range(int(max_lag / dt) + 1)]
+    return int(np.argmax(scores))
+
+
+def shift_pressure(data, k):
+    """`data` with p_gas[i] replaced by p_gas[i + k] (the last k samples dropped)."""
+    if k == 0:
+        return dict(data)
+    n = len(data["t"]) - k
+    return dict(t=data["t"][:n], x=data["x"][:n], p_gas=data["p_gas"][k:])
+
+
 def gas_volume(name, dead_volume):
     """V_g0 [m^3] (jaxacc's volume at x = 0) of a chamber with the given dead volume."""
     return dead_volume + CHAMBERS[name][1] * STROKE
