@@ -94,11 +94,25 @@ def _fit(args):
     return 0
 
 
+def _refuse_gas_spring(cfg, command):
+    """`sweep`, `montecarlo` and `monitor` do not take a position input yet: say so (exit 2)
+    instead of failing on the piston's metrics (SPEC section 7 asks for them: not done)."""
+    from ..errors import ConfigError
+    from ..physics.gas_spring import is_gas_spring
+
+    if is_gas_spring(cfg.model):
+        raise ConfigError(
+            f'{cfg.path}: input.kind = "position": jaxacc {command} does not support a gas '
+            "spring yet (simulate and fit do)"
+        )
+
+
 def _sweep(args):
     from ..io.config import load
     from ..studies import sweep
 
     cfg = load(args.config)
+    _refuse_gas_spring(cfg, "sweep")
     values = sweep.parse_sets(args.set, cfg)
     out = Path(args.out or Path("runs") / f"sweep_{Path(args.config).stem}")
     res = sweep.run(
@@ -121,6 +135,7 @@ def _montecarlo(args):
     from ..studies import montecarlo
 
     cfg = load(args.config)
+    _refuse_gas_spring(cfg, "montecarlo")
     out = Path(args.out or Path("runs") / f"montecarlo_{Path(args.config).stem}")
     res = montecarlo.run(
         cfg,
@@ -139,7 +154,10 @@ def _montecarlo(args):
 
 
 def _monitor(args):
+    from ..io.config import load
     from ..monitor import FilterDivergence, run_files
+
+    _refuse_gas_spring(load(args.config), "monitor")
 
     try:
         summary, paths = run_files(args.config, args.data, args.out, args.precharge_alarm)
