@@ -286,7 +286,7 @@ def main(argv=None):
             ratio[chamber] = poly["predict"]["rms"] / best["predict"]["rms"]
     figure = Path(args.figure or ROOT / "docs" / "img" / f"{args.name}.png")
     plot(figure, logs["predict"], traces, models)
-    write_results(
+    path = write_results(
         args.name,
         args,
         machine,
@@ -298,7 +298,42 @@ def main(argv=None):
             figure=str(figure.relative_to(ROOT) if figure.is_relative_to(ROOT) else figure),
         ),
     )
+    write_table(path)
     return 0
+
+
+def write_table(results_path):
+    """docs/snippets/<name>.md from experiments/results/<name>.json."""
+    import json
+
+    record = json.loads(Path(results_path).read_text())
+    out = ROOT / "docs" / "snippets" / f"{record['experiment']}.md"
+    out.write_text(table_markdown(record))
+    print(f"wrote {out.relative_to(ROOT)}")
+
+
+def table_markdown(record):
+    """The comparison table (docs/snippets/<name>.md) from a results record of this script."""
+    fig = record["figures"]
+    lines = [
+        "| model | chamber | fitted: RMS / max [%] | predicted: RMS / max [%] | dead volume [L] |"
+        " identified |",
+        "|---|---|---|---|---|---|",
+    ]
+    for key, row in fig["table"].items():
+        chamber, model = key.split("/")
+        shown = {
+            k.split(".")[-1]: v
+            for k, v in row["values"].items()
+            if k not in ("geometry.gas_volume",)
+        }
+        ident = ", ".join(f"{k} {v:.4g}" for k, v in shown.items())
+        lines.append(
+            f"| {LABELS[model]} | {chamber} | {row['fit']['rms']:.2f} / {row['fit']['max']:.1f} | "
+            f"{row['predict']['rms']:.2f} / {row['predict']['max']:.1f} | "
+            f"{row['dead_volume'] * 1e3:.1f} | {ident} |"
+        )
+    return "\n".join(lines) + "\n"
 
 
 def plot(path, logs, traces, models):

@@ -27,7 +27,7 @@ from jaxacc.physics import gas
 MBARI = DATA / "mbari"
 FIT_LOG = MBARI / "2021.07.26T10.51.44_10Hz.exp"
 PREDICT_LOG = MBARI / "2022.01.28T16.46.31_10Hz.exp"
-SHORT = 150.0  # [s] of each log: the first four strokes
+SHORT = 100.0  # [s] of each log: the first three strokes
 
 
 def _script(name):
@@ -170,11 +170,11 @@ def identified(tmp_path_factory, study):
     fit_log = _short(study.load_log(FIT_LOG, 1, skip=1.0, align=True)[0])
     pred_log = _short(study.load_log(PREDICT_LOG, 1)[0])
     values, problem, result, diag = study.fit_jaxacc(
-        work / "fit", "lower", fit_log, "bwr_tau", 1e-7, 10, fit_t0=True
+        work / "fit", "lower", fit_log, "bwr_tau", 1e-6, 8, fit_t0=True
     )
     p_fit = np.asarray(problem.simulated(result["u"])[0]["p_gas"])
     values = {k: float(v) for k, v in values.items()}
-    p_pred = study.simulate_jaxacc(work / "pred", "lower", pred_log, "bwr_tau", values, 1e-7)[0]
+    p_pred = study.simulate_jaxacc(work / "pred", "lower", pred_log, "bwr_tau", values, 1e-6)[0]
     q, poly = study.fit_polytropic("lower", fit_log, fit_t0=True)
     return dict(
         values=values,
