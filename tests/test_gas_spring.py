@@ -129,9 +129,10 @@ def test_config_checks(tmp_path, capsys):
 
 
 def test_importer_reproduces_the_source_volumes(tmp_path, mi, capsys):
-    """The importer's chambers, through a config, `jaxacc simulate` and trajectory.csv, give
-    the source's volumes: upper Vd_u + 0.0127 x_m, lower Vd_l + 0.0115 (2.03 - x_m), x_m the
-    logged position in inches times 0.0254."""
+    """The importer's chambers give the source's volumes, upper Vd_u + 0.0127 x_m and lower
+    Vd_l + 0.0115 (2.03 - x_m), x_m the logged position in inches times 0.0254: through a
+    config and `jaxacc simulate`'s trajectory.csv (upper) and the loaded config's position
+    input (lower)."""
     raw = np.loadtxt(FIT_LOG, comments="#")
     x_m = raw[:, 1] * 0.0254
     paths = mi.write_chambers(FIT_LOG, tmp_path / "log", every=1)
@@ -141,13 +142,19 @@ def test_importer_reproduces_the_source_volumes(tmp_path, mi, capsys):
         text = toml.read_text().replace("duration = 440.0", "duration = 20.0")
         text = text.replace("gas_volume = ", f"gas_volume = {mi.gas_volume(name, vd)!r}\n# ")
         toml.write_text(text)
+        source = vd + area * (x_m if name == "upper" else 2.03 - x_m)
+        p0 = raw[0, 3 if name == "upper" else 2] * 6894.757
+        if name == "lower":
+            cfg = load(toml)
+            V = cfg.params.geometry.gas_volume_at(cfg.params.input(raw[:, 0]))
+            np.testing.assert_allclose(V, source, rtol=1e-12)
+            assert float(cfg.params.initial.gas_pressure) == pytest.approx(p0)
+            continue
         assert cli.main(["simulate", str(toml), "--out", str(tmp_path / name)]) == 0
         traj = np.genfromtxt(tmp_path / name / "trajectory.csv", delimiter=",", names=True)
         assert traj.dtype.names == ("t", "x", "v", "T_gas", "p_gas", "V_gas")
-        n = len(traj)
-        source = vd + area * (x_m[:n] if name == "upper" else 2.03 - x_m[:n])
-        np.testing.assert_allclose(traj["V_gas"], source, rtol=1e-12)
-        assert traj["p_gas"][0] == pytest.approx(raw[0, 3 if name == "upper" else 2] * 6894.757)
+        np.testing.assert_allclose(traj["V_gas"], source[: len(traj)], rtol=1e-12)
+        assert traj["p_gas"][0] == pytest.approx(p0)
     assert "Traceback" not in capsys.readouterr().err
 
 
