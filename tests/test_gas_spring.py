@@ -224,3 +224,14 @@ def test_position_measurement_checks(tmp_path, mi):
     cfg = jaxacc.load_config(ROOT / "configs" / "piston_100mm.toml")
     with pytest.raises(DataError, match="gas spring's log"):
         experiment(cfg, m)
+
+
+@pytest.mark.parametrize("command", ["montecarlo", "monitor"])
+def test_unsupported_commands_refuse_a_position_input(tmp_path, capsys, command):
+    """`montecarlo` and `monitor` (and `sweep`) do not take a gas spring yet: one line, exit 2."""
+    t = np.array([0.0, 1.0, 2.0])
+    cfg = _spring(tmp_path, np.array([0.0, 1.0, 0.0]), t, 1.0)
+    extra = ["--samples", "2"] if command == "montecarlo" else ["--data", str(tmp_path / "x.csv")]
+    assert cli.main([command, str(cfg.path), *extra, "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"jaxacc {command} does not support a gas spring" in err[0], err
