@@ -125,3 +125,22 @@ START = {
     "gas.thermal_time_constant": 2.1,
 }
 RUNS = {"sine": 2.0, "step": 4.0}  # run: duration [s]
+
+
+def load_experiment(name):
+    """The module of `experiments/<name>.py`, imported as `python experiments/<name>.py` would
+    see it: its `from common import ...` gets `experiments/common.py` (registered once as
+    `common`, since the tests do not run from `experiments/`)."""
+    import importlib.util
+    import sys
+
+    def load(module_name):
+        path = ROOT / "experiments" / f"{module_name}.py"
+        spec = importlib.util.spec_from_file_location(module_name, path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+    if "common" not in sys.modules:
+        sys.modules["common"] = load("common")
+    return load(name)

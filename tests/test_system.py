@@ -3,27 +3,20 @@ circuit, one diffrax ODE. Checks the circuit's bookkeeping against independent i
 saved trajectory (volume balance of the fluid, pump energy) and the design trade-off the example
 relies on (a higher precharge keeps the line pressure higher)."""
 
-import importlib.util
-
 import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import CONFIGS, ROOT
+from helpers import CONFIGS, load_experiment
 
 import jaxacc
 
 
 @pytest.fixture(scope="module")
 def hs():
-    spec = importlib.util.spec_from_file_location(
-        "hydraulic_system", ROOT / "experiments" / "hydraulic_system.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_experiment("hydraulic_system")
 
 
 @pytest.fixture(scope="module")
