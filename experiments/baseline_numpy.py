@@ -23,6 +23,7 @@ import argparse
 import math
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -60,6 +61,8 @@ N1, N2, N3, N4, N5, N6, N7, N8, N9 = (
     3353.4061,
 )
 STATES = ("x", "v", "z", "T_gas", "p_hyd")
+# the elementary functions `Model.field` needs, for Python floats
+MATH = SimpleNamespace(exp=math.exp, sin=math.sin, fabs=abs, fmax=max)
 
 
 def bwr_pressure(T, nu):
@@ -74,10 +77,10 @@ def bwr_pressure(T, nu):
     )
 
 
-def cv0(T):
-    """Eq. 3, corrected [J/(kg K)]."""
+def cv0(T, exp=math.exp):
+    """Eq. 3, corrected [J/(kg K)] (`exp` for other number types: `Model.field`)."""
     u = N9 / T
-    eu = math.exp(u)
+    eu = exp(u)
     return R * (
         N1 / T**3
         + N2 / T**2
@@ -142,12 +145,17 @@ class Model:
         self.scales = np.array([self.L, self.vS, self.FS / self.s0, self.Tamb, p_ref])
 
     def rhs(self, t, y):
-        """dy/dt of the 5 physical states (SPEC section 1)."""
-        x, v, z, T, ph = y.tolist()
+        """dy/dt of the 5 physical states (SPEC section 1), on floats."""
+        return np.array(self.field(t, *y.tolist()))
+
+    def field(self, t, x, v, z, T, ph, ops=MATH):
+        """The 5 rates `(dx, dv, dz, dT, dp_hyd)` of SPEC section 1 as a tuple, written once for
+        any number type: `ops` supplies exp, sin, fabs and fmax (`MATH` for floats;
+        `casadi_baseline.py` passes CasADi's, so its symbolic model is this very code)."""
         A, m = self.A, self.m
         nu = (self.V0 - A * x) / m
         g = _GAM / nu**2
-        E = math.exp(-g)
+        E = ops.exp(-g)
         nu2, nu3 = nu * nu, nu * nu * nu
         p_gas = (
             R * T / nu
@@ -162,19 +170,19 @@ class Model:
             + _b * R / nu3
             - 2.0 * _c * (1.0 + g) * E / (nu3 * T**3)
         )
-        dT = (self.Tamb - T) / self.tau + T / cv0(T) * dpdT * A * v / m
-        av = abs(v)
-        gv = (self.FC + (self.FS - self.FC) * math.exp(-((v / self.vS) ** 2))) / self.s0
+        dT = (self.Tamb - T) / self.tau + T / cv0(T, ops.exp) * dpdT * A * v / m
+        av = ops.fabs(v)
+        gv = (self.FC + (self.FS - self.FC) * ops.exp(-((v / self.vS) ** 2))) / self.s0
         dz = v - av * z / gv
-        F = self.s0 * z + self.s1 * math.exp(-((v / self.vd) ** 2)) * dz + self.Fv * v
-        lo, hi = max(-x, 0.0), max(x - self.L, 0.0)
-        f_stop = max(self.ks * lo * (1.0 - self.beta * v), 0.0) - max(
+        F = self.s0 * z + self.s1 * ops.exp(-((v / self.vd) ** 2)) * dz + self.Fv * v
+        lo, hi = ops.fmax(-x, 0.0), ops.fmax(x - self.L, 0.0)
+        f_stop = ops.fmax(self.ks * lo * (1.0 - self.beta * v), 0.0) - ops.fmax(
             self.ks * hi * (1.0 + self.beta * v), 0.0
         )
         dv = ((ph - p_gas) * A - F + f_stop) / self.mp - G * math.sin(self.theta)
-        q = self.q0 + self.qa * math.sin(self.qw * t)
+        q = self.q0 + self.qa * ops.sin(self.qw * t)
         dp = self.B / (self.Vf0 + A * x) * (q - A * v)
-        return np.array([v, dv, dz, dT, dp])
+        return v, dv, dz, dT, dp
 
     def jac(self, t, y):
         """Analytic Jacobian d rhs / d y (checked against finite differences in `main`)."""

@@ -5,18 +5,22 @@ samples). Error of a run = the largest of three maxima over the saved samples, e
 rtol 1e-10 Radau solve of the plain-numpy model (`baseline_numpy.py`): |p_hyd - ref| / max
 p_hyd, |x - ref| / range of x, |T - ref| / range of T.
 
-Solvers: the plain-numpy baselines (scipy Radau, BDF, LSODA with an analytic Jacobian; SUNDIALS
-CVODE BDF through scikit-sundae, at its default maximum order 5 and at order 2) at several rtol,
-each on one core; jaxacc (`eqx.filter_jit(jaxacc.simulate)` after compilation, the config's
+Solvers: the headline baseline, the same model compiled by CasADi with its AD Jacobian and
+solved by SUNDIALS IDAS (BDF order <= 5) and CVODES (order <= 2) (`casadi_baseline.py`); the
+plain-numpy baselines (scipy Radau, BDF, LSODA with an analytic Jacobian; SUNDIALS CVODE BDF
+through scikit-sundae, at its default maximum order 5 and at order 2) at several rtol, each on
+one core; jaxacc (`eqx.filter_jit(jaxacc.simulate)` after compilation, the config's
 model with its energy bookkeeping) with Kvaerno3/4/5 and the options of
 `jaxacc.solve.implicit_solver` (root finder newton/chord).
 Timing: every compiled variant and baseline is run `--reps` times, interleaved (round robin) in
 this one process, so that load from other jobs on the machine hits all alike; the minimum is
 reported (the median is in the CSV too).
 
-Writes `experiments/results/work_precision.csv` and `docs/img/work_precision.png`; prints the
-machine and, read off the curves by log-log interpolation at equal error, the ratio of the best
-baseline's time to jaxacc's.
+Writes `experiments/results/work_precision.csv`, `experiments/results/work_precision.json`
+(`common.write_results`: every run, and the ratios) and `docs/img/work_precision.png`; prints
+the machine and, read off the curves by log-log interpolation at equal error, the ratio of
+CasADi IDAS's and of the best baseline's time to jaxacc's, both on the error of the three above
+and on the p_hyd error alone (the issue's measure).
 
     PYTHONPATH=. python experiments/work_precision.py [--reps 5] [--quick]
 """
@@ -24,7 +28,6 @@ baseline's time to jaxacc's.
 import argparse
 import csv
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -32,11 +35,11 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import common  # noqa: E402
+
+common.begin()  # the CLI's process settings, before equinox is imported; prints the machine
+
 import baseline_numpy as bn  # noqa: E402
-
-from jaxacc.setup import SMALL_LOOP_OPTION, configure_process  # noqa: E402
-
-configure_process()  # float64 and the compilation cache, as the CLI does
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "experiments" / "results"
@@ -44,29 +47,16 @@ RATE = 50.0
 
 
 def machine():
-    """CPU model, cores, load and versions, one line."""
-    import diffrax
-    import jax
+    """`common.machine()` and the baselines' versions (scipy, scikit-sundae, casadi), one line."""
     import scipy
 
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if "model name" in line)
-    except (OSError, StopIteration):
-        pass
-    try:
-        import sksundae
-
-        sun = f", scikit-sundae {sksundae.__version__}"
-    except ImportError:
-        sun = ""
-    return (
-        f"{cpu}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; python "
-        f"{platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}{sun}, "
-        f"jax {jax.__version__} ({jax.default_backend()}), diffrax {diffrax.__version__}; "
-        f"single-kernel loops: {SMALL_LOOP_OPTION in os.environ.get('XLA_FLAGS', '')}"
-    )
+    extra = [f"scipy {scipy.__version__}"]
+    for name in ("sksundae", "casadi"):
+        try:
+            extra.append(f"{name} {__import__(name).__version__}")
+        except ImportError:
+            pass
+    return f"{common.machine()}; {', '.join(extra)}"
 
 
 def reference(cfg, model, ts):
@@ -143,9 +133,32 @@ def grid(quick):
     ]
     if quick:  # the slow ones (minutes per run at order 5) left out
         base = base[:3]
+    if casadi_available():  # the headline baseline first
+        casadi = [
+            ("CasADi IDAS tuned", "casadi", {}, [1e-5, 1e-6, 1e-7, 1e-8]),
+            ("CasADi IDAS", "casadi", {}, [1e-5, 1e-6, 1e-7, 1e-8]),
+            ("CasADi CVODES tuned", "casadi", {}, [1e-6, 1e-7, 1e-8]),
+            ("CasADi CVODES order<=2", "casadi", {}, [1e-6, 1e-7, 1e-8]),
+        ]
+        base = casadi[:2] + base if quick else casadi + base
     if not bn.cvode_available():
         base = [b for b in base if not b[1].startswith("CVODE")]
     return jx, base
+
+
+def casadi_available():
+    try:
+        import casadi  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def cheapest_at(curve, err):
+    """Least wall time over the runs of a (time, error) curve with error <= `err` (None if
+    none): what the solver costs at that accuracy when its best rtol is known."""
+    ok = [t for t, e in curve if e <= err]
+    return min(ok) if ok else None
 
 
 def interp_time(curve, err):
@@ -170,7 +183,8 @@ def main():
     ap.add_argument("--csv", default=str(RESULTS / "work_precision.csv"))
     ap.add_argument("--png", default=str(ROOT / "docs" / "img" / "work_precision.png"))
     args = ap.parse_args()
-    print(f"machine: {machine()}", flush=True)
+    line = machine()
+    print(f"baselines: {line.rsplit('; ', 1)[-1]}", flush=True)
     cfg = jaxacc.load_config(bn.CONFIG)
     model = bn.Model(cfg)
     ts = bn.settings_of(cfg, RATE)
@@ -199,7 +213,13 @@ def main():
             print(f"compiled {label} rtol {rtol:g} ({tc:.1f} s): {extra}", flush=True)
     for label, kind, _, rtols in base:
         for rtol in rtols:
-            call = lambda k=kind, r=rtol: bn.run(model, ts, k, r, r * 1e-3)  # noqa: E731
+            if kind == "casadi":
+                import casadi_baseline as cb
+
+                F = cb.integrator(model, ts, label, rtol, rtol * 1e-3)
+                call = lambda lb=label, F=F: cb.solve(model, ts, lb, 0, 0, F)  # noqa: E731
+            else:
+                call = lambda k=kind, r=rtol: bn.run(model, ts, k, r, r * 1e-3)  # noqa: E731
             ys, info = call()
             extra = f"nfev {info['nfev']}, njev {info['njev']}"
             runs.append(
@@ -289,25 +309,50 @@ def main():
     fig.savefig(args.png, dpi=120)
     print(f"wrote {args.csv} and {args.png}")
 
-    print(
-        "\nratios at equal sample error (best baseline time / jaxacc time, log-log interpolated):"
-    )
-    base_labels = [b[0] for b in base]
-    for err in (1e-3, 1e-4, 1e-5, 1e-6):
-        bt = {k: interp_time(curves[k], err) for k in base_labels if k in curves}
-        bt = {k: v for k, v in bt.items() if v is not None}
-        line = f"  error {err:.0e}: "
-        if not bt:
-            print(line + "no baseline curve reaches it")
-            continue
-        best = min(bt, key=bt.get)
-        line += f"best baseline {best} {bt[best] * 1e3:.1f} ms; "
-        for k in curves:
-            if k.startswith("jaxacc"):
-                tj = interp_time(curves[k], err)
-                if tj is not None:
-                    line += f"{k[7:]} {tj * 1e3:.1f} ms ({bt[best] / tj:.1f}x); "
-        print(line)
+    figures = dict(runs=[{k: v for k, v in r.items() if k != "call"} for r in runs])
+    figures["ratios"] = ratios(runs, [b[0] for b in base])
+    common.write_results("work_precision", args, line, figures)
+
+
+def ratios(runs, base_labels, errors=(1e-4, 1e-5, 1e-6, 1e-7)):
+    """Baseline time over jaxacc time at equal sample error, printed and returned: for both
+    error measures ("err", the largest of three, and "p_hyd"), against CasADi IDAS (the better
+    of its default and tuned settings) and the best baseline, read off the curves two ways:
+    log-log interpolated ("interp") and as the cheapest run at least that accurate
+    ("cheapest")."""
+    out = []
+    for metric in ("p_hyd", "err"):
+        curves = {}
+        for r in runs:
+            curves.setdefault(r["label"], []).append((min(r["times"]), r["err"][metric]))
+        print(f"\nratios at equal sample error ({metric}; baseline time / jaxacc time):")
+        for how, read in (("interp", interp_time), ("cheapest", cheapest_at)):
+            for err in errors:
+                bt = {k: read(curves[k], err) for k in base_labels if k in curves}
+                bt = {k: v for k, v in bt.items() if v is not None}
+                line = f"  {how:8s} error {err:.0e}: "
+                if not bt:
+                    print(line + "no baseline curve reaches it")
+                    continue
+                best = min(bt, key=bt.get)
+                at = [v for k, v in bt.items() if k.startswith("CasADi IDAS")]
+                idas = min(at) if at else None  # the better of default and tuned
+                line += f"best baseline {best} {bt[best] * 1e3:.1f} ms; "
+                if idas is not None:
+                    line += f"CasADi IDAS {idas * 1e3:.1f} ms; "
+                for k in curves:
+                    tj = read(curves[k], err) if k.startswith("jaxacc") else None
+                    if tj is None:
+                        continue
+                    row = dict(metric=metric, read=how, error=err, jaxacc=k, jaxacc_s=tj)
+                    row |= dict(best=best, best_s=bt[best], best_ratio=bt[best] / tj)
+                    if idas is not None:
+                        row |= dict(idas_s=idas, idas_ratio=idas / tj)
+                    out.append(row)
+                    line += f"{k[7:]} {tj * 1e3:.1f} ms ({bt[best] / tj:.1f}x"
+                    line += f", IDAS {idas / tj:.1f}x); " if idas is not None else "); "
+                print(line)
+    return out
 
 
 if __name__ == "__main__":
