@@ -1,85 +1,105 @@
-"""Start-up of `jaxacc simulate configs/piston_100mm.toml` from a cold and a warm cache (issue 5).
+"""Start-up of the `jaxacc` command from a cold and a warm cache (issues 5 and 22).
 
-Runs the command as a subprocess with `JAXACC_CACHE_DIR` set to an empty temporary folder (cold:
-nothing compiled, nothing exported), then again with the same folder (warm: the persistent
-compilation cache and the exported program of `jaxacc.solve.compiled` are there), and prints the
-wall time of each run, the solve time the command reports itself, and what the cache folder holds.
-Targets: < 20 s cold, < 3 s warm.
+Runs each command as a subprocess with `JAXACC_CACHE_DIR` set to an empty temporary folder
+(cold: nothing compiled, nothing exported), then again with the same folder (warm: the persistent
+compilation cache and the exported programs of `jaxacc.solve.compiled` are there). For every run
+it records the wall time, the CPU time of the child process (`resource.getrusage` of the
+children: on a shared, loaded machine the wall time is mostly waiting for a core, the CPU time
+is what the command itself costs), the solve time `jaxacc simulate` reports itself, and whether
+XLA printed its "Very slow compile?" banner. Commands:
 
-    /work/venv/bin/python experiments/bench_startup.py [--warm-runs 3]
+- `simulate`: `jaxacc simulate configs/piston_100mm.toml` (the issue's target: cold <= 10 s on a
+  quiet 2-core machine; warm < 3 s);
+- `montecarlo` (with `--montecarlo`): `jaxacc montecarlo configs/piston_100mm.toml --samples N
+  --chunk N` (cold <= 20 s).
+
+Writes `experiments/results/bench_startup.json`.
+
+    PYTHONPATH=. python experiments/bench_startup.py [--warm-runs 2] [--montecarlo 4]
 """
 
 import argparse
 import os
 import re
+import resource
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from common import begin, write_results
+
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "piston_100mm.toml"
 JAXACC = Path(sys.executable).with_name("jaxacc")
+BANNER = "Very slow compile"
 
 
-def run(cache, out, **env_extra):
-    env = dict(os.environ, JAXACC_CACHE_DIR=str(cache), **env_extra)
+def children_cpu():
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def run(cache, argv):
+    """One `jaxacc` command with `cache` as its cache folder: dict of wall, cpu, solve (the time
+    `simulate` prints, NaN for other commands) and banner (XLA's slow-compile warning seen)."""
+    env = dict(os.environ, JAXACC_CACHE_DIR=str(cache))
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
-    t = time.perf_counter()
-    p = subprocess.run(
-        [str(JAXACC), "simulate", str(CONFIG), "--out", str(out)],
-        env=env,
-        capture_output=True,
-        text=True,
-    )
-    wall = time.perf_counter() - t
+    t, c = time.perf_counter(), children_cpu()
+    p = subprocess.run([str(JAXACC), *argv], env=env, capture_output=True, text=True)
+    wall, cpu = time.perf_counter() - t, children_cpu() - c
     if p.returncode != 0:
-        raise RuntimeError(f"jaxacc simulate failed ({p.returncode}): {p.stderr[-2000:]}")
+        raise RuntimeError(f"jaxacc {argv[0]} failed ({p.returncode}): {p.stderr[-2000:]}")
     m = re.search(r"([0-9.]+) s$", p.stdout.strip())
-    return wall, float(m.group(1)) if m else float("nan")
+    solve = float(m.group(1)) if m and argv[0] == "simulate" else float("nan")
+    return dict(wall=wall, cpu=cpu, solve=solve, banner=BANNER in p.stderr + p.stdout)
+
+
+def measure(name, argv_of, warm_runs):
+    """Cold then `warm_runs` warm runs of one command, printed; returns the records."""
+    with tempfile.TemporaryDirectory() as tmp:
+        cache = Path(tmp) / "cache"
+        cold = run(cache, argv_of(Path(tmp) / "cold"))
+        files = sorted(p.name for p in cache.rglob("*") if p.is_file())
+        exported = [f for f in files if f.endswith(".pkl")]
+        print(
+            f"{name} cold: {cold['wall']:.1f} s wall, {cold['cpu']:.1f} s CPU (solve call "
+            f"{cold['solve']:.2f} s); slow-compile banner: {cold['banner']}; cache holds "
+            f"{len(files)} files, exported programs {exported}",
+            flush=True,
+        )
+        warm = [run(cache, argv_of(Path(tmp) / f"warm{i}")) for i in range(warm_runs)]
+        for i, w in enumerate(warm):
+            print(
+                f"{name} warm {i + 1}: {w['wall']:.1f} s wall, {w['cpu']:.1f} s CPU (solve call "
+                f"{w['solve']:.2f} s); banner: {w['banner']}",
+                flush=True,
+            )
+    return dict(command=argv_of(Path("OUT")), cold=cold, warm=warm, exported=exported)
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--warm-runs", type=int, default=3)
-    ap.add_argument(
-        "--before",
-        action="store_true",
-        help="also time the pre-fix behaviour (EQX_ON_ERROR=raise) on the warm cache",
-    )
+    ap.add_argument("--warm-runs", type=int, default=2)
+    ap.add_argument("--montecarlo", type=int, default=0, help="samples (0: not measured)")
+    ap.add_argument("--skip-simulate", action="store_true")
     args = ap.parse_args()
-    load = os.getloadavg()[0]
-    print(
-        f"machine: {os.cpu_count()} cores, load {load:.1f}; command: {JAXACC} simulate "
-        f"{CONFIG.relative_to(ROOT)}"
-    )
-    with tempfile.TemporaryDirectory() as tmp:
-        cache, out = Path(tmp) / "cache", Path(tmp) / "out"
-        cold, cold_solve = run(cache, out)
-        files = sorted(p.name for p in cache.rglob("*") if p.is_file())
-        big = [f for f in files if "simulate" in f]
-        print(
-            f"cold: {cold:.2f} s wall ({cold_solve:.2f} s in the solve call); cache holds "
-            f"{len(files)} files, simulate entries: {big}"
+    machine = begin()
+    config = str(CONFIG.relative_to(ROOT))
+    figures = {}
+    if not args.skip_simulate:
+        figures["simulate"] = measure(
+            "simulate", lambda out: ["simulate", config, "--out", str(out)], args.warm_runs
         )
-        warm = [run(cache, out) for _ in range(args.warm_runs)]
-        for i, (w, ws) in enumerate(warm):
-            print(f"warm {i + 1}: {w:.2f} s wall ({ws:.2f} s in the solve call)")
-        best = min(w for w, _ in warm)
-        print(
-            f"result: cold {cold:.2f} s (target < 20 s), warm best {best:.2f} s, median "
-            f"{sorted(w for w, _ in warm)[len(warm) // 2]:.2f} s (target < 3 s)"
+    if args.montecarlo:
+        n = str(args.montecarlo)
+        figures["montecarlo"] = measure(
+            "montecarlo",
+            lambda out: ["montecarlo", config, "--samples", n, "--chunk", n, "--out", str(out)],
+            args.warm_runs,
         )
-        if args.before:
-            # The behaviour before issue 5: with EQX_ON_ERROR=raise diffrax's save-time checks
-            # are host callbacks, so nothing is cached or exported and every run recompiles.
-            old = [run(cache, out, EQX_ON_ERROR="raise") for _ in range(args.warm_runs)]
-            for i, (w, ws) in enumerate(old):
-                print(
-                    f"before (EQX_ON_ERROR=raise), warm cache {i + 1}: {w:.2f} s wall "
-                    f"({ws:.2f} s in the solve call)"
-                )
+    write_results("bench_startup", args, machine, figures)
 
 
 if __name__ == "__main__":

@@ -164,10 +164,10 @@ def check(cfg, model, ts, jref):
     return out
 
 
-def single(model, ts, jref, rtols, reps):
-    """Wall time of one simulation of every solver at every rtol (interleaved, min of reps)."""
+def single(model, ts, jref, labels, rtols, reps):
+    """Wall time of one simulation of each solver at every rtol (interleaved, min of reps)."""
     runs = []
-    for label in SOLVERS:
+    for label in labels:
         for rtol in rtols:
             F = integrator(model, ts, label, rtol, rtol * 1e-3)
             ys, info = solve(model, ts, label, rtol, rtol * 1e-3, F)
@@ -205,12 +205,12 @@ def montecarlo(cfg, ts, n, base_rtols, jax_rtols, reps, threads, block, label):
     s = cfg.settings
     for r in jax_rtols:
         st = jaxacc.Settings(
-            duration=s.duration,
-            sample_rate=1.0 / (ts[1] - ts[0]),
+            duration=float(s.duration),
+            sample_rate=float(1.0 / (ts[1] - ts[0])),
             solver=s.solver,
-            rtol=r,
-            atol=r * 1e-3,
-            max_steps=s.max_steps,
+            rtol=float(r),
+            atol=float(r) * 1e-3,
+            max_steps=int(s.max_steps),
         )
         engines[r] = Batch(
             cfg.model,
@@ -268,6 +268,18 @@ def main():
     ap.add_argument("--rate", type=float, default=50.0)
     ap.add_argument("--rtols", type=float, nargs="+", default=[1e-5, 1e-6, 1e-7, 1e-8])
     ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument(
+        "--solvers",
+        nargs="+",
+        choices=list(SOLVERS),
+        default=[
+            "CasADi IDAS",
+            "CasADi IDAS tuned",
+            "CasADi CVODES tuned",
+            "CasADi CVODES order<=2",
+        ],
+        help="CasADi CVODES (order <= 5, default settings) takes seconds per run",
+    )
     ap.add_argument("--members", type=int, default=0, help="Monte Carlo members (0: skip)")
     ap.add_argument("--mc-rtols", type=float, nargs="+", default=[1e-6, 1e-7, 1e-8])
     ap.add_argument("--jax-rtols", type=float, nargs="+", default=[1e-5, 1e-6])
@@ -286,7 +298,7 @@ def main():
     jref = bn.jaxacc_reference(cfg, args.rate)
     figures = dict(casadi=ca.__version__, check=check(cfg, model, ts, jref))
     if not args.skip_single:
-        figures["single"] = single(model, ts, jref, args.rtols, args.reps)
+        figures["single"] = single(model, ts, jref, args.solvers, args.rtols, args.reps)
     if args.members:
         figures["montecarlo"] = montecarlo(
             cfg,
