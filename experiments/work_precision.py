@@ -122,8 +122,8 @@ def grid(quick):
         ("jaxacc Kvaerno4", "jaxacc", opt(solver="Kvaerno4"), k5[1:3]),
         ("jaxacc Kvaerno3", "jaxacc", opt(solver="Kvaerno3"), k5[1:3]),
     ]
-    if quick:  # the default curve and diffrax's cubic dense output
-        jx = jx[:2]
+    if quick:  # the default curve only
+        jx = jx[:1]
     base = [
         ("scipy Radau", "Radau", {}, [1e-4, 1e-5, 1e-6, 1e-7, 1e-8]),
         ("CVODE BDF order<=2", "CVODE2", {}, [1e-4, 1e-5, 1e-6, 1e-7]),
@@ -131,11 +131,11 @@ def grid(quick):
         ("scipy LSODA", "LSODA", {}, [1e-3]),
         ("scipy BDF", "BDF", {}, [1e-3]),
     ]
-    if quick:  # the slow ones (minutes per run at order 5) left out
-        base = base[:3]
+    if quick:  # the slow ones (seconds to minutes per run at order 5) left out
+        base = base[:2]
     if casadi_available():  # the headline baseline first
         casadi = [
-            ("CasADi IDAS tuned", "casadi", {}, [1e-5, 1e-6, 1e-7, 1e-8]),
+            ("CasADi IDAS tuned", "casadi", {}, [1e-5, 1e-6, 1e-7, 1e-8, 1e-9]),
             ("CasADi IDAS", "casadi", {}, [1e-5, 1e-6, 1e-7, 1e-8]),
             ("CasADi CVODES tuned", "casadi", {}, [1e-6, 1e-7, 1e-8]),
             ("CasADi CVODES order<=2", "casadi", {}, [1e-6, 1e-7, 1e-8]),
@@ -178,7 +178,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument(
-        "--quick", action="store_true", help="fewer jaxacc variants; no scipy BDF/LSODA"
+        "--quick", action="store_true", help="the default jaxacc curve; IDAS, Radau, CVODE order 2"
     )
     ap.add_argument("--csv", default=str(RESULTS / "work_precision.csv"))
     ap.add_argument("--png", default=str(ROOT / "docs" / "img" / "work_precision.png"))

@@ -20,6 +20,8 @@ handful of parameters (see `experiments/bench_fit.py`). The residual Jacobian us
 Levenberg-Marquardt step and the covariance is always forward mode.
 """
 
+import dataclasses
+
 import diffrax
 import jax
 import jax.numpy as jnp
@@ -75,7 +77,11 @@ class Problem:
         for idx in self.groups:
             es = [self.experiments[i] for i in idx]
             e0 = es[0]
-            self._static.append((e0.model, e0.settings, e0.channels, e0.uniform))
+            # no channel (CHANNELS: p_gas, p_hyd, x) needs the energy bookkeeping: solving
+            # without its 8 integrals cuts the traced program and the forward-mode tangents
+            # (13 -> 5 states) at the same physics (they are quadratures, `Accumulator.energy`)
+            model = dataclasses.replace(e0.model, energy=False)
+            self._static.append((model, e0.settings, e0.channels, e0.uniform))
             self._batches.append(
                 dict(
                     params=_stack([e.params for e in es]),
