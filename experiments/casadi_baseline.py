@@ -229,19 +229,20 @@ def montecarlo(cfg, ts, n, base_rtols, jax_rtols, reps, threads, block, label):
         for r, F in fs.items():
             ys, wall, cpu = run_map(F, models, threads)
             times["casadi", r].append((wall, cpu))
-            errs["casadi", r] = max(p_err(ys[i], refs[i]) for i in range(n))
+            errs["casadi", r] = [p_err(ys[i], refs[i]) for i in range(n)]
         for r, eng in engines.items():
             t, c = time.perf_counter(), time.process_time()
             res = eng.run(rows)
             times["jaxacc", r].append((time.perf_counter() - t, time.process_time() - c))
             p = np.asarray(res["traj"]["p_hyd"])
-            errs["jaxacc", r] = max(
+            errs["jaxacc", r] = [
                 float(np.max(np.abs(p[i] - refs[i][:, 4])) / np.max(np.abs(refs[i][:, 4])))
                 for i in range(n)
-            )
+            ]
     out = []
     for (kind, r), tt in times.items():
-        wall, cpu = min(tt)
+        wall, cpu = min(w for w, _ in tt), min(c for _, c in tt)
+        e = errs[kind, r]
         out.append(
             dict(
                 solver=f"{label} map" if kind == "casadi" else "jaxacc Batch",
@@ -250,13 +251,14 @@ def montecarlo(cfg, ts, n, base_rtols, jax_rtols, reps, threads, block, label):
                 threads=threads,
                 wall_per_sample_s=wall / n,
                 cpu_per_sample_s=cpu / n,
-                max_member_p_hyd_error=errs[kind, r],
+                max_member_p_hyd_error=max(e),
+                median_member_p_hyd_error=float(np.median(e)),
             )
         )
         print(
             f"{out[-1]['solver']:24s} rtol {r:7.0e}: {wall / n * 1e3:7.2f} ms/sample wall, "
-            f"{cpu / n * 1e3:7.2f} ms/sample CPU ({threads} threads, {n} members); max member "
-            f"p_hyd error {errs[kind, r]:.2e}",
+            f"{cpu / n * 1e3:7.2f} ms/sample CPU ({threads} threads, {n} members); member "
+            f"p_hyd error max {max(e):.2e}, median {np.median(e):.2e}",
             flush=True,
         )
     return out
