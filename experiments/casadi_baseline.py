@@ -289,6 +289,8 @@ def main():
     ap.add_argument("--mc-solver", default="CasADi IDAS tuned", choices=list(SOLVERS))
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--skip-single", action="store_true")
+    ap.add_argument("--skip-check", action="store_true")
+    ap.add_argument("--results", default="casadi_baseline", help="results file name")
     args = ap.parse_args()
     machine = begin()
     import jaxacc
@@ -297,8 +299,11 @@ def main():
     model = bn.Model(cfg)
     ts = bn.settings_of(cfg, args.rate)
     print(f"case: {args.config}, {ts[-1]} s, {len(ts)} samples; casadi {ca.__version__}")
-    jref = bn.jaxacc_reference(cfg, args.rate)
-    figures = dict(casadi=ca.__version__, check=check(cfg, model, ts, jref))
+    need = not (args.skip_check and args.skip_single)
+    jref = bn.jaxacc_reference(cfg, args.rate) if need else None
+    figures = dict(casadi=ca.__version__)
+    if not args.skip_check:
+        figures["check"] = check(cfg, model, ts, jref)
     if not args.skip_single:
         figures["single"] = single(model, ts, jref, args.solvers, args.rtols, args.reps)
     if args.members:
@@ -313,7 +318,7 @@ def main():
             args.block,
             args.mc_solver,
         )
-    write_results("casadi_baseline", args, machine, figures)
+    write_results(args.results, args, machine, figures)
 
 
 if __name__ == "__main__":
