@@ -38,8 +38,8 @@ from jaxacc.studies import montecarlo, sampling
 from jaxacc.studies.batch import Batch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import baseline_numpy as bn  # noqa: E402
-from work_precision import interp_time, machine, reference  # noqa: E402
+import baseline_numpy as bn
+from work_precision import interp_time, machine, reference
 
 jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
 

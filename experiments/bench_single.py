@@ -24,8 +24,8 @@ import numpy as np
 import jaxacc
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import baseline_numpy as bn  # noqa: E402
-from work_precision import jaxacc_states, jaxacc_variant, machine, reference  # noqa: E402
+import baseline_numpy as bn
+from work_precision import jaxacc_states, jaxacc_variant, machine, reference
 
 jaxacc.setup.configure_process()  # float64 and the compilation cache, as the CLI does
 

@@ -20,6 +20,8 @@ handful of parameters (see `experiments/bench_fit.py`). The residual Jacobian us
 Levenberg-Marquardt step and the covariance is always forward mode.
 """
 
+import dataclasses
+
 import diffrax
 import equinox as eqx
 import jax
@@ -163,7 +165,13 @@ class Problem:
         for idx in self.groups:
             es = [self.experiments[i] for i in idx]
             e0 = es[0]
-            static.append((e0.model, e0.settings, e0.channels, e0.uniform))
+            # no channel (CHANNELS: p_gas, p_hyd, x) needs the energy bookkeeping: solving
+            # without its 8 integrals cuts the traced program and the forward-mode tangents
+            # (13 -> 5 states) at the same physics (they are quadratures, `Accumulator.energy`)
+            model = e0.model
+            if model.energy:  # a `GasSpring` has no bookkeeping to drop
+                model = dataclasses.replace(model, energy=False)
+            static.append((model, e0.settings, e0.channels, e0.uniform))
             self._batches.append(
                 dict(
                     params=_stack([e.params for e in es]),
