@@ -263,15 +263,13 @@ def run_fit(
     resume: the local fit alone), assesses (`fitting.diagnostics.assess`, profile intervals of
     the keys in `profile`, or all free keys for `profile == "all"`), prints the warnings on
     stderr and writes fitted.toml, report.json and fit.png."""
-    import sys
 
     from jaxacc.errors import ConfigError
     from jaxacc.io.config import load
     from jaxacc.io.measurements import check_fittable, experiment, read_measurement
+    from jaxacc.studies.checkpoint import OutLock
 
-    from .diagnostics import assess
     from .loss import Problem
-    from .multistart import fit_global
     from .transforms import FreeParameters
 
     _count("--iterations", iterations)
@@ -294,6 +292,23 @@ def run_fit(
         check_resume(out, inputs)
     experiments = [experiment(cfg, m) for m in measurements]
     problem = Problem(experiments, keys)
+    with OutLock(out):  # one run per folder, as sweep and montecarlo
+        return _fit_into(cfg, problem, out, inputs, resume, starts, iterations, adam_steps,
+                         progress, profile)  # fmt: skip
+
+
+def _fit_into(cfg, problem, out, inputs, resume, starts, iterations, adam_steps, progress, profile):
+    """`run_fit` once its inputs are checked and `out` is locked: fit, assess, write the files
+    (staged: all three or none, `jaxacc.io.outputs.Outputs`)."""
+    import sys
+
+    from jaxacc.io.outputs import Outputs
+    from jaxacc.io.plausibility import range_warnings
+    from jaxacc.physics import parameters as P
+
+    from .diagnostics import assess
+    from .multistart import fit_global
+
     out.mkdir(parents=True, exist_ok=True)
     if not resume:
         write_json(out / INPUTS_FILE, inputs)
@@ -309,14 +324,19 @@ def run_fit(
     )
     diag = assess(problem, result, profile_keys=profile)
     diag["r"] = result["r"]
+    fitted = P.set_many(cfg.params, result["values"])
+    diag["warnings"] = [*diag["warnings"], *range_warnings(cfg.model, fitted)]
     for w in diag["warnings"]:
         print(f"jaxacc: warning: {w}", file=sys.stderr)
     rep = report_dict(problem.free, result, diag)
-    paths = [out / "fitted.toml", out / "report.json", out / "fit.png"]
-    paths[0].write_text(dumps_toml(fitted_config(cfg, result["values"])))
-    write_json(paths[1], _finite_or_null(rep))
-    plot_fit(paths[2], problem, result["u"], result["history"], diag)
-    return rep, paths
+    with Outputs(out) as stage:
+        with stage.writing("fitted.toml") as p:
+            p.write_text(dumps_toml(fitted_config(cfg, result["values"])))
+        with stage.writing("report.json") as p:
+            write_json(p, _finite_or_null(rep))
+        with stage.writing("fit.png") as p:
+            plot_fit(p, problem, result["u"], result["history"], diag)
+    return rep, stage.final(["fitted.toml", "report.json", "fit.png"])
 
 
 def _finite_or_null(obj):

@@ -57,14 +57,20 @@ def _read(out, names):
 
 
 @pytest.fixture(scope="module")
-def reference(cfg, short_toml, tmp_path_factory):
-    """The in-process files: Monte Carlo and (through the command) a sweep."""
+def mc_reference(cfg, tmp_path_factory):
+    """The in-process Monte Carlo files."""
     mc = tmp_path_factory.mktemp("mc_ref")
     _mc(cfg, mc)
+    return _read(mc, MC_FILES)
+
+
+@pytest.fixture(scope="module")
+def reference(mc_reference, short_toml, tmp_path_factory):
+    """The in-process files: Monte Carlo and (through the command) a sweep."""
     sw = tmp_path_factory.mktemp("sweep_ref")
     sets = [a for s in SETS for a in ("--set", s)]
     assert cli.main(["sweep", str(short_toml), *sets, "--out", str(sw)]) == 0
-    return dict(mc=_read(mc, MC_FILES), sweep=_read(sw, SWEEP_FILES))
+    return dict(mc=mc_reference, sweep=_read(sw, SWEEP_FILES))
 
 
 @pytest.fixture(scope="module")
@@ -111,10 +117,10 @@ def _slow_down(seconds):
     cluster._worker_batch = slow
 
 
-@pytest.mark.slow
-def test_worker_killed_mid_run_gives_the_same_bytes(cfg, reference, local_client, tmp_path):
+def test_worker_killed_mid_run_gives_the_same_bytes(cfg, mc_reference, local_client, tmp_path):
     """Once the first chunk is back, SIGKILL a worker that is running a chunk: Dask reruns that
-    chunk elsewhere (and the worker's nanny starts a new worker process)."""
+    chunk elsewhere (and the worker's nanny starts a new worker process). In the default suite:
+    the capability users rely on at scale (each worker compiles once, from the cache)."""
     import cloudpickle
 
     cloudpickle.register_pickle_by_value(sys.modules[__name__])
@@ -138,7 +144,7 @@ def test_worker_killed_mid_run_gives_the_same_bytes(cfg, reference, local_client
     finally:
         montecarlo.chunk_results = real
     assert killed and killed[0] not in local_client.run(os.getpid).values()
-    assert _read(tmp_path, MC_FILES) == reference["mc"]
+    assert _read(tmp_path, MC_FILES) == mc_reference
 
 
 @pytest.fixture(scope="module")
@@ -353,3 +359,63 @@ def test_sweep_resume_recomputes_only_missing_chunks(cfg, tmp_path):
     sweep.run(cfg, values, out, resume=True, **kw)
     assert first.stat().st_mtime_ns == stamp and last.exists()
     assert (out / "sweep.csv").read_bytes() == (tmp_path / "ref" / "sweep.csv").read_bytes()
+
+
+@pytest.fixture
+def http_server():
+    """An HTTP server on 127.0.0.1 (answers TCP, never speaks Dask): its tcp:// address."""
+    import http.server
+
+    srv = http.server.ThreadingHTTPServer(("127.0.0.1", 0), http.server.BaseHTTPRequestHandler)
+    thread = threading.Thread(target=srv.serve_forever, daemon=True)
+    thread.start()
+    yield f"tcp://127.0.0.1:{srv.server_address[1]}"
+    srv.shutdown()
+    srv.server_close()
+
+
+def test_not_a_dask_scheduler_is_one_line_exit_1(
+    short_toml, tmp_path, capsys, http_server, monkeypatch
+):
+    """`--scheduler` at a port that answers TCP but is no Dask scheduler (distributed.Client
+    would wait forever): exit 1 within the handshake timeout (20 s; 2 s here), one line,
+    nothing written."""
+    monkeypatch.setattr(cluster, "HANDSHAKE_TIMEOUT", 2.0)
+    out = tmp_path / "out"
+    start = time.monotonic()
+    rc = cli.main(["sweep", str(short_toml), "--set", SETS[0], "--out", str(out), "--scheduler",
+                   http_server])  # fmt: skip
+    assert time.monotonic() - start < cluster.HANDSHAKE_TIMEOUT + 10.0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 1 and len(err) == 1 and f"not a Dask scheduler at {http_server}" in err[0], err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("address", ["not a url!!", "tcp://127.0.0.1:port", "ftp://host:1"])
+def test_bad_scheduler_address_is_one_line_exit_2(short_toml, tmp_path, capsys, address):
+    out = tmp_path / "out"
+    rc = cli.main(["montecarlo", str(short_toml), "--samples", "4", "--out", str(out),
+                   "--scheduler", address])  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and repr(address) in err[0], err
+    assert not out.exists()
+
+
+def test_damaged_chunk_is_named_and_recomputed(cfg, tmp_path, capsys):
+    """A chunk truncated after it was written (a copy cut short, a full disk): `--resume`
+    names it, computes it again and gives the files of an uninterrupted run."""
+    values = sweep.parse_sets(
+        ["geometry.piston_diameter=0.09,0.1", "friction.coulomb=150,160,170,180"], cfg
+    )  # the compiled program of the test above
+    kw = dict(chunk=4, block=4, progress=False, plots=False)
+    sweep.run(cfg, values, tmp_path, **kw)
+    ref = (tmp_path / "sweep.csv").read_bytes()
+    first, second = sorted((tmp_path / "checkpoint").glob("chunk_*.npz"))
+    second.write_bytes(second.read_bytes()[:100])  # BadZipFile if read as it is
+    (tmp_path / "sweep.csv").unlink()
+    capsys.readouterr()
+    sweep.run(cfg, values, tmp_path, resume=True, **kw)
+    err = capsys.readouterr().err
+    assert f"checkpoint chunk {second} (rows 4:8) is damaged (checksum mismatch)" in err
+    assert (tmp_path / "sweep.csv").read_bytes() == ref
+    assert len(list((tmp_path / "checkpoint").glob("chunk_*.npz"))) == 2

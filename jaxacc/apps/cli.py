@@ -10,8 +10,11 @@ module imports nothing that imports equinox before `main` has made them.
 """
 
 import argparse
+import errno
 import json
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -30,6 +33,8 @@ def _simulate(args):
 
 def _simulate_into(args, cfg, out):
     from ..io import plots, report
+    from ..io.outputs import Outputs
+    from ..io.plausibility import range_warnings
     from ..solve.compiled import simulate_cached
 
     start = time.perf_counter()
@@ -37,12 +42,17 @@ def _simulate_into(args, cfg, out):
     sol.ts.block_until_ready()
     wall = time.perf_counter() - start
     summary = report.summary(cfg.model, cfg.params, sol, wall_time=wall)
-    report.write_trajectory(out / "trajectory.csv", report.columns(cfg.model, sol))
-    report.write_json(out / "summary.json", summary)
-    written = plots.simulation(out, cfg.model, cfg.params, sol, title=Path(args.config).stem)
-    print(f"wrote {out / 'trajectory.csv'}")
-    print(f"wrote {out / 'summary.json'}")
-    for p in written:
+    summary["warnings"] = range_warnings(cfg.model, cfg.params, summary)
+    for w in summary["warnings"]:
+        print(f"jaxacc: warning: {w}", file=sys.stderr)
+    with Outputs(out) as stage:
+        with stage.writing("trajectory.csv") as p:
+            report.write_trajectory(p, report.columns(cfg.model, sol))
+        with stage.writing("summary.json") as p:
+            report.write_json(p, summary)
+        with stage.writing("the plots"):
+            pngs = plots.simulation(stage.dir, cfg.model, cfg.params, sol, Path(args.config).stem)
+    for p in stage.final(["trajectory.csv", "summary.json", *pngs]):
         print(f"wrote {p}")
     if summary["status"] != "ok":
         print(
@@ -242,11 +252,28 @@ def _cluster_options(p):
     )
 
 
+# I/O errors that are the machine's, not the user's: no space, quota, a failing device.
+DEVICE_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EFBIG)
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def _sigterm_as_interrupt():
+    """SIGTERM (a batch system's time limit, `kill`) is handled as Ctrl-C: the lock is released,
+    staged outputs are removed, the checkpoint is kept (exit 130). Returns the previous handler."""
+    if threading.current_thread() is not threading.main_thread():
+        return signal.getsignal(signal.SIGTERM)
+    return signal.signal(signal.SIGTERM, _raise_interrupt)
+
+
 def main(argv=None):
     args = parser().parse_args(argv)
     from ..setup import configure_process
 
     configure_process()
+    previous = _sigterm_as_interrupt()
     try:
         return args.func(args)
     except ClusterError as e:  # not the user's input: the run stopped, its checkpoint is kept
@@ -255,13 +282,16 @@ def main(argv=None):
     except JaxaccError as e:
         print(f"jaxacc: error: {e}", file=sys.stderr)
         return 2
-    except OSError as e:  # an output folder that cannot be written, a file in the way, ...
+    except OSError as e:  # a full disk (exit 1); a folder that cannot be written (exit 2)
         where = f": {e.filename}" if e.filename else ""
         print(f"jaxacc: error: {e.strerror or e}{where}", file=sys.stderr)
-        return 2
+        return 1 if e.errno in DEVICE_ERRNOS else 2
     except KeyboardInterrupt:
         print("jaxacc: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

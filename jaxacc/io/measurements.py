@@ -204,12 +204,50 @@ def check_fittable(m: Measurement, cfg=None):
                 f"{m.path}: row {int(bad[0]) + 2}, column {c!r}: {v[bad[0]]:g} is outside the "
                 f"plausible range [{lo:g}, {hi:g}] {unit} (SI units expected)"
             )
+    check_not_constant(m)
+
+
+def check_not_constant(m: Measurement):
+    """Refuse a measured channel that is constant in every row (a stuck or unplugged sensor): it
+    carries no information, and its noise estimate would be the floor (~1e-6 Pa), so it would
+    outweigh every other channel."""
     for c, v in m.channels.items():
         if np.ptp(v) == 0.0:
             raise DataError(
-                f"{m.path}: column {c!r} is constant ({v[0]:g}) in all {n} rows: it carries no "
-                "information and no noise estimate; drop the column"
+                f"{m.path}: column {c!r} is constant ({v[0]:g}) in all {len(m.t)} rows: it "
+                "carries no information and no noise estimate (a stuck sensor?); drop the column"
             )
+
+
+PRESSURE_SCALE = 100.0  # a stream's median pressure this far from the config's precharge: units
+
+
+def check_stream(m: Measurement, cfg):
+    """Refuse a monitoring stream the config cannot describe: a constant channel
+    (`check_not_constant`), or pressures whose median lies more than a factor `PRESSURE_SCALE`
+    from the config's precharge pressure (a stream in MPa or bar, not Pa)."""
+    check_not_constant(m)
+    p0 = _precharge(cfg)
+    cols = {"p_line": m.input} if m.quantity == "pressure" else {}
+    cols |= {c: m.channels[c] for c in ("p_gas", "p_hyd") if c in m.channels}
+    for c, v in cols.items():
+        med = float(np.median(np.abs(np.asarray(v, float))))
+        if not p0 / PRESSURE_SCALE <= med <= p0 * PRESSURE_SCALE:
+            hint = "is it in MPa?" if med < p0 else "is it in Pa (SI)?"
+            raise DataError(
+                f"{m.path}: column {c!r}: its median {med:g} Pa is {med / p0:.3g} times the "
+                f"config's precharge pressure {p0:g} Pa: {hint}"
+            )
+
+
+def _precharge(cfg):
+    """The precharge pressure [Pa] of `cfg` (from the gas mass at ambient temperature when the
+    config gives the mass)."""
+    g = cfg.params.gas
+    if g.precharge_pressure is not None:
+        return float(g.precharge_pressure)
+    nu = cfg.params.geometry.gas_volume / g.mass
+    return float(cfg.model.eos.pressure(cfg.params.ambient.temperature, nu))
 
 
 def load_experiment(cfg, path, sigma=None) -> Experiment:

@@ -22,12 +22,18 @@ class Key:
     low: float | None = None  # exclusive lower bound
     low_inclusive: float | None = None
     high_inclusive: float | None = None
+    high: float | None = None  # exclusive upper bound
     choices: tuple = ()
     doc: str = ""
 
 
 POS = dict(low=0.0)
 NONNEG = dict(low_inclusive=0.0)
+# Where no equation of state of nitrogen here means anything: below the triple point or above
+# 2000 K, above 2200 MPa (the reference equation's limit). Refused; the narrower ranges in which
+# the equations were checked are warned about (`io.plausibility`).
+GAS_T = dict(low_inclusive=63.15, high_inclusive=2000.0)
+GAS_P = dict(high_inclusive=2.2e9)
 
 SCHEMA = {
     "geometry": {
@@ -46,8 +52,8 @@ SCHEMA = {
     "gas": {
         "model": Key("str", "bwr", choices=("bwr", "ideal", "span2000")),
         "cv_model": Key("str", "ideal", choices=("ideal", "real")),
-        "precharge_pressure": Key(default=None, **POS, doc="[Pa] at x = 0"),
-        "precharge_temperature": Key(default=None, **POS, doc="[K]"),
+        "precharge_pressure": Key(default=None, **POS, **GAS_P, doc="[Pa] at x = 0"),
+        "precharge_temperature": Key(default=None, **GAS_T, doc="[K]"),
         "mass": Key(default=None, **POS, doc="[kg], instead of the precharge keys"),
         "thermal_time_constant": Key(**POS, doc="tau [s]"),
     },
@@ -74,17 +80,17 @@ SCHEMA = {
         "stiffness": Key(default=1.0e9, **POS, doc="k [N/m] of the Hunt-Crossley contact"),
         "damping": Key(default=5.0, **NONNEG, doc="beta [s/m] of the Hunt-Crossley contact"),
     },
-    "ambient": {"temperature": Key(**POS, doc="[K]")},
+    "ambient": {"temperature": Key(**GAS_T, doc="[K]")},
     "initial": {
         "position": Key(default=None, **NONNEG, doc="[m]"),
-        "gas_temperature": Key(default=None, **POS, doc="[K]"),
+        "gas_temperature": Key(default=None, **GAS_T, doc="[K]"),
     },
     "simulation": {
         "duration": Key(**POS, doc="[s]"),
         "sample_rate": Key(**POS, doc="[Hz] of the saved trajectory"),
         "solver": Key("str", "Kvaerno5"),
-        "rtol": Key(default=1e-6, **POS),
-        "atol": Key(default=1e-9, **POS),
+        "rtol": Key(default=1e-6, **POS, high=1.0, doc="relative tolerance, < 1"),
+        "atol": Key(default=1e-9, **POS, high=1.0, doc="absolute tolerance (scaled states), < 1"),
         "max_steps": Key("int", 200_000, low=0.0, high_inclusive=2**31 - 1),
         "dense_output": Key(
             "str",
@@ -117,6 +123,9 @@ INPUT_KEYS = {n: k for shape in INPUT_SCHEMA.values() for n, k in shape.items() 
 # Saved samples of one run at most (SPEC section 3): ~20 series of 8 bytes per sample is ~0.8 GB
 # in memory and ~2 GB of trajectory.csv; refused before anything is allocated.
 MAX_SAMPLES = 5_000_000
+# Cases of one sweep or Monte Carlo run at most: the cases table, the metrics and the per-case
+# checks are held in memory (~1 kB a case); a 1e8-case product is refused before it is built.
+MAX_CASES = 1_000_000
 
 
 def key_spec(key):
@@ -139,6 +148,8 @@ def bound_error(key, spec: Key, v):
         return f"{key}: must be >= {spec.low_inclusive:g}, got {v:g}"
     if spec.high_inclusive is not None and not v <= spec.high_inclusive:
         return f"{key}: must be <= {spec.high_inclusive:g}, got {v:g}"
+    if spec.high is not None and not v < spec.high:
+        return f"{key}: must be < {spec.high:g}, got {v:g}"
     return None
 
 

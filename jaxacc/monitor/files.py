@@ -98,28 +98,41 @@ def run_files(config, data, out=None, alarm=0.95):
     from pathlib import Path
 
     from ..io.config import load
-    from ..io.measurements import read_measurement
-    from ..io.report import write_json
+    from ..io.measurements import check_stream, read_measurement
+    from ..studies.checkpoint import OutLock
 
     if not (0.0 < alarm < 10.0):
         raise ConfigError(f"--precharge-alarm: {alarm:g} is not a fraction of the precharge")
     cfg = load(config)
     meas = read_measurement(data)
+    check_stream(meas, cfg)  # a stuck sensor, a stream in MPa
     out = Path(out or Path("runs") / f"monitor_{Path(data).stem}")
-    out.mkdir(parents=True, exist_ok=True)
+    with OutLock(out):
+        return _monitor_into(cfg, meas, Path(data), out, alarm)
+
+
+def _monitor_into(cfg, meas, data, out, alarm):
+    """`run_files` once the inputs are checked and `out` is locked."""
     import time
 
+    from ..io.report import write_json
+
+    first = []  # the first sample compiles the filter's update: the throughput excludes it
     start = time.perf_counter()
-    rows, mon, noise = run_stream(cfg, meas, alarm)
-    wall = time.perf_counter() - start
+    rows, mon, noise = run_stream(
+        cfg, meas, alarm, progress=lambda k: first.append(time.perf_counter()) if k == 0 else None
+    )
+    wall = max(time.perf_counter() - first[0], 1e-9)
+    compile_time = first[0] - start
     unknown = rows[-1]["unidentified"]
     span = float(meas.t[-1] - meas.t[0])
     summary = dict(
         samples=len(rows),
         duration=span,
-        wall_time=wall,
-        real_time_factor=span / wall,
-        sample_rate_sustained=len(rows) / wall,
+        wall_time=wall,  # after the first sample (compilation: `first_sample_time`)
+        first_sample_time=compile_time,
+        real_time_factor=span / wall,  # samples 1..n-1 cover t[0]..t[-1]
+        sample_rate_sustained=(len(rows) - 1) / wall,
         channels=list(mon.channels),
         noise=noise,
         alarm_threshold=mon.alarm_threshold,
@@ -134,8 +147,6 @@ def run_files(config, data, out=None, alarm=0.95):
     write_json(paths[1], mon.alarms)
     write_json(paths[2], summary)
     paths.append(
-        plot_monitor(
-            out / "monitor.png", rows, mon.alarms, mon.alarm_threshold, unknown, Path(data).name
-        )
+        plot_monitor(out / "monitor.png", rows, mon.alarms, mon.alarm_threshold, unknown, data.name)
     )
     return summary, paths

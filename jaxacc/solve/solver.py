@@ -27,7 +27,10 @@ def _status(result, states, steps, before):
     cavitated = jnp.any(jnp.where(jnp.isfinite(p_hyd), p_hyd, 1.0) < 0.0)
     conditions = [
         before != S.OK,
-        (steps == 0) & (result != R.successful) & (result != R.event_occurred),
+        (steps == 0)
+        & (result != R.successful)
+        & (result != R.event_occurred)
+        & (result != R.max_steps_reached),  # max_steps = 1: the limit is the cause
         result == R.event_occurred,
         result == R.max_steps_reached,
         (result == R.nonlinear_divergence) | (result == R.nonlinear_max_steps_reached),
@@ -124,6 +127,8 @@ def simulate(model: Accumulator, params: Parameters, settings: Settings, adjoint
             model, fast, settings.sample_times, ys[0], ys[1], (params, derived), jumps
         )
     ys = jnp.where(go, ys * derived.scales, jnp.nan)
+    # the sample at t = 0 is the initial state, also when no step was accepted (max_steps = 1)
+    ys = ys.at[0].set(jnp.where(go & (ts[0] == 0.0), y0_phys, ys[0]))
     states = {n: ys[:, i] for i, n in enumerate(model.state_names)}
     _, outputs = jax.vmap(lambda t, y: model.evaluate(t, y, params, derived))(ts, ys)
     outputs = {k: jnp.broadcast_to(v, ts.shape) for k, v in outputs.items()}

@@ -29,6 +29,8 @@ import dataclasses
 import functools
 import logging
 import pickle
+import socket
+import struct
 import time
 
 import numpy as np
@@ -37,6 +39,7 @@ from ..errors import ClusterError, ConfigError
 from .batch import Batch
 
 NO_WORKER_TIMEOUT = 120.0  # [s] without any worker before a Dask run gives up
+HANDSHAKE_TIMEOUT = 20.0  # [s] for a tcp:// address to send the first bytes of a Dask handshake
 
 
 @dataclasses.dataclass(frozen=True)
@@ -131,6 +134,61 @@ def chunk_results(
             yield from _on_dask(c, job, padded, parts, bar, no_worker_timeout)
 
 
+def check_options(workers, scheduler, timeout=None):
+    """Refuse bad cluster options before a run writes anything: `--workers` and `--scheduler`
+    together, `--workers < 1`, an address that does not parse (ConfigError, exit 2), and a
+    `tcp://` address where nothing listens or something that is not a Dask scheduler does
+    (`ClusterError`, exit 1): `distributed.Client` would wait forever on, e.g., an HTTP server."""
+    if workers is not None and scheduler is not None:
+        raise ConfigError("give --workers or --scheduler, not both")
+    if workers is not None and workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    if scheduler is not None:
+        _probe(scheduler, HANDSHAKE_TIMEOUT if timeout is None else timeout)
+
+
+def _probe(address, timeout):
+    """Parse `address`; for tcp://, connect and read the first Dask frame header (a Dask server
+    writes its handshake as soon as it accepts: 8 bytes of message length, 8 of frame count)."""
+    from distributed.comm import parse_address, parse_host_port
+    from distributed.comm.registry import backends
+
+    bad = f"--scheduler {address!r}: not a Dask scheduler address (e.g. tcp://host:8786)"
+    try:
+        scheme, loc = parse_address(address)
+        if scheme not in backends:
+            raise ValueError(f"unknown protocol {scheme!r}")
+        if scheme != "tcp":
+            return  # tls://, inproc://, ucx://: left to distributed
+        host, port = parse_host_port(loc)
+    except (ValueError, TypeError) as e:
+        raise ConfigError(f"{bad}: {e}") from None
+    deadline = time.monotonic() + timeout
+    try:
+        with socket.create_connection((host, port), timeout=timeout) as s:
+            head = b""
+            while len(head) < 16 and time.monotonic() < deadline:
+                s.settimeout(max(deadline - time.monotonic(), 0.01))
+                try:
+                    got = s.recv(16 - len(head))
+                except TimeoutError:
+                    break
+                if not got:
+                    break
+                head += got
+    except OSError as e:
+        raise ClusterError(f"cannot reach the Dask scheduler at {address}: {e}") from None
+    if len(head) == 16:
+        length, frames = struct.unpack("<QQ", head)
+        if 16 <= length <= 1 << 20 and 1 <= frames <= 64:
+            return
+    said = f"it sent {head[:16]!r}" if head else f"it sent nothing within {timeout:g} s"
+    raise ClusterError(
+        f"not a Dask scheduler at {address}: the port answers TCP but {said} "
+        "(no Dask handshake; is it the dashboard or another service?)"
+    )
+
+
 class _client:
     """Context manager: the given client, or one on a new LocalCluster / at `scheduler`."""
 
@@ -155,6 +213,7 @@ class _client:
                 self.own.append(cluster)
                 c = distributed.Client(cluster)
             else:
+                _probe(self.scheduler, HANDSHAKE_TIMEOUT)  # Client would hang on a non-Dask port
                 c = distributed.Client(self.scheduler, timeout=30)
         except (OSError, TimeoutError) as e:
             self.__exit__()

@@ -31,12 +31,13 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..io import plots, report
-from ..io.schema import member_errors
+from ..io.outputs import Outputs
+from ..io.schema import MAX_CASES, member_errors
 from ..solve import Status
 from ..solve import metrics as M
 from . import sampling, sensitivity
 from .checkpoint import Checkpoint, OutLock
-from .cluster import Job, chunk_results
+from .cluster import Job, check_options, chunk_results
 from .sensitivity import local_sensitivities as local_sensitivities  # noqa: F401 (public)
 from .sensitivity import spearman as spearman  # noqa: F401 (public)
 from .sketch import BINS as BINS  # noqa: F401 (public)
@@ -132,8 +133,8 @@ def run(
     the chunks on Dask (`cluster.chunk_results`); the files are the same."""
     if not cfg.uncertainty:
         raise ConfigError(f"{cfg.path or 'config'}: [uncertainty] is empty: nothing to sample")
-    if n < 1:
-        raise ConfigError(f"--samples must be >= 1, got {n}")
+    if not 1 <= n <= MAX_CASES:
+        raise ConfigError(f"--samples must be in [1, {MAX_CASES:.0e}], got {n}")
     if not -MAX_SEED - 1 <= seed <= MAX_SEED:
         raise ConfigError(f"--seed must be an integer in [-2**63, 2**63 - 1], got {seed}")
     if chunk < 1:
@@ -142,6 +143,7 @@ def run(
     keys, rows = sampling.sample(cfg.params, cfg.uncertainty, n, seed)
     bad = member_errors(cfg.params, keys, rows)  # the config's bounds and rules, per draw
     bad = np.where(bad != "", np.array(["invalid draw: "], object) + bad, bad)
+    check_options(workers, scheduler)  # before the folder: a bad address leaves nothing
     out = Path(out)
     with OutLock(out):
         job = Job(cfg.model, cfg.params, cfg.settings, keys, block, chunk, TRACKED)
@@ -169,23 +171,28 @@ def run(
                 ck.write(lo, hi, state.absorb(lo, hi, res, ok))
                 if max_chunks is not None and ran >= max_chunks and hi < n:
                     return dict(written=[], n_ok=None, n_failed=None, complete=False)
-        return _write(cfg, out, keys, rows, bad, state, sensitivity, plots)
+        with Outputs(out) as stage:  # all files or none (an interrupted run leaves none)
+            res = _write(cfg, stage, keys, rows, bad, state, sensitivity, plots)
+        return res | dict(written=stage.final(res["written"]))
 
 
-def _write(cfg, out, keys, rows, bad, state, with_sensitivity, with_plots):
+def _write(cfg, stage, keys, rows, bad, state, with_sensitivity, with_plots):
+    """The files of the run, staged in `stage` (`io.outputs.Outputs`)."""
     ok = state.status == OK
-    written = [
-        report.write_cases(
-            out / "samples.csv",
-            keys,
-            rows,
-            state.metrics,
-            state.steps,
-            state.status,
-            reasons=bad,
-            index="sample",
-        )
-    ]
+    out = stage.dir
+    with stage.writing("samples.csv") as p:
+        written = [
+            report.write_cases(
+                p,
+                keys,
+                rows,
+                state.metrics,
+                state.steps,
+                state.status,
+                reasons=bad,
+                index="sample",
+            )
+        ]
     sk = state.sketch
     ts = np.asarray(cfg.settings.ts)
     q = sk.quantiles() if sk is not None and sk.n > 0 else None
@@ -195,22 +202,22 @@ def _write(cfg, out, keys, rows, bad, state, with_sensitivity, with_plots):
             for j, qq in enumerate(QUANTILES):
                 cols[f"{name}_q{round(qq * 100):02d}"] = q[j, v]
         cols["n_samples"] = np.full(len(ts), sk.n)
-        p = out / "bands.csv"
-        np.savetxt(
-            p,
-            np.column_stack(list(cols.values())),
-            delimiter=",",
-            header=",".join(cols),
-            comments="",
-            fmt="%.10g",
-        )
+        with stage.writing("bands.csv") as p:
+            np.savetxt(
+                p,
+                np.column_stack(list(cols.values())),
+                delimiter=",",
+                header=",".join(cols),
+                comments="",
+                fmt="%.10g",
+            )
         written.append(p)
     if with_sensitivity and ok.any():
-        written.append(
-            sensitivity.write(out / "sensitivity.csv", cfg, keys, rows[ok], state.metrics[ok])
-        )
+        with stage.writing("sensitivity.csv") as p:
+            written.append(sensitivity.write(p, cfg, keys, rows[ok], state.metrics[ok]))
     if with_plots and ok.any():
-        if q is not None:
-            written.append(plots.bands(out / "bands.png", ts, TRACKED, q, sk.n))
-        written.append(plots.histograms(out / "metrics.png", state.metrics[ok]))
+        with stage.writing("the plots"):
+            if q is not None:
+                written.append(plots.bands(out / "bands.png", ts, TRACKED, q, sk.n))
+            written.append(plots.histograms(out / "metrics.png", state.metrics[ok]))
     return dict(written=written, n_ok=int(ok.sum()), n_failed=int((~ok).sum()), complete=True)

@@ -29,12 +29,13 @@ import numpy as np
 from ..errors import ConfigError
 from ..io import plots as P
 from ..io import report
-from ..io.schema import bound_errors, member_errors
+from ..io.outputs import Outputs
+from ..io.schema import MAX_CASES, bound_errors, member_errors
 from ..solve import Status
 from ..solve import metrics as M
 from .batch import TRACKED, cartesian
 from .checkpoint import Checkpoint, OutLock
-from .cluster import Job, chunk_results
+from .cluster import Job, check_options, chunk_results
 
 
 def parse_sets(items, cfg):
@@ -47,8 +48,11 @@ def parse_sets(items, cfg):
         if not sep or not key:
             raise ConfigError(f"--set {item!r}: expected KEY=V1,V2,...")
         cfg.require_active(key, "--set")
+        items = vals.split(",")
+        if vals.strip() and not all(v.strip() for v in items):
+            raise ConfigError(f"--set {key}: empty item in {vals!r} (a doubled or trailing comma?)")
         try:
-            values = [float(v) for v in vals.split(",") if v.strip()]
+            values = [float(v) for v in items if v.strip()]
         except ValueError:
             raise ConfigError(
                 f"--set {key}: {vals!r} is not a comma-separated list of numbers"
@@ -62,6 +66,13 @@ def parse_sets(items, cfg):
         out[key] = values
     if not out:
         raise ConfigError("sweep: give at least one --set KEY=V1,V2,...")
+    n = math.prod(len(v) for v in out.values())
+    if n > MAX_CASES:
+        sizes = " x ".join(str(len(v)) for v in out.values())
+        raise ConfigError(
+            f"--set: {sizes} = {n:.3g} cases; at most {MAX_CASES:.0e} per sweep (split the "
+            "sweep or use fewer values)"
+        )
     return out
 
 
@@ -94,6 +105,7 @@ def run(
     invalid = member_errors(cfg.params, keys, rows)  # the config's rules, per case
     if (invalid != "").all():
         raise ConfigError(f"--set: every case breaks a config rule, e.g. {invalid[0]}")
+    check_options(workers, scheduler)  # before the folder: a bad address leaves nothing
     out = Path(out)
     with OutLock(out):
         # the tracked trajectories are dropped, but asking for them makes this the same compiled
@@ -145,9 +157,13 @@ def run(
                 ck.write(lo, hi, rec)
         ok = status == Status.OK
         reasons = [f"invalid: {r}" if r else "" for r in invalid]
-        written = [report.write_cases(out / "sweep.csv", keys, rows, mat, steps, status, reasons)]
-        if plots and ok.any():
-            written += P.sweep(out, keys, rows, mat, ok)
+        with Outputs(out) as stage:  # all files or none (an interrupted run leaves none)
+            with stage.writing("sweep.csv") as p:
+                written = [report.write_cases(p, keys, rows, mat, steps, status, reasons)]
+            if plots and ok.any():
+                with stage.writing("the plots"):
+                    written += P.sweep(stage.dir, keys, rows, mat, ok)
+        written = stage.final(written)
     return dict(
         written=written,
         n_ok=int(ok.sum()),

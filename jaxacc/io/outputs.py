@@ -1,0 +1,64 @@
+"""The result files of one command, all or none: written under temporary names, renamed into the
+`--out` folder once every one is complete.
+
+`Outputs(folder)` is a context manager: the command writes its files into `stage.dir`
+(`DIR/.partial-<pid>/`, same file system, final file names) and, when the block ends without an
+exception, they are moved into DIR one rename each (`os.replace`, atomic per file). On an error,
+Ctrl-C or SIGTERM the staging folder is removed: DIR keeps what it had (a checkpoint, the files of
+an earlier complete run) and gets none of the new files. A `.partial-*` folder left in DIR (the
+process was killed with SIGKILL) says that a run did not finish.
+
+`stage.writing(name)` names the file being written in any I/O error without a file name (a full
+disk raises ENOSPC from `write()`, which knows no path), so the command can say which file failed.
+"""
+
+import contextlib
+import os
+import shutil
+from pathlib import Path
+
+
+class Outputs:
+    """Stage the files of one command in `folder` (see the module docstring)."""
+
+    def __init__(self, folder):
+        self.folder = Path(folder)
+        self.dir = self.folder / f".partial-{os.getpid()}"
+
+    def __enter__(self):
+        self.folder.mkdir(parents=True, exist_ok=True)
+        shutil.rmtree(self.dir, ignore_errors=True)
+        self.dir.mkdir()
+        return self
+
+    @contextlib.contextmanager
+    def writing(self, name):
+        """Context: an OSError without a file name raised inside is given `folder/name`."""
+        try:
+            yield self.dir / name
+        except OSError as e:
+            if e.filename is None:
+                raise OSError(e.errno, e.strerror or str(e), str(self.folder / name)) from e
+            raise
+
+    def final(self, paths):
+        """The paths the staged `paths` will have once committed."""
+        return [self.folder / Path(p).name for p in paths]
+
+    def commit(self):
+        """Move every staged file into the folder (one rename each); returns their paths."""
+        out = []
+        for p in sorted(self.dir.iterdir()):
+            target = self.folder / p.name
+            with self.writing(p.name):
+                os.replace(p, target)
+            out.append(target)
+        self.dir.rmdir()
+        return out
+
+    def __exit__(self, exc_type, *exc):
+        if exc_type is None:
+            self.commit()
+        else:
+            shutil.rmtree(self.dir, ignore_errors=True)
+        return False
