@@ -48,9 +48,33 @@ def _evaluate(problem, u):
     except Exception as e:  # noqa: BLE001 - XlaRuntimeError or ValueError from eqx checks
         if isinstance(e, KeyboardInterrupt):
             raise
-        return dict(r=None, J=None, loss=np.inf, status=int(Status.FAILURE))
-    ok = int(status) == Status.OK and np.all(np.isfinite(r)) and np.all(np.isfinite(J))
-    return dict(r=r, J=J, loss=float(r @ r) if ok else np.inf, status=int(status))
+        cause = f"the solver raised {type(e).__name__}"
+        return dict(r=None, J=None, loss=np.inf, status=int(Status.FAILURE), cause=cause)
+    cause = failure_cause(int(status), r, J)
+    return dict(r=r, J=J, loss=np.inf if cause else float(r @ r), status=int(status), cause=cause)
+
+
+NAN_JACOBIAN = "non-finite Jacobian of a finite solve (a NaN derivative through the solver)"
+
+
+def failure_cause(status, r, J=None):
+    """Why an evaluation cannot be used, or "": the simulation's status, non-finite residuals,
+    or a non-finite Jacobian although the solve itself is finite (`NAN_JACOBIAN`). A point with
+    a cause is a rejected step, counted by cause in the result's `failures`: the fit never
+    moves on a NaN gradient, and never does so silently."""
+    if status != Status.OK:
+        return Status(status).message
+    if not np.all(np.isfinite(r)):
+        return "non-finite residuals of a solve reported ok"
+    if J is not None and not np.all(np.isfinite(J)):
+        return NAN_JACOBIAN
+    return ""
+
+
+def _count_failure(state, evaluation):
+    if evaluation.get("cause"):
+        failures = state.setdefault("failures", {})
+        failures[evaluation["cause"]] = failures.get(evaluation["cause"], 0) + 1
 
 
 def _trial_loss(problem, u):
@@ -127,10 +151,7 @@ def fit(
     u = np.asarray(state["u"], float)
     cur = _evaluate(problem, u)
     if not np.isfinite(cur["loss"]):
-        raise DataError(
-            "the simulation fails at the starting point "
-            f"(status {cur['status']}: {Status(cur['status']).message})"
-        )
+        raise DataError(f"the fit cannot start: at the starting point, {cur['cause']}")
     total = adam_steps + iterations
     bar = None
     if progress:
@@ -145,6 +166,7 @@ def fit(
             upd, adam_state = opt.update(jnp.asarray(grad), adam_state)
             u_new = u + np.asarray(upd)
             new = _evaluate(problem, u_new)
+            _count_failure(state, new)
             if np.isfinite(new["loss"]):
                 u, cur = u_new, new
         else:
@@ -183,6 +205,7 @@ def fit(
         r=cur["r"],
         J=cur["J"],
         minima=state.get("minima"),
+        failures=dict(state.get("failures", {})),  # {cause: rejected evaluations}
     )
 
 
@@ -200,6 +223,7 @@ def _lm_step(problem, u, cur, state):
             return None, None  # converged: nothing left to gain at this noise level
         if _trial_loss(problem, u + step) < cur["loss"]:
             new = _evaluate(problem, u + step)  # the Jacobian only where the step is accepted
+            _count_failure(state, new)
             if new["loss"] < cur["loss"]:
                 state["lam"] = max(state["lam"] / 3.0, 1e-12)
                 return new, step

@@ -325,7 +325,10 @@ def _fit_into(cfg, problem, out, inputs, resume, starts, iterations, adam_steps,
     diag = assess(problem, result, profile_keys=profile)
     diag["r"] = result["r"]
     fitted = P.set_many(cfg.params, result["values"])
-    diag["warnings"] = [*diag["warnings"], *range_warnings(cfg.model, fitted)]
+    rejected = [
+        f"{n} trial point(s) rejected: {cause}" for cause, n in result.get("failures", {}).items()
+    ]
+    diag["warnings"] = [*diag["warnings"], *rejected, *range_warnings(cfg.model, fitted)]
     for w in diag["warnings"]:
         print(f"jaxacc: warning: {w}", file=sys.stderr)
     rep = report_dict(problem.free, result, diag)

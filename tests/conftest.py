@@ -17,7 +17,7 @@ configure_process()
 
 import equinox as eqx  # noqa: E402
 import pytest  # noqa: E402
-from helpers import CONFIGS, REFERENCE_CASES, short  # noqa: E402
+from helpers import CONFIGS, REFERENCE_CASES, RUNS, TRUTH, short  # noqa: E402
 
 import jaxacc  # noqa: E402
 
@@ -62,3 +62,22 @@ def reference_case(simulate_jit):
         return solved[name]
 
     return solve
+
+
+@pytest.fixture(scope="session")
+def truth_cfg(config_100mm):
+    """configs/piston_100mm.toml with the identification truth of tests/helpers.py (tau = 2 s)."""
+    import dataclasses
+
+    from jaxacc.physics import parameters as P
+
+    return dataclasses.replace(config_100mm, params=P.set_many(config_100mm.params, TRUTH))
+
+
+@pytest.fixture(scope="session")
+def rig_truth(truth_cfg):
+    """Noise-free rig runs of `truth_cfg` (`helpers.RUNS`, 0.5 Hz sine, 250 Hz), simulated once
+    per session; `helpers.rig_problem` draws the sensor noise."""
+    from jaxacc.studies import rig
+
+    return {r: rig.truth(truth_cfg, r, d, frequency=0.5) for r, d in RUNS.items()}

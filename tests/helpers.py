@@ -84,6 +84,24 @@ BAD_CONFIGS = {
     ),
     "bad_choice": ('model = "bwr"', 'model = "vdw"', ("gas.model", "'vdw'")),
     "bad_solver": ('solver = "Kvaerno5"', 'solver = "Tsit5"', ("simulation.solver", "implicit")),
+    # issue 25: nonsense that used to run "ok"
+    "rtol_ten": ("rtol = 1.0e-6", "rtol = 10.0", ("simulation.rtol", "must be < 1")),
+    "rtol_one": ("rtol = 1.0e-6", "rtol = 1.0", ("simulation.rtol", "must be < 1")),
+    "ambient_1e5_K": (
+        "\ntemperature = 293.15",
+        "\ntemperature = 1.0e5",
+        ("ambient.temperature", "must be <= 2000"),
+    ),
+    "precharge_below_triple_point": (
+        "precharge_temperature = 293.15",
+        "precharge_temperature = 20.0",
+        ("gas.precharge_temperature", "must be >= 63.15"),
+    ),
+    "precharge_beyond_eos": (
+        "precharge_pressure = 5.0e6",
+        "precharge_pressure = 3.0e9",
+        ("gas.precharge_pressure", "must be <= 2.2e+09"),
+    ),
 }
 
 
@@ -125,3 +143,24 @@ START = {
     "gas.thermal_time_constant": 2.1,
 }
 RUNS = {"sine": 2.0, "step": 4.0}  # run: duration [s]
+
+
+def rig_problem(truth_cfg, rig_truth, seed, start=START):
+    """The `fitting.loss.Problem` of the noisy rig runs `rig_truth` (`{run: noise-free
+    columns}`, the conftest fixture) drawn with `seed`, fitted from `start` (the FREE keys)."""
+    import dataclasses
+
+    from fitting import loss
+    from jaxacc.io import measurements as data
+    from jaxacc.physics import parameters as P
+    from jaxacc.studies import rig
+
+    cfg = dataclasses.replace(truth_cfg, params=P.set_many(truth_cfg.params, start))
+    exps = []
+    for run, cols in rig_truth.items():
+        c = rig.add_noise(cols, run, seed)
+        inp = "q" if "q" in c else "p_line"
+        quantity = "flow" if inp == "q" else "pressure"
+        m = data.Measurement(run, c["t"], quantity, c[inp], None, {k: c[k] for k in data.CHANNELS})
+        exps.append(data.experiment(cfg, m))
+    return loss.Problem(exps, FREE)

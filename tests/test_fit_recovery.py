@@ -10,8 +10,13 @@ issue are in `experiments/bench_fit.py`), sensors of the issue (10 kPa on both p
 - 125 mm, a 0.05 Hz sine (20 s), a 0.25 Hz sine (8 s) and a 5 -> 16 MPa valve opening (12 s);
   free also v_S and the precharge, started off by up to a factor 2.
 
-Targets: F_C, F_S, tau within 2 % (5 % with six free keys), the precharge within 0.5 %, v_S
-within 25 %, and every truth inside 3 reported (Gauss-Newton) std. (The plain
+In the default suite (`test_global_fit_on_the_short_runs`): the same strategy (4 design points,
+one polish) on the 2 s sine and 4 s step of tests/helpers.py (the runs of tests/test_fitting.py,
+whose compiled problem it shares), from starts -50 %, +60 %, -50 %, +100 % off: the tolerances of
+tests/test_fitting.py (6 %, F_v 12 %).
+
+Targets (slow cases): F_C, F_S, tau within 2 % (5 % with six free keys), the precharge within
+0.5 %, v_S within 25 %, and every truth inside 3 reported (Gauss-Newton) std. (The plain
 Levenberg-Marquardt loop from the same starts misses: `experiments/bench_fit.py --local`.)
 """
 
@@ -19,12 +24,10 @@ import dataclasses
 
 import numpy as np
 import pytest
-from helpers import CONFIGS
+from helpers import CONFIGS, FREE, TRUTH, rig_problem
 
 import jaxacc
 from fitting import cases, loss, multistart, uncertainty
-
-pytestmark = pytest.mark.slow
 
 SHORT = {
     "80mm_4": (("sine", 20.0, 0.05), ("valve", 12.0, 6e6, 13e6)),
@@ -47,7 +50,7 @@ def _problem(name, seed=0):
 
 
 @pytest.fixture(scope="module")
-def fitted():
+def fitted():  # only the slow tests use it (the 20 s and 12 s runs)
     """`{case: (case, problem, result, std)}`, each fitted once by the global strategy."""
     out = {}
     for name in SHORT:
@@ -58,6 +61,7 @@ def fitted():
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(SHORT))
 def test_recovers_truth_from_factor_two(fitted, name):
     case, _, res, std = fitted[name]
@@ -70,6 +74,7 @@ def test_recovers_truth_from_factor_two(fitted, name):
         assert abs(value - truth) < 3.0 * s, (k, value, truth, s)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(SHORT))
 def test_minima_listed_best_first(fitted, name):
     case, pr, res, _ = fitted[name]
@@ -81,6 +86,7 @@ def test_minima_listed_best_first(fitted, name):
     assert multistart.distinct(us) == list(range(len(minima)))
 
 
+@pytest.mark.slow
 def test_data_start_reads_friction_and_precharge_off_the_data(fitted):
     """The force-balance start (no solve) is already close: F_C, F_v within 15 %, the
     precharge within 0.2 %, independent of the user's start."""
@@ -121,3 +127,19 @@ def test_design_spans_a_factor_three_each_way():
     assert np.all(ratio[:, 1:] <= 3.0 + 1e-12) and np.all(ratio[:, 1:] >= 1 / 3.0 - 1e-12)
     assert np.all(ratio[:, 1:].max(axis=0) > 2.0) and np.all(ratio[:, 1:].min(axis=0) < 0.5)
     np.testing.assert_array_equal(U[:, len(pr.free) :], 0.0)
+
+
+# the factor-two starts of the 80 mm case, on the short runs' truth
+FACTOR_TWO = dict(zip(FREE, (75.0, 320.0, 200.0, 4.0), strict=True))
+
+
+def test_global_fit_on_the_short_runs(truth_cfg, rig_truth):
+    """The global strategy in the default suite: from starts off by up to a factor two (where
+    a local fit is not asked to succeed), 4 design points and one polish reach the truth within
+    the tolerances of the local fit started 3-5 % off (tests/test_fitting.py)."""
+    pr = rig_problem(truth_cfg, rig_truth, 0, start=FACTOR_TWO)
+    res = multistart.fit_global(pr, starts=4, polish=1, iterations=12, progress=False)
+    for k in FREE:
+        tol = 0.12 if k == "friction.viscous" else 0.06
+        assert res["values"][k] == pytest.approx(TRUTH[k], rel=tol), (k, res["values"][k])
+    assert res["minima"][0]["loss"] == pytest.approx(res["loss"], rel=1e-6)

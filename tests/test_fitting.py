@@ -17,44 +17,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import FREE, RUNS, START, TRUTH, short
+from helpers import FREE, START, TRUTH, rig_problem, short
 
 import jaxacc
 from fitting import loss, optimize, uncertainty
 from fitting.report import dumps_toml, fitted_config
 from jaxacc.errors import ConfigError, DataError
 from jaxacc.io import measurements as data
-from jaxacc.physics import parameters as P
 from jaxacc.studies import rig
 
 
-@pytest.fixture(scope="session")
-def truth_cfg(config_100mm):
-    return dataclasses.replace(config_100mm, params=P.set_many(config_100mm.params, TRUTH))
-
-
-@pytest.fixture(scope="session")
-def rig_truth(truth_cfg):
-    """Noise-free rig runs (simulated once)."""
-    return {r: rig.truth(truth_cfg, r, d, frequency=0.5) for r, d in RUNS.items()}
-
-
 def _problem(truth_cfg, rig_truth, seed, start=START):
-    cfg = dataclasses.replace(truth_cfg, params=P.set_many(truth_cfg.params, start))
-    exps = []
-    for run, cols in rig_truth.items():
-        c = rig.add_noise(cols, run, seed)
-        inp = "q" if "q" in c else "p_line"
-        m = data.Measurement(
-            run,
-            c["t"],
-            "flow" if inp == "q" else "pressure",
-            c[inp],
-            None,
-            {k: c[k] for k in data.CHANNELS},
-        )
-        exps.append(data.experiment(cfg, m))
-    return loss.Problem(exps, FREE)
+    return rig_problem(truth_cfg, rig_truth, seed, start)
 
 
 @pytest.fixture(scope="session")

@@ -1,0 +1,47 @@
+"""`jaxacc monitor` refuses streams it cannot vouch for (issue 25), in one line before anything
+is compiled: a stuck sensor (a constant channel, whose noise estimate would be the floor and
+outweigh every other channel) and a stream whose pressures are orders of magnitude from the
+config's precharge (a stream in MPa, not Pa)."""
+
+import numpy as np
+import pytest
+from helpers import CONFIGS
+
+from jaxacc.apps import cli
+from jaxacc.io.report import write_trajectory
+
+BASE = CONFIGS / "piston_100mm.toml"  # precharge 5 MPa
+
+
+def _stream(path, p_gas, n=300):
+    rng = np.random.default_rng(1)
+    t = np.arange(n) / 100.0
+    cols = dict(
+        t=t,
+        q=1e-4 * np.sin(2 * np.pi * 0.5 * t),
+        p_gas=p_gas(rng, n),
+        p_hyd=5.6e6 + 1e4 * rng.standard_normal(n),
+        x=0.03 + 2e-5 * rng.standard_normal(n),
+    )
+    write_trajectory(path, cols)
+    return path
+
+
+CASES = {
+    "stuck_sensor": (lambda rng, n: np.full(n, 5.6e6), ("'p_gas'", "constant", "stuck sensor")),
+    "in_MPa": (lambda rng, n: 5.6 + 0.01 * rng.standard_normal(n), ("'p_gas'", "is it in MPa?")),
+    "in_mPa": (lambda rng, n: 5.6e9 + 1e7 * rng.standard_normal(n), ("'p_gas'", "is it in Pa")),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_stream_refused_in_one_line(tmp_path, capsys, case):
+    p_gas, words = CASES[case]
+    data = _stream(tmp_path / "stream.csv", p_gas)
+    out = tmp_path / "out"
+    assert cli.main(["monitor", str(BASE), "--data", str(data), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("jaxacc: error: ") and str(data) in err[0], err
+    for w in words:
+        assert w in err[0], (w, err)
+    assert not out.exists()

@@ -1,0 +1,227 @@
+"""Nonsense inputs and faults (issue 25): values outside the range in which the physics was
+checked are warned about by name, a step limit before the first step is reported as such, a
+full disk names its file (exit 1), outputs appear all at once or not at all, SIGTERM is Ctrl-C,
+every command takes the `--out` lock, and a NaN Jacobian is a rejected step with its cause.
+
+Most cases need no new solve: the CLI's solver is replaced by the solution of the shared
+`cycle_100mm` fixture where only the plumbing around it is under test."""
+
+import errno
+import json
+import os
+import signal
+import threading
+
+import numpy as np
+import pytest
+from helpers import BASE_TEXT, CONFIGS, config_with
+
+import jaxacc
+from jaxacc.apps import cli
+from jaxacc.errors import ConfigError
+from jaxacc.io import plausibility, report
+from jaxacc.io.outputs import Outputs
+from jaxacc.solve import Status
+from jaxacc.studies import montecarlo, sweep
+
+BASE = CONFIGS / "piston_100mm.toml"
+
+
+def _errors(capsys):
+    return [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("jaxacc")]
+
+
+def test_range_warnings_name_each_value():
+    """The config's pressure and temperature keys and a run's extremes outside the EOS's
+    checked range (BWR: 1-40 MPa, 250-400 K) are named; the shipped config gives none; the
+    Span (2000) equation was checked to 60 MPa."""
+    cfg = jaxacc.load_config(BASE)
+    assert plausibility.range_warnings(cfg.model, cfg.params, {"p_gas_max": 20e6}) == []
+    hot = config_with(BASE, gas={"precharge_pressure": 1e9}, ambient={"temperature": 450.0})
+    said = plausibility.range_warnings(hot.model, hot.params, {"p_gas_max": 50e6})
+    assert len(said) == 3, said
+    assert said[0].startswith("gas.precharge_pressure = 1000 MPa") and "bwr" in said[0]
+    assert said[1].startswith("ambient.temperature = 450 K") and "250-400 K" in said[1]
+    assert said[2].startswith("p_gas max = 50 MPa")
+    span = config_with(BASE, gas={"model": "span2000"})
+    assert plausibility.range_warnings(span.model, span.params, {"p_gas_max": 50e6}) == []
+
+
+@pytest.fixture
+def solved(monkeypatch, cycle_100mm):
+    """`jaxacc simulate` with its solver replaced by the solution of `cycle_100mm`; returns a
+    list that a test may fill with a callable run before the solution is handed back."""
+    from jaxacc.solve import compiled
+
+    _, _, sol = cycle_100mm
+    before = []
+
+    def fake(model, params, settings):
+        for f in before:
+            f()
+        return sol
+
+    monkeypatch.setattr(compiled, "simulate_cached", fake)
+    return before
+
+
+def test_simulate_warns_on_stderr_and_in_summary(tmp_path, capsys, solved):
+    path = tmp_path / "hot.toml"
+    path.write_text(BASE_TEXT.replace("precharge_pressure = 5.0e6", "precharge_pressure = 1.0e9"))
+    assert cli.main(["simulate", str(path), "--out", str(tmp_path / "out")]) == 0
+    warned = [ln for ln in _errors(capsys) if ln.startswith("jaxacc: warning: ")]
+    assert len(warned) == 1 and "gas.precharge_pressure = 1000 MPa" in warned[0]
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["warnings"] == [warned[0].removeprefix("jaxacc: warning: ")]
+
+
+def test_full_disk_exits_1_naming_the_file(tmp_path, capsys, solved, monkeypatch):
+    """ENOSPC from `write()` knows no file name: the command names trajectory.csv, exits 1 (not
+    the user's mistake), and leaves no half set of outputs and no lock."""
+
+    def full(path, cols):
+        with open(path, "w") as f:
+            f.write("t,x\n")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(report, "write_trajectory", full)
+    out = tmp_path / "out"
+    assert cli.main(["simulate", str(BASE), "--out", str(out)]) == 1
+    said = _errors(capsys)
+    assert len(said) == 1 and "No space left on device" in said[0], said
+    assert said[0].endswith(str(out / "trajectory.csv"))
+    assert sorted(p.name for p in out.iterdir()) == []
+
+
+def test_sigterm_is_handled_as_ctrl_c(tmp_path, capsys, solved):
+    """SIGTERM (a batch system's time limit) while the command runs: exit 130, the lock
+    released, none of the outputs written."""
+    if threading.current_thread() is not threading.main_thread():
+        pytest.skip("signal handlers are installed from the main thread only")
+    solved.append(lambda: os.kill(os.getpid(), signal.SIGTERM))
+    out = tmp_path / "out"
+    handler = signal.getsignal(signal.SIGTERM)
+    assert cli.main(["simulate", str(BASE), "--out", str(out)]) == 130
+    assert _errors(capsys) == ["jaxacc: interrupted"]
+    assert list(out.iterdir()) == []
+    assert signal.getsignal(signal.SIGTERM) is handler  # restored
+
+
+def test_outputs_all_or_none(tmp_path):
+    """Staged files appear in the folder only once all are written; an error leaves the
+    folder as it was (an earlier file kept), with no staging folder."""
+    (tmp_path / "old.csv").write_text("kept")
+    with pytest.raises(RuntimeError), Outputs(tmp_path) as stage:
+        (stage.dir / "a.csv").write_text("1")
+        raise RuntimeError("interrupted")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["old.csv"]
+    with Outputs(tmp_path) as stage:
+        (stage.dir / "a.csv").write_text("1")
+        (stage.dir / "b.png").write_text("2")
+        assert not (tmp_path / "a.csv").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.csv", "b.png", "old.csv"]
+
+
+def test_step_limit_before_first_step(tmp_path, capsys):
+    """`max_steps = 1`: the cause is the step limit (not "first Newton solve failed"), and
+    trajectory.csv holds the t = 0 row, the initial state."""
+    text = BASE_TEXT.replace("duration = 62.5", "duration = 0.5")
+    text = text.replace("sample_rate = 100.0", "sample_rate = 10.0")
+    path = tmp_path / "one_step.toml"
+    path.write_text(text.replace("atol = 1.0e-9", "atol = 1.0e-9\nmax_steps = 1"))
+    out = tmp_path / "out"
+    assert cli.main(["simulate", str(path), "--out", str(out)]) == 1
+    said = _errors(capsys)
+    assert len(said) == 1 and Status.STEP_LIMIT.message in said[0], said
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status_code"] == Status.STEP_LIMIT
+    rows = np.atleast_2d(np.genfromtxt(out / "trajectory.csv", delimiter=",", skip_header=1))
+    cfg = jaxacc.load_config(path)
+    y0 = cfg.model.initial_state(cfg.params, cfg.model.derived(cfg.params))
+    assert rows.shape[0] >= 1 and rows[0, 0] == 0.0
+    assert rows[0, 1] == pytest.approx(float(y0[cfg.model.index("x")]), rel=1e-9)
+
+
+@pytest.mark.parametrize(
+    "item, words",
+    [
+        ("friction.coulomb=100,,200", "empty item"),
+        ("friction.coulomb=100,200,", "empty item"),
+    ],
+)
+def test_empty_set_item_refused(item, words):
+    with pytest.raises(ConfigError, match=words):
+        sweep.parse_sets([item], jaxacc.load_config(BASE))
+
+
+def test_huge_products_refused_before_anything_is_built(tmp_path):
+    cfg = jaxacc.load_config(BASE)
+    many = ",".join(str(100.0 + i) for i in range(10_000))
+    with pytest.raises(ConfigError, match=r"10000 x 10000 = 1e\+08 cases"):
+        sweep.parse_sets([f"friction.coulomb={many}", f"friction.static={many}"], cfg)
+    with pytest.raises(ConfigError, match="--samples must be in"):
+        montecarlo.run(cfg, 10**8, out=tmp_path / "mc")
+    assert not (tmp_path / "mc").exists()
+
+
+def _measurement(path, p=5.6e6, n=200):
+    rng = np.random.default_rng(0)
+    t = np.arange(n) / 100.0
+    cols = dict(
+        t=t,
+        q=1e-4 * np.sin(2 * np.pi * 0.5 * t),
+        p_gas=p + 1e4 * rng.standard_normal(n),
+        x=0.03 + 2e-5 * rng.standard_normal(n),
+    )
+    report.write_trajectory(path, cols)
+    return path
+
+
+def test_fit_and_monitor_take_the_out_lock(tmp_path, capsys):
+    """A folder locked by a live process (this one): `fit` and `monitor` refuse in one line
+    (exit 2) before they compute anything."""
+    data = _measurement(tmp_path / "m.csv")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / ".jaxacc.lock").write_text(f"{os.uname().nodename} {os.getpid()}\n")
+    argvs = [
+        ["fit", str(BASE), "--data", str(data), "--free", "friction.coulomb"],
+        ["monitor", str(BASE), "--data", str(data)],
+    ]
+    for argv in argvs:
+        assert cli.main([*argv, "--out", str(out)]) == 2
+        said = _errors(capsys)
+        assert len(said) == 1 and "in use by another jaxacc run" in said[0], (argv, said)
+    assert sorted(p.name for p in out.iterdir()) == [".jaxacc.lock"]
+
+
+class _NanJacobian:
+    """A two-parameter least-squares problem (residuals u - 1) whose Jacobian is NaN at every
+    point but the start: what jax.grad through a solve returned now and then (issue 25)."""
+
+    def __init__(self):
+        self.free = type("Free", (), {"keys": ["a", "b"]})()
+        self.calls = 0
+
+    def u0(self):
+        return np.zeros(2)
+
+    def values(self, u):
+        return dict(zip(self.free.keys, map(float, u), strict=True))
+
+    def residuals(self, u):
+        return np.asarray(u) - 1.0, 0
+
+    def jacobian(self, u):
+        self.calls += 1
+        J = np.eye(2) if self.calls == 1 else np.full((2, 2), np.nan)
+        return (np.asarray(u) - 1.0, 0), J
+
+
+def test_nan_jacobian_is_a_rejected_step_with_its_cause():
+    from fitting import optimize
+
+    res = optimize.fit(_NanJacobian(), iterations=3, progress=False)
+    assert np.all(np.isfinite(res["u"])) and np.isfinite(res["loss"])
+    assert res["failures"] and set(res["failures"]) == {optimize.NAN_JACOBIAN}
+    assert np.all(np.isfinite(res["J"]))  # the last accepted point's, never a NaN one
