@@ -65,6 +65,7 @@ def _simulate_into(args, cfg, out):
         f"ok: {summary['steps']} steps ({summary['rejected_steps']} rejected), "
         f"p_gas {summary['p_gas_min'] / 1e6:.3f}..{summary['p_gas_max'] / 1e6:.3f} MPa, "
         f"{wall:.2f} s"
+        + (f"; {len(summary['warnings'])} warnings (above)" if summary["warnings"] else "")
     )
     return 0
 

@@ -37,9 +37,9 @@ def eos_name(model):
     return "span2000"
 
 
-def _outside(name, value, bounds, unit, scale, eos):
+def _outside(name, value, bounds, unit, scale, eos, accept_low=None):
     lo, hi = bounds
-    if lo <= value <= hi:
+    if (lo if accept_low is None else accept_low) <= value <= hi:
         return None
     return (
         f"{name} = {value / scale:.4g} {unit} is outside the range in which the {eos} "
@@ -51,7 +51,7 @@ def range_warnings(model, params, extremes=None):
     """Messages, one per value outside `VALIDATED[eos]`: the pressure and temperature keys of
     the config (`params`), and `extremes` (`{"p_gas_max": Pa, "T_gas_min": K, ...}`, e.g. a
     summary.json) of a solved run. Pressures below the range down to one atmosphere are not
-    warned about (an empty accumulator at rest)."""
+    warned about: there every equation here tends to the ideal gas, which is exact in that limit."""
     from ..physics import parameters as P
 
     eos = eos_name(model)
@@ -66,7 +66,7 @@ def range_warnings(model, params, extremes=None):
             values.append((name.replace("_max", " max").replace("_min", " min"), v, name[0]))
     for name, v, kind in values:
         if kind == "p":
-            why = _outside(name, v, (min(p_lo, ATMOSPHERE), p_hi), "MPa", MPA, eos)
+            why = _outside(name, v, (p_lo, p_hi), "MPa", MPA, eos, accept_low=ATMOSPHERE)
         else:
             why = _outside(name, v, t_range, "K", 1.0, eos)
         if why:
