@@ -316,7 +316,13 @@ def test_scheduler_gone_is_one_line_and_resumable(short_toml, tmp_path, capsys, 
     monkeypatch.setattr(cluster, "NO_WORKER_TIMEOUT", 600.0)
     lc = distributed.LocalCluster(n_workers=0, processes=False, dashboard_address=None)
     stop = threading.Timer(3.0, lc.close)
-    stop.start()
+    real = cluster._on_dask
+
+    def connected(*args):  # the clock starts once the client is connected (a loaded machine)
+        stop.start()
+        yield from real(*args)
+
+    monkeypatch.setattr(cluster, "_on_dask", connected)
     try:
         with dask.config.set({"distributed.comm.timeouts.connect": "5s"}):
             rc = cli.main(
