@@ -47,6 +47,24 @@ def test_range_warnings_name_each_value():
     assert plausibility.range_warnings(span.model, span.params, {"p_gas_max": 50e6}) == []
 
 
+def test_input_table_not_covering_the_run_is_warned(tmp_path):
+    (tmp_path / "late.csv").write_text("t,q\n5.0,0.0\n6.0,1e-4\n7.0,0.0\n")
+    text = BASE_TEXT.replace(
+        'kind = "flow_sine"\namplitude = 1.0e-4\nfrequency = 0.032\noffset = 0.0',
+        'kind = "csv"\npath = "late.csv"',
+    )
+    (tmp_path / "late.toml").write_text(text)
+    cfg = jaxacc.load_config(tmp_path / "late.toml")
+    (said,) = plausibility.input_warnings(cfg.params, cfg.settings)
+    assert "starts at t = 5 s and ends at t = 7 s" in said and "0-62.5 s" in said
+    assert plausibility.input_warnings(*_params_settings(BASE)) == []
+
+
+def _params_settings(path):
+    cfg = jaxacc.load_config(path)
+    return cfg.params, cfg.settings
+
+
 @pytest.fixture
 def solved(monkeypatch, cycle_100mm):
     """`jaxacc simulate` with its solver replaced by the solution of `cycle_100mm`; returns a

@@ -34,7 +34,7 @@ def _simulate(args):
 def _simulate_into(args, cfg, out):
     from ..io import plots, report
     from ..io.outputs import Outputs
-    from ..io.plausibility import range_warnings
+    from ..io.plausibility import input_warnings, range_warnings
     from ..solve.compiled import simulate_cached
 
     start = time.perf_counter()
@@ -43,6 +43,7 @@ def _simulate_into(args, cfg, out):
     wall = time.perf_counter() - start
     summary = report.summary(cfg.model, cfg.params, sol, wall_time=wall)
     summary["warnings"] = range_warnings(cfg.model, cfg.params, summary)
+    summary["warnings"] += input_warnings(cfg.params, cfg.settings)
     for w in summary["warnings"]:
         print(f"jaxacc: warning: {w}", file=sys.stderr)
     with Outputs(out) as stage:

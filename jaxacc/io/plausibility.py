@@ -14,6 +14,7 @@ of nitrogen here means anything (below the triple point, 63.15 K, or above 2000 
 import numpy as np
 
 from ..physics.gas import BWR, IdealGas
+from ..physics.inputs import Table
 
 MPA = 1e6
 # (p_min, p_max) [Pa], (T_min, T_max) [K] of the comparisons with CoolProp (docs/validation.md)
@@ -72,3 +73,24 @@ def range_warnings(model, params, extremes=None):
         if why:
             out.append(why)
     return out
+
+
+def input_warnings(params, settings):
+    """A tabulated input (`kind = "csv"`) that does not cover the simulated span
+    [0, duration]: outside its rows it is held at its first or last value, which the user may
+    not have meant (a table that starts at t = 5 s drives a 2 s run with its first value only)."""
+    inp = params.input
+    if not isinstance(inp, Table):
+        return []
+    t0, t1 = float(inp.t[0]), float(inp.t[-1])
+    gaps = []
+    if t0 > 0.0:
+        gaps.append(f"starts at t = {t0:g} s")
+    if t1 < settings.duration:
+        gaps.append(f"ends at t = {t1:g} s")
+    if not gaps:
+        return []
+    return [
+        f"input table {' and '.join(gaps)}, the simulation spans 0-{settings.duration:g} s: the "
+        "input is held at its first/last value outside the table"
+    ]
