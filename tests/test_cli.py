@@ -127,6 +127,19 @@ BAD_INPUTS = {
         None,
         ("input.frequency", "must be > 0"),
     ),
+    # issue 25
+    "sweep_chunk_zero": (
+        ["sweep", "--set", "friction.coulomb=1,2", "--chunk", "0"],
+        None,
+        ("--chunk", ">= 1"),
+    ),
+    "set_empty_item": (
+        ["sweep", "--set", "friction.coulomb=100,,200"],
+        None,
+        ("friction.coulomb", "empty item"),
+    ),
+    "samples_too_many": (["montecarlo", "--samples", "1000000000"], None, ("--samples", "1e+06")),
+    "atol_one": (["simulate"], ("atol = 1.0e-9", "atol = 1.0"), ("simulation.atol", "< 1")),
 }
 
 

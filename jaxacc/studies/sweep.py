@@ -99,6 +99,8 @@ def run(
     `{written, n_ok, n_failed, result}`. Each finished chunk is appended to `DIR/checkpoint/`;
     `resume=True` goes on from there. `workers`, `scheduler`, `client`: run the chunks on Dask
     (`cluster.chunk_results`); the files are the same."""
+    if chunk < 1:
+        raise ConfigError(f"--chunk must be >= 1, got {chunk}")
     keys, rows = cartesian(values)
     _check_bounds(keys, rows)
     block = max(1, min(block, len(rows)))
