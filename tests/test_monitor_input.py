@@ -1,7 +1,8 @@
 """`jaxacc monitor` refuses streams it cannot vouch for (issue 25), in one line before anything
 is compiled: a stuck sensor (a constant channel, whose noise estimate would be the floor and
 outweigh every other channel) and a stream whose pressures are orders of magnitude from the
-config's precharge (a stream in MPa, not Pa)."""
+config's precharge (a stream in MPa, not Pa); and what `fit` refuses (implausible magnitudes,
+x outside the stroke, too few rows for a noise estimate)."""
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ from jaxacc.io.report import write_trajectory
 BASE = CONFIGS / "piston_100mm.toml"  # precharge 5 MPa
 
 
-def _stream(path, p_gas, n=300):
+def _stream(path, p_gas, n=300, mm=False):
     rng = np.random.default_rng(1)
     t = np.arange(n) / 100.0
     cols = dict(
@@ -23,6 +24,8 @@ def _stream(path, p_gas, n=300):
         p_hyd=5.6e6 + 1e4 * rng.standard_normal(n),
         x=0.03 + 2e-5 * rng.standard_normal(n),
     )
+    if mm:
+        cols["x"] = cols["x"] * 1e3
     write_trajectory(path, cols)
     return path
 
@@ -30,14 +33,16 @@ def _stream(path, p_gas, n=300):
 CASES = {
     "stuck_sensor": (lambda rng, n: np.full(n, 5.6e6), ("'p_gas'", "constant", "stuck sensor")),
     "in_MPa": (lambda rng, n: 5.6 + 0.01 * rng.standard_normal(n), ("'p_gas'", "is it in MPa?")),
-    "in_mPa": (lambda rng, n: 5.6e9 + 1e7 * rng.standard_normal(n), ("'p_gas'", "is it in Pa")),
+    "in_kPa_scaled": (lambda rng, n: 5.6e3 + 10 * rng.standard_normal(n), ("'p_gas'", "in MPa?")),
+    "in_mPa": (lambda rng, n: 5.6e9 + 1e7 * rng.standard_normal(n), ("'p_gas'", "SI units")),
+    "x_in_mm": (lambda rng, n: 5.6e6 + 1e4 * rng.standard_normal(n), ("'x'", "stroke")),
 }
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_stream_refused_in_one_line(tmp_path, capsys, case):
     p_gas, words = CASES[case]
-    data = _stream(tmp_path / "stream.csv", p_gas)
+    data = _stream(tmp_path / "stream.csv", p_gas, mm=case == "x_in_mm")
     out = tmp_path / "out"
     assert cli.main(["monitor", str(BASE), "--data", str(data), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()

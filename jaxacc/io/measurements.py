@@ -169,7 +169,7 @@ def experiment(cfg, measurement: Measurement, sigma=None) -> Experiment:
     )
 
 
-def check_fittable(m: Measurement, cfg=None):
+def check_fittable(m: Measurement, cfg=None, what="a fit"):
     """Refuse (`DataError`, naming the file, row and column) a measurement that cannot be fitted
     although it is well-formed: fewer than `MIN_ROWS` rows, a constant measured channel (no
     information, no noise estimate), values outside `PLAUSIBLE` (or, with the config `cfg`, an
@@ -177,7 +177,7 @@ def check_fittable(m: Measurement, cfg=None):
     n = len(m.t)
     if n < MIN_ROWS:
         raise DataError(
-            f"{m.path}: {n} data rows; a fit needs at least {MIN_ROWS} (the noise level of each "
+            f"{m.path}: {n} data rows; {what} needs at least {MIN_ROWS} (the noise level of each "
             "channel is estimated from the data)"
         )
     span = float(m.t[-1] - m.t[0])
@@ -223,10 +223,11 @@ PRESSURE_SCALE = 100.0  # a stream's median pressure this far from the config's 
 
 
 def check_stream(m: Measurement, cfg):
-    """Refuse a monitoring stream the config cannot describe: a constant channel
-    (`check_not_constant`), or pressures whose median lies more than a factor `PRESSURE_SCALE`
-    from the config's precharge pressure (a stream in MPa or bar, not Pa)."""
-    check_not_constant(m)
+    """Refuse a monitoring stream the config cannot describe: what `check_fittable` refuses (too
+    few rows for a noise estimate, implausible magnitudes, x outside the stroke, a constant
+    channel), and pressures whose median lies more than a factor `PRESSURE_SCALE` from the
+    config's precharge pressure (a stream in MPa or bar, not Pa)."""
+    check_fittable(m, cfg, what="the monitor")
     p0 = _precharge(cfg)
     cols = {"p_line": m.input} if m.quantity == "pressure" else {}
     cols |= {c: m.channels[c] for c in ("p_gas", "p_hyd") if c in m.channels}
