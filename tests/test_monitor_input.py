@@ -50,3 +50,35 @@ def test_stream_refused_in_one_line(tmp_path, capsys, case):
     for w in words:
         assert w in err[0], (w, err)
     assert not out.exists()
+
+
+def test_throughput_excludes_the_first_sample(tmp_path, monkeypatch):
+    """The speed in monitor.json counts the samples after the first, whose update compiles the
+    filter: a stream whose first sample takes 0.5 s and the rest ~nothing reports > 1000
+    samples/s (counting the first would give < 600)."""
+    import json
+    import time
+
+    from jaxacc.monitor import files
+
+    def fake(cfg, m, alarm, noise=None, tuning=None, progress=None):
+        keys = [k for _, k in files.COLUMNS]
+        rows = []
+        for k, t in enumerate(m.t):
+            if k == 0:
+                time.sleep(0.5)  # "compilation"
+            rows.append(
+                dict(t=float(t), nis=1.0, unidentified={})
+                | {key: 1.0 for key in keys}
+                | {f"{key}_std": 0.1 for key in keys}
+            )
+            progress(k)
+        mon = type("Mon", (), dict(alarms=[], channels=tuple(m.channels), alarm_threshold=4e6))
+        return rows, mon, {c: 1.0 for c in m.channels}
+
+    monkeypatch.setattr(files, "run_stream", fake)
+    data = _stream(tmp_path / "stream.csv", lambda rng, n: 5.6e6 + 1e4 * rng.standard_normal(n))
+    summary, _ = files.run_files(BASE, data, tmp_path / "out")
+    assert summary["first_sample_time"] >= 0.5
+    assert summary["sample_rate_sustained"] > 1000.0, summary
+    assert json.loads((tmp_path / "out" / "monitor.json").read_text())["samples"] == 300
