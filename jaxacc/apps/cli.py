@@ -2,7 +2,10 @@
 
 User mistakes (`JaxaccError`) are printed as one line on stderr with exit code 2; a simulation
 that fails prints its cause and exits 1, and so does a cluster run that cannot go on
-(`ClusterError`: its checkpoint is kept for `--resume`).
+(`ClusterError`: its checkpoint is kept for `--resume`), and so does a full disk (the file is
+named). SIGTERM is handled as Ctrl-C (exit 130). Result files appear all at once
+(`io.outputs.Outputs`); values outside the validated range of the physics are warned about
+(`io.plausibility`).
 
 The command, not the library, makes the process-wide settings (`jaxacc.setup.configure_process`:
 `EQX_ON_ERROR=nan` before equinox is imported, float64, the persistent compilation cache): this
@@ -292,7 +295,7 @@ def main(argv=None):
         print("jaxacc: interrupted", file=sys.stderr)
         return 130
     finally:
-        if threading.current_thread() is threading.main_thread():
+        if previous is not None and threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, previous)
 
 
