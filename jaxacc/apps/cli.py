@@ -2,7 +2,10 @@
 
 User mistakes (`JaxaccError`) are printed as one line on stderr with exit code 2; a simulation
 that fails prints its cause and exits 1, and so does a cluster run that cannot go on
-(`ClusterError`: its checkpoint is kept for `--resume`).
+(`ClusterError`: its checkpoint is kept for `--resume`), and so does a full disk (the file is
+named). SIGTERM is handled as Ctrl-C (exit 130). Result files appear all at once
+(`io.outputs.Outputs`); values outside the validated range of the physics are warned about
+(`io.plausibility`).
 
 The command, not the library, makes the process-wide settings (`jaxacc.setup.configure_process`:
 `EQX_ON_ERROR=nan` before equinox is imported, float64, the persistent compilation cache): this
@@ -10,8 +13,11 @@ module imports nothing that imports equinox before `main` has made them.
 """
 
 import argparse
+import errno
 import json
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -30,6 +36,8 @@ def _simulate(args):
 
 def _simulate_into(args, cfg, out):
     from ..io import plots, report
+    from ..io.outputs import Outputs
+    from ..io.plausibility import input_warnings, range_warnings
     from ..solve.compiled import simulate_cached
 
     start = time.perf_counter()
@@ -38,12 +46,18 @@ def _simulate_into(args, cfg, out):
     sol.ts.block_until_ready()
     wall = time.perf_counter() - start
     summary = report.summary(cfg.model, cfg.params, sol, wall_time=wall)
-    report.write_trajectory(out / "trajectory.csv", report.columns(cfg.model, sol))
-    report.write_json(out / "summary.json", summary)
-    written = plots.simulation(out, cfg.model, cfg.params, sol, title=Path(args.config).stem)
-    print(f"wrote {out / 'trajectory.csv'}")
-    print(f"wrote {out / 'summary.json'}")
-    for p in written:
+    summary["warnings"] = range_warnings(cfg.model, cfg.params, summary)
+    summary["warnings"] += input_warnings(cfg.params, cfg.settings)
+    for w in summary["warnings"]:
+        print(f"jaxacc: warning: {w}", file=sys.stderr)
+    with Outputs(out) as stage:
+        with stage.writing("trajectory.csv") as p:
+            report.write_trajectory(p, report.columns(cfg.model, sol))
+        with stage.writing("summary.json") as p:
+            report.write_json(p, summary)
+        with stage.writing("the plots"):
+            pngs = plots.simulation(stage.dir, cfg.model, cfg.params, sol, Path(args.config).stem)
+    for p in stage.final(["trajectory.csv", "summary.json", *pngs]):
         print(f"wrote {p}")
     if summary["status"] != "ok":
         print(
@@ -56,6 +70,7 @@ def _simulate_into(args, cfg, out):
         f"ok: {summary['steps']} steps ({summary['rejected_steps']} rejected), "
         f"p_gas {summary['p_gas_min'] / 1e6:.3f}..{summary['p_gas_max'] / 1e6:.3f} MPa, "
         f"{wall:.2f} s"
+        + (f"; {len(summary['warnings'])} warnings (above)" if summary["warnings"] else "")
     )
     return 0
 
@@ -398,11 +413,28 @@ def _cluster_options(p):
     )
 
 
+# I/O errors that are the machine's, not the user's: no space, quota, a failing device.
+DEVICE_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EFBIG)
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def _sigterm_as_interrupt():
+    """SIGTERM (a batch system's time limit, `kill`) is handled as Ctrl-C: the lock is released,
+    staged outputs are removed, the checkpoint is kept (exit 130). Returns the previous handler."""
+    if threading.current_thread() is not threading.main_thread():
+        return signal.getsignal(signal.SIGTERM)
+    return signal.signal(signal.SIGTERM, _raise_interrupt)
+
+
 def main(argv=None):
     args = parser().parse_args(argv)
     from ..setup import configure_process
 
     configure_process()
+    previous = _sigterm_as_interrupt()
     try:
         return args.func(args)
     except ClusterError as e:  # not the user's input: the run stopped, its checkpoint is kept
@@ -411,13 +443,16 @@ def main(argv=None):
     except JaxaccError as e:
         print(f"jaxacc: error: {e}", file=sys.stderr)
         return 2
-    except OSError as e:  # an output folder that cannot be written, a file in the way, ...
+    except OSError as e:  # a full disk (exit 1); a folder that cannot be written (exit 2)
         where = f": {e.filename}" if e.filename else ""
         print(f"jaxacc: error: {e.strerror or e}{where}", file=sys.stderr)
-        return 2
+        return 1 if e.errno in DEVICE_ERRNOS else 2
     except KeyboardInterrupt:
         print("jaxacc: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if previous is not None and threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,84 @@
+"""`jaxacc monitor` refuses streams it cannot vouch for (issue 25), in one line before anything
+is compiled: a stuck sensor (a constant channel, whose noise estimate would be the floor and
+outweigh every other channel) and a stream whose pressures are orders of magnitude from the
+config's precharge (a stream in MPa, not Pa); and what `fit` refuses (implausible magnitudes,
+x outside the stroke, too few rows for a noise estimate)."""
+
+import numpy as np
+import pytest
+from helpers import CONFIGS
+
+from jaxacc.apps import cli
+from jaxacc.io.report import write_trajectory
+
+BASE = CONFIGS / "piston_100mm.toml"  # precharge 5 MPa
+
+
+def _stream(path, p_gas, n=300, mm=False):
+    rng = np.random.default_rng(1)
+    t = np.arange(n) / 100.0
+    cols = dict(
+        t=t,
+        q=1e-4 * np.sin(2 * np.pi * 0.5 * t),
+        p_gas=p_gas(rng, n),
+        p_hyd=5.6e6 + 1e4 * rng.standard_normal(n),
+        x=0.03 + 2e-5 * rng.standard_normal(n),
+    )
+    if mm:
+        cols["x"] = cols["x"] * 1e3
+    write_trajectory(path, cols)
+    return path
+
+
+CASES = {
+    "stuck_sensor": (lambda rng, n: np.full(n, 5.6e6), ("'p_gas'", "constant", "stuck sensor")),
+    "in_MPa": (lambda rng, n: 5.6 + 0.01 * rng.standard_normal(n), ("'p_gas'", "is it in MPa?")),
+    "in_kPa_scaled": (lambda rng, n: 5.6e3 + 10 * rng.standard_normal(n), ("'p_gas'", "in MPa?")),
+    "in_mPa": (lambda rng, n: 5.6e9 + 1e7 * rng.standard_normal(n), ("'p_gas'", "SI units")),
+    "x_in_mm": (lambda rng, n: 5.6e6 + 1e4 * rng.standard_normal(n), ("'x'", "stroke")),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_stream_refused_in_one_line(tmp_path, capsys, case):
+    p_gas, words = CASES[case]
+    data = _stream(tmp_path / "stream.csv", p_gas, mm=case == "x_in_mm")
+    out = tmp_path / "out"
+    assert cli.main(["monitor", str(BASE), "--data", str(data), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("jaxacc: error: ") and str(data) in err[0], err
+    for w in words:
+        assert w in err[0], (w, err)
+    assert not out.exists()
+
+
+def test_throughput_excludes_the_first_sample(tmp_path, monkeypatch):
+    """The speed in monitor.json counts the samples after the first, whose update compiles the
+    filter: a stream whose first sample takes 0.5 s and the rest ~nothing reports > 1000
+    samples/s (counting the first would give < 600)."""
+    import json
+    import time
+
+    from jaxacc.monitor import files
+
+    def fake(cfg, m, alarm, noise=None, tuning=None, progress=None):
+        keys = [k for _, k in files.COLUMNS]
+        rows = []
+        for k, t in enumerate(m.t):
+            if k == 0:
+                time.sleep(0.5)  # "compilation"
+            rows.append(
+                dict(t=float(t), nis=1.0, unidentified={})
+                | {key: 1.0 for key in keys}
+                | {f"{key}_std": 0.1 for key in keys}
+            )
+            progress(k)
+        mon = type("Mon", (), dict(alarms=[], channels=tuple(m.channels), alarm_threshold=4e6))
+        return rows, mon, {c: 1.0 for c in m.channels}
+
+    monkeypatch.setattr(files, "run_stream", fake)
+    data = _stream(tmp_path / "stream.csv", lambda rng, n: 5.6e6 + 1e4 * rng.standard_normal(n))
+    summary, _ = files.run_files(BASE, data, tmp_path / "out")
+    assert summary["first_sample_time"] >= 0.5
+    assert summary["sample_rate_sustained"] > 1000.0, summary
+    assert json.loads((tmp_path / "out" / "monitor.json").read_text())["samples"] == 300
