@@ -1,6 +1,7 @@
-"""What a careful user would run instead of jaxacc: the SPEC model as a plain Python RHS + scipy.
+"""What a careful user would run instead of jaxacc: the model of docs/model.md as a plain Python
+RHS + scipy.
 
-The base model of SPEC section 1 (BWR nitrogen with the project's constants, c_v0 of eq. 3,
+The base model of docs/model.md (BWR nitrogen with the project's constants, c_v0 of eq. 3,
 energy eq. 1 with T_wall = ambient, LuGre eqs. 6-10, the Hunt-Crossley end stops, fluid eq. 11,
 flow input) written from the equations on scalar Python floats (`math`, no JAX, no numpy inside
 the RHS), the 5 physical states `x, v, z, T, p_hyd`, with an analytic Jacobian, solved by
@@ -145,11 +146,11 @@ class Model:
         self.scales = np.array([self.L, self.vS, self.FS / self.s0, self.Tamb, p_ref])
 
     def rhs(self, t, y):
-        """dy/dt of the 5 physical states (SPEC section 1), on floats."""
+        """dy/dt of the 5 physical states (docs/model.md), on floats."""
         return np.array(self.field(t, *y.tolist()))
 
     def field(self, t, x, v, z, T, ph, ops=MATH):
-        """The 5 rates `(dx, dv, dz, dT, dp_hyd)` of SPEC section 1 as a tuple, written once for
+        """The 5 rates `(dx, dv, dz, dT, dp_hyd)` of docs/model.md as a tuple, written once for
         any number type: `ops` supplies exp, sin, fabs and fmax (`MATH` for floats;
         `casadi_baseline.py` passes CasADi's, so its symbolic model is this very code)."""
         A, m = self.A, self.m

@@ -18,7 +18,7 @@
     PYTHONPATH=. python experiments/bench_batch.py [--blocks 16 64 256] [--rtol 1e-5]
     PYTHONPATH=. python experiments/bench_batch.py --montecarlo 100000 --duration 62.5
 
-(The JAX-RHS Radau of `radau_baseline.py`, the comparison of issue 3, is not used here: it
+(The JAX-RHS Radau of `radau_baseline.py`, the first comparison, is not used here: it
 pays ~100 us of JAX dispatch per RHS call, which no user writing a numpy RHS would.)
 """
 

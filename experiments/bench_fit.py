@@ -1,5 +1,5 @@
 """Benchmark of the identification (`fitting/`): what the global strategy recovers and costs on
-the full-length virtual-rig cases of issue 9, against the plain Levenberg-Marquardt fit.
+the full-length virtual-rig cases of `fitting.cases`, against the plain Levenberg-Marquardt fit.
 
 Cases (`fitting.cases.CASES`; sensors: 10 kPa on both pressures, 20 um on x, 100 Hz; seed 0):
 

@@ -1,4 +1,4 @@
-"""Scaling of the batched engine (issue 5): cost against the number of samples and against the
+"""Scaling of the batched engine : cost against the number of samples and against the
 simulated duration, on configs/piston_100mm.toml (rtol 1e-6, 50 Hz saved, metrics only).
 
 For each batch size (at a fixed horizon) and each horizon (at a fixed batch size) the engine is

@@ -2,7 +2,7 @@
 
 Case: 62.5 s of the 0.032 Hz flow sine saved at `--rate` (50 Hz). jaxacc is the compiled
 `jaxacc.simulate` of the config's model (with its energy bookkeeping) at each `--rtol`; the
-baselines are the SPEC model as a plain numpy RHS with an analytic Jacobian
+baselines are the model of docs/model.md as a plain numpy RHS with an analytic Jacobian
 (`baseline_numpy.py`): SUNDIALS CVODE BDF order <= 2 (scikit-sundae) and scipy Radau at each
 `--base-rtol`, one core each. All runs are interleaved in this process (`--reps` rounds, min
 and median reported), and every run's sample error (largest of p_hyd / max, x / range,

@@ -1,4 +1,5 @@
-"""The strongest afternoon baseline: the SPEC model in CasADi, solved by SUNDIALS IDAS and CVODES.
+"""The strongest afternoon baseline: the model of docs/model.md in CasADi, solved by SUNDIALS IDAS
+and CVODES.
 
 The right-hand side is `baseline_numpy.Model.field`, the plain-numpy model's own code, called
 on CasADi `SX` symbols (its `ops` argument supplies CasADi's exp, sin, fabs and fmax), so the

@@ -1,4 +1,5 @@
-"""What the extensions of SPEC section 5 change: BWR against span2000, with and without the wall.
+"""What the extensions of docs/model.md, extensions change: BWR against span2000, with and without
+the wall.
 
 Two inputs on the 100 mm accumulator (configs/piston_100mm.toml): the paper's 0.032 Hz flow cycle
 (62.5 s, two periods) and a line-pressure step 6 -> 15 MPa at t = 1 s through the orifice, held

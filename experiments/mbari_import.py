@@ -8,7 +8,7 @@ spring (the source's geometry, position x_m [m] from the log):
     upper:  V = Vd_u + A_u x_m,            A_u = 0.0127 m^2
     lower:  V = Vd_l + A_l (S - x_m),      A_l = 0.0115 m^2,  S = 2.03 m (stroke)
 
-In jaxacc's convention (SPEC section 1: x = 0 where the gas volume is largest, V = V_g0 - A x)
+In jaxacc's convention (docs/model.md: x = 0 where the gas volume is largest, V = V_g0 - A x)
 that is x = S - x_m, V_g0 = Vd_u + A_u S for the upper chamber and x = x_m, V_g0 = Vd_l + A_l S
 for the lower one; the dead volume (unknown within a factor ~1.5, README of the logs) is
 V_g0 - A S, so fitting `geometry.gas_volume` fits it.

@@ -1,4 +1,4 @@
-"""Condition-monitoring study (issue 13): the monitor on full-length virtual-rig streams.
+"""Condition-monitoring study: the monitor on full-length virtual-rig streams.
 
 Scenarios (`jaxacc.monitor.scenarios.monitor_scenario`, configs/piston_100mm.toml, 0.05 Hz flow
 duty cycle,

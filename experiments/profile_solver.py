@@ -1,4 +1,4 @@
-"""Where the time of one simulation goes, and what the solver options change (issue 5).
+"""Where the time of one simulation goes, and what the solver options change .
 
 For `configs/piston_100mm.toml` (62.5 s, rtol 1e-6) this prints
   1. the cost of the pieces of one implicit step, each timed inside a compiled loop so that no

@@ -1,7 +1,7 @@
-"""JAX-RHS Radau (issue 3's baseline, kept for reference): scipy Radau on jaxacc's own RHS.
+"""JAX-RHS Radau (the first baseline, kept for reference): scipy Radau on jaxacc's own RHS.
 
 Not what a user would write: each RHS call pays ~100 us of JAX dispatch, 4-6x slower than the
-plain-numpy RHS of `baseline_numpy.py`, which the benchmarks now compare against (issue 10).
+plain-numpy RHS of `baseline_numpy.py`, which the benchmarks now compare against.
 
 `radau_simulate(cfg, rtol, atol)` integrates `Accumulator.__call__` -- the very vector field that
 `jaxacc.simulate` hands to diffrax, on the same scaled states -- with

@@ -6,7 +6,7 @@ grids and references as the tests:
 
 - BWR and Span et al. (2000) pressure, c_v and (dp/dT)_rho against CoolProp (`tests/test_gas.py`,
   `tests/test_span2000.py` grids);
-- T (dp/dT)_nu by autodiff and the real-gas c_v departure against the closed forms of SPEC 1;
+- T (dp/dT)_nu by autodiff and the real-gas c_v departure against the closed forms of docs/model.md;
 - the orifice branches at Delta p_tr (value and autodiff slope, the shipped `[orifice]`);
 - the LuGre steady state (`stribeck_force`) against the closed-form Stribeck curve.
 
@@ -91,7 +91,7 @@ def main():
     out["cv0_vs_real_cv_rel"] = worst(e, g)
     print(f"  c_v0 alone (paper) vs real-gas c_v: max rel {where_max(e, g)}")
 
-    # closed forms of SPEC section 1
+    # closed forms of docs/model.md
     k, R = gas.BWR_SI, gas.R
     Tn, nun = g["T"], g["nu"]
     x = k["gamma"] / nun**2

@@ -10,15 +10,15 @@ from jaxacc.io.measurements import with_input
 from jaxacc.physics.accumulator import balanced_start
 from jaxacc.studies.rig import Sensors, _settings, _simulate, truth
 
-# --- identification cases (issue 9): realistic sensors, valve openings, starts off by 2x -------
+# --- identification cases: realistic sensors, valve openings, starts off by 2x -------
 RIG_100HZ = Sensors(rate=100.0, pressure_noise=10e3, position_noise=20e-6, position_resolution=1e-6)
-"""The rig of issue 9: 10 kPa on both pressures, 20 um on x, sampled at 100 Hz."""
+"""The identification rig: 10 kPa on both pressures, 20 um on x, sampled at 100 Hz."""
 
 
 def valve_columns(cfg, duration, p_from, p_to, rate=100.0, t_open=0.5, opening=0.04):
     """`{column: array}` (noise-free) of a line-pressure valve opening: the accumulator rests
     in equilibrium with the line at `p_from` [Pa] (initial position from the force balance,
-    SPEC section 1), then the line pressure ramps to `p_to` over `opening` [s] from `t_open`."""
+    docs/model.md), then the line pressure ramps to `p_to` over `opening` [s] from `t_open`."""
     t = np.arange(int(round(duration * rate)) + 1) / rate
     value = p_from + (p_to - p_from) * np.clip((t - t_open) / opening, 0.0, 1.0)
     model, params = balanced_start(*with_input(cfg, t, value, "pressure"))
@@ -90,7 +90,7 @@ def start_config(cfg, case):
 
 _F4 = ("friction.coulomb", "friction.static", "friction.viscous", "gas.thermal_time_constant")
 CASES = {
-    # issue 9, first case: 80 mm, a slow flow sine and a 6 -> 13 MPa valve opening; 4 free keys
+    # first case: 80 mm, a slow flow sine and a 6 -> 13 MPa valve opening; 4 free keys
     # started at -50 %, +60 %, -50 %, +100 %.
     "80mm_4": Case(
         "piston_080mm.toml",
@@ -98,7 +98,7 @@ CASES = {
         dict(zip(_F4, (81.0, 344.0, 205.0, 6.0), strict=True)),
         (("sine", 50.0, 0.032), ("valve", 40.0, 6e6, 13e6)),
     ),
-    # issue 9, second case: 125 mm, a slow and a 0.25 Hz sine and a 5 -> 16 MPa valve opening;
+    # second case: 125 mm, a slow and a 0.25 Hz sine and a 5 -> 16 MPa valve opening;
     # six free keys (also v_S and the precharge), started off by up to a factor 2.
     "125mm_6": Case(
         "piston_125mm.toml",

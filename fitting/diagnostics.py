@@ -1,5 +1,5 @@
 """Is the fit trustworthy? Goodness of fit, residual whiteness, bounds, weak directions and
-profile-likelihood intervals (SPEC section 6).
+profile-likelihood intervals (docs/fit-diagnostics.md).
 
 The loss of `fitting.loss` is the chi-square of the noise-scaled residuals r_k = (sim - meas) /
 sigma. With a model that explains the data and the right noise level, the N residuals at the

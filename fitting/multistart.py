@@ -23,7 +23,8 @@ found three ways, from cheapest to dearest:
    evaluated in one `jax.vmap`ped loss call (`Problem.loss_batch`).
 3. **Polish**: the `polish` best candidates (distinct in u) are each run to convergence by
    Levenberg-Marquardt; the lowest is the answer and every distinct minimum found is listed,
-   best first (`result["minima"]`, SPEC section 6), so a user sees whether other answers exist
+   best first (`result["minima"]`, docs/fit-diagnostics.md), so a user sees whether other answers
+   exist
    and how much worse they fit.
 
 Measured on the virtual rig (`experiments/bench_fit.py`): see `docs/fit.md`.

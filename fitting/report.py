@@ -1,4 +1,4 @@
-"""What `jaxacc fit` writes (SPEC section 4): fitted.toml, report.json, fit.png; and `run_fit`,
+"""What `jaxacc fit` writes (docs/fit.md): fitted.toml, report.json, fit.png; and `run_fit`,
 the whole command (load, fit, uncertainty, write) that `jaxacc.apps.cli` delegates to.
 
 `fitted.toml` is the input config with the fitted values in place, written by `dumps_toml`
@@ -29,7 +29,8 @@ def fitted_config(cfg, values):
 
 
 def report_dict(free, result, diag):
-    """report.json (SPEC sections 4 and 6) from the optimiser's `result` and the diagnostics
+    """report.json (docs/fit.md and docs/fit-diagnostics.md) from the optimiser's `result` and the
+    diagnostics
     `diag` of `fitting.diagnostics.assess`; a std of NaN (parameter at a bound) is written null."""
     rep = {
         "parameters": {

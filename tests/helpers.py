@@ -84,7 +84,7 @@ BAD_CONFIGS = {
     ),
     "bad_choice": ('model = "bwr"', 'model = "vdw"', ("gas.model", "'vdw'")),
     "bad_solver": ('solver = "Kvaerno5"', 'solver = "Tsit5"', ("simulation.solver", "implicit")),
-    # issue 25: nonsense that used to run "ok"
+    # nonsense that used to run "ok"
     "rtol_ten": ("rtol = 1.0e-6", "rtol = 10.0", ("simulation.rtol", "must be < 1")),
     "rtol_one": ("rtol = 1.0e-6", "rtol = 1.0", ("simulation.rtol", "must be < 1")),
     "ambient_1e5_K": (

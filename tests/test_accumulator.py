@@ -5,7 +5,8 @@ A slow constant flow (2e-4 m^3/s for 5 s, the gas volume 1.81 -> 0.81 L) into th
 - tau = 1e-3 s: the gas follows the BWR isotherm at T_amb (lag ~ tau dT/dt ~ 0.03 K).
 - tau = 1e9 s: with cv_model = "real" the gas is isentropic for the BWR EOS; its temperature rise
   is compared with CoolProp's isentrope (Span et al. 2000) from the same start state. Seal
-  friction is left as shipped: its work is dissipated outside the gas in this model (SPEC eq. 1
+  friction is left as shipped: its work is dissipated outside the gas in this model (eq. 1 of
+  docs/model.md
   has no friction heat), so it cannot move the gas off its isentrope.
 """
 

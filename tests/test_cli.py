@@ -1,4 +1,5 @@
-"""The `jaxacc` command (`jaxacc.apps.cli`, SPEC section 4): user errors are one line on stderr with
+"""The `jaxacc` command (`jaxacc.apps.cli`, docs/simulate.md): user errors are one line on stderr
+with
 exit code 2 and no traceback; a simulation that fails (cavitation, step limit) says so in
 summary.json and on stderr, with exit code 1."""
 
@@ -99,7 +100,7 @@ def test_failed_simulation_is_reported(tmp_path, capsys, case):
     assert word in summary["status"] and summary["status_code"] != 0
 
 
-# --- issue 12 items 4, 6: one line, exit 2, no traceback, nothing left in --out ---------------
+# --- one line, exit 2, no traceback, nothing left in --out ---------------
 BAD_INPUTS = {
     "400_digit_integer": (
         ["simulate"],
@@ -127,7 +128,7 @@ BAD_INPUTS = {
         None,
         ("input.frequency", "must be > 0"),
     ),
-    # issue 25
+    # bad inputs of the adversarial sweep
     "sweep_chunk_zero": (
         ["sweep", "--set", "friction.coulomb=1,2", "--chunk", "0"],
         None,

@@ -1,4 +1,4 @@
-"""Scale-out on Dask (issue 11): a LocalCluster of 2 workers writes the same bytes as the
+"""Scale-out on Dask (docs/cluster.md): a LocalCluster of 2 workers writes the same bytes as the
 in-process run, also when a worker is killed (SIGKILL) mid-run; a scheduler and a worker started
 with the `dask` command serve `--scheduler`; a client killed mid-run resumes to the same files;
 a run that loses its cluster stops with one line; the `--out` lock.

@@ -1,4 +1,5 @@
-"""Config validation (`jaxacc.io.config`, SPEC section 2): a good file loads to the values it says,
+"""Config validation (`jaxacc.io.config`, docs/config-reference.md): a good file loads to the
+values it says,
 and each kind of mistake is one `ConfigError`/`DataError` naming the key (or file, row, column).
 """
 
@@ -57,7 +58,7 @@ def test_bad_csv_input_names_file_row_column(tmp_path, case):
         assert w in msg, (w, msg)
 
 
-# --- one set of rules for configs and batch members (issue 12 item 2) -------------------------
+# --- one set of rules for configs and batch members --------------------------------------
 @pytest.mark.parametrize(
     "key, value, words",
     [
@@ -95,7 +96,7 @@ def test_member_rules_use_the_other_keys_nominal_values():
     assert bad[0] == "" and "no stroke" in bad[1] and bad[2] == "" and "no stroke" in bad[3]
 
 
-# --- bad numbers and tables (issue 12 items 3, 4, 6) -------------------------------------------
+# --- bad numbers and tables ------------------------------------------------------------------
 @pytest.mark.parametrize(
     "old, new, words",
     [
@@ -134,7 +135,7 @@ def test_utf8_bom_is_accepted_in_csv_and_toml(tmp_path):
     np.testing.assert_allclose(float(cfg.params.input(0.5)), 5e-5, rtol=1e-14)
 
 
-# --- None for what a config leaves out (issue 16 item 1) ---------------------------------------
+# --- None for what a config leaves out ---------------------------------------------------------
 def test_absent_tables_and_values_are_none_and_set_the_flags(tmp_path):
     cfg = jaxacc.load_config(CONFIGS / "piston_100mm.toml")
     p, m = cfg.params, cfg.model

@@ -1,4 +1,4 @@
-"""SPEC section 5 in full simulations: span2000, the `[wall]` node and `[leakage]`.
+"""docs/model.md, extensions in full simulations: span2000, the `[wall]` node and `[leakage]`.
 
 Every test shares one solver set-up (20 s at 20 Hz) and one input shape (a flow step, whose level,
 instant and every other number are parameter leaves), so the whole file compiles three models:

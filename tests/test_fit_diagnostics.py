@@ -1,4 +1,5 @@
-"""Honest fit diagnostics (`fitting.diagnostics`, SPEC section 6): reduced chi-square, chi-square
+"""Honest fit diagnostics (`fitting.diagnostics`, docs/fit-diagnostics.md): reduced chi-square,
+chi-square
 per channel, whiteness, bounds, profile likelihood; `jaxacc fit` refusing bad input and resumes.
 
 Data: the virtual rig of `fitting/cases.py` on the 100 mm config with the truth of

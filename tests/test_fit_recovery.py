@@ -1,5 +1,5 @@
 """The global identification strategy (`fitting.multistart`) recovers the truth from starts off
-by a factor of two, on noisy virtual-rig data (issue 9, "Done when").
+by a factor of two, on noisy virtual-rig data.
 
 Cases (`fitting.cases.CASES`, shortened here so that CI stays quick; the full-length runs of the
 issue are in `experiments/bench_fit.py`), sensors of the issue (10 kPa on both pressures,

@@ -1,5 +1,5 @@
 """Nitrogen equations of state (`jaxacc.physics.gas`) against CoolProp 8.0 (Span et al. 2000) and
-the closed forms of SPEC section 1.
+the closed forms of docs/model.md.
 
 Bounds asserted (measured maxima in brackets, 250-400 K unless said):
 - BWR pressure at CoolProp's density: |rel| < 0.3 % up to 10 MPa [0.25 %], < 0.6 % up to
@@ -113,7 +113,7 @@ def test_real_cv_against_coolprop(grid):
 
 
 def _closed_forms(T, nu):
-    """SPEC section 1 closed forms of T (dp/dT)_nu and of the c_v departure."""
+    """docs/model.md closed forms of T (dp/dT)_nu and of the c_v departure."""
     k = gas.BWR_SI  # the constants under test are the same; the formulas are independent
     g = k["gamma"] / nu**2
     e = np.exp(-g)

@@ -1,4 +1,4 @@
-"""A prescribed piston position (`[input] kind = "position"`, SPEC section 7): the gas spring,
+"""A prescribed piston position (`[input] kind = "position"`, docs/model.md): the gas spring,
 its physics against closed forms, its config checks, and the model against real measurements
 (the MBARI gas-spring logs, decimated to 10 Hz in tests/data/mbari/, Apache 2.0).
 

@@ -3,7 +3,7 @@
 The rig (`jaxacc.monitor.scenarios.monitor_scenario`) simulates the true accumulator (which may
 leak gas or have its friction drift) and adds sensor noise; the monitor gets the nominal config
 only. The
-targets of issue 13 are checked on short runs here (the full 10-minute and 1-hour runs are in
+targets of docs/monitor.md are checked on short runs here (the full 10-minute and 1-hour runs are in
 experiments/monitor_study.py): precharge-equivalent RMSE within 1 % of nominal, the truth inside
 +-3 reported std at least 90 % of the time, a low precharge alarmed within 60 s of the true
 crossing, no alarm on a healthy run, a p_hyd-only stream, and bad input.

@@ -1,4 +1,4 @@
-"""`jaxacc monitor` refuses streams it cannot vouch for (issue 25), in one line before anything
+"""`jaxacc monitor` refuses streams it cannot vouch for, in one line before anything
 is compiled: a stuck sensor (a constant channel, whose noise estimate would be the floor and
 outweigh every other channel) and a stream whose pressures are orders of magnitude from the
 config's precharge (a stream in MPa, not Pa); and what `fit` refuses (implausible magnitudes,

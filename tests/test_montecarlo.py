@@ -207,7 +207,7 @@ def test_sensitivities_against_finite_differences(reference, mc_config):
 
 
 def test_draws_breaking_a_config_rule_are_invalid_and_not_in_the_bands(mc_config, tmp_path):
-    """Issue 12 item 2: a uniform dead volume 1e-4..3e-3 m^3 (gas volume 2e-3) reported 16 of
+    """A bad-input case: a uniform dead volume 1e-4..3e-3 m^3 (gas volume 2e-3) reported 16 of
     16 samples ok. Every draw at or above the gas volume is now invalid with the config's
     message, every other draw is simulated, and the bands count only successful samples."""
     unc = {"geometry.gas_dead_volume": dict(dist="uniform", low=1e-4, high=3e-3)}

@@ -1,4 +1,5 @@
-"""The two-regime orifice (`jaxacc.physics.orifice`, paper eqs. 12-15) against SPEC's formulas,
+"""The two-regime orifice (`jaxacc.physics.orifice`, paper eqs. 12-15) against the formulas of
+docs/model.md,
 with K and Delta p_tr recomputed here from eqs. (13)-(14)."""
 
 import math
@@ -53,7 +54,7 @@ def test_constants_match_eqs_13_14(model):
 
 
 def test_branches_meet_in_value_and_slope():
-    """The SPEC's a1, a3 make the branch formulas agree at Delta p_tr (both signs)."""
+    """The a1, a3 of docs/model.md make the branch formulas agree at Delta p_tr (both signs)."""
     for dp in (DP_TR, -DP_TR):
         assert abs(laminar(dp) - turbulent(dp)) < 1e-14 * abs(turbulent(dp))
         assert abs(laminar_slope(dp) - turbulent_slope(dp)) < 1e-13 * turbulent_slope(dp)

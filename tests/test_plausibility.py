@@ -1,4 +1,4 @@
-"""Nonsense inputs and faults (issue 25): values outside the range in which the physics was
+"""Nonsense inputs and faults: values outside the range in which the physics was
 checked are warned about by name, a step limit before the first step is reported as such, a
 full disk names its file (exit 1), outputs appear all at once or not at all, SIGTERM is Ctrl-C,
 every command takes the `--out` lock, and a NaN Jacobian is a rejected step with its cause.
@@ -215,7 +215,7 @@ def test_fit_and_monitor_take_the_out_lock(tmp_path, capsys):
 
 class _NanJacobian:
     """A two-parameter least-squares problem (residuals u - 1) whose Jacobian is NaN at every
-    point but the start: what jax.grad through a solve returned now and then (issue 25)."""
+    point but the start: what jax.grad through a solve returned now and then."""
 
     def __init__(self):
         self.free = type("Free", (), {"keys": ["a", "b"]})()

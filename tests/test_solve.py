@@ -1,7 +1,8 @@
 """`jaxacc.simulate` against the reference solutions of an independent implementation (scipy Radau,
 rtol 1e-10; shared/reference/cases) and against itself at a much tighter tolerance.
 
-SPEC asks for < 1e-3 relative in pressure and a few mK; we assert 1e-5 and 1 mK (measured ~1e-8
+The accuracy target is < 1e-3 relative in pressure and a few mK; we assert 1e-5 and 1 mK (measured
+~1e-8
 and ~1e-6 K, see the printed numbers).
 """
 

@@ -101,7 +101,7 @@ def test_bad_set_is_one_line_error(short_config, tmp_path, capsys, setting, need
 
 
 def test_members_breaking_a_config_rule_are_invalid(short_config, tmp_path):
-    """Issue 12 item 2: a dead volume above the gas volume gave status 0 and p_hyd_max 1.7e10 Pa;
+    """A bad-input case: a dead volume above the gas volume gave status 0 and p_hyd_max 1.7e10 Pa;
     a 0.5 m piston (initial.position beyond its 9.7 mm stroke) gave "cavitation". Now both are
     status invalid with the config's own message, not simulated, and left out of the plots."""
     from jaxacc.solve import Status

@@ -1,4 +1,4 @@
-"""The `jaxacc` command (SPEC section 4). Parses, calls the API, prints where files went.
+"""The `jaxacc` command (docs/simulate.md). Parses, calls the API, prints where files went.
 
 User mistakes (`JaxaccError`) are printed as one line on stderr with exit code 2; a simulation
 that fails prints its cause and exits 1, and so does a cluster run that cannot go on
@@ -112,7 +112,7 @@ def _fit(args):
 
 def _refuse_gas_spring(cfg, command):
     """`sweep`, `montecarlo` and `monitor` do not take a position input yet: say so (exit 2)
-    instead of failing on the piston's metrics (SPEC section 7 asks for them: not done)."""
+    instead of failing on the piston's metrics (docs/model.md asks for them: not done)."""
     from ..errors import ConfigError
     from ..physics.gas_spring import is_gas_spring
 

@@ -1,4 +1,4 @@
-"""An FMI 2.0 co-simulation FMU of a configured accumulator (SPEC section 6, `jaxacc export-fmu`).
+"""An FMI 2.0 co-simulation FMU of a configured accumulator (docs/system.md, `jaxacc export-fmu`).
 
 Two parts:
 
@@ -85,7 +85,7 @@ def _advance(acc: Component, solver, packed):
 
 class Stepper:
     """Co-simulation of one configured accumulator: `reset(time)` sets the initial state for
-    the current inputs (piston at rest, SPEC section 1), `step(t, dt)` advances it by one
+    the current inputs (piston at rest, docs/model.md), `step(t, dt)` advances it by one
     communication step with the current inputs `u` (line pressure or flow, `quantity`) and
     `t_amb` held, `outputs()` gives `OUTPUTS` at the current state and inputs.
 

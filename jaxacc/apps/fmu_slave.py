@@ -109,7 +109,7 @@ class JaxaccAccumulator(Fmi2Slave):
         return self._values[name]
 
     def exit_initialization_mode(self):
-        # The initial state follows from the inputs the master has set by now (SPEC section 1).
+        # The initial state follows from the inputs the master has set by now (docs/model.md).
         self._stepper.reset(self._stepper.time)
         self._values = None
 

@@ -1,4 +1,4 @@
-"""TOML config (SPEC section 2) -> `Config(model, params, settings, ...)`.
+"""TOML config (docs/config-reference.md) -> `Config(model, params, settings, ...)`.
 
 Every check names the file and the dotted key and says what is wrong; nothing runs on a bad
 config. The schema below is the single list of keys, their types, bounds and defaults, and
@@ -56,7 +56,7 @@ class Config:
     """A loaded config: the static model, the parameter pytree, the solver settings, the
     `[uncertainty]` table and the raw TOML (for writing a fitted copy)."""
 
-    model: Accumulator | GasSpring  # GasSpring for a position input (SPEC section 7)
+    model: Accumulator | GasSpring  # GasSpring for a position input (docs/model.md)
     params: P.Parameters
     settings: Settings
     uncertainty: dict = field(default_factory=dict)

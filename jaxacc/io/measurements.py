@@ -1,4 +1,4 @@
-"""Measurement data (SPEC section 3) and experiments: one measurement CSV plus its config.
+"""Measurement data (docs/measurement-csv.md) and experiments: one measurement CSV plus its config.
 
 A measurement CSV has a time column `t` [s] (strictly increasing), one input column (`q`
 [m^3/s] or `p_line` [Pa]), optionally `T_amb` [K], and one or more measured outputs among `p_gas`,
@@ -72,7 +72,7 @@ class Measurement:
 
 def _is_position_log(path):
     """Whether the CSV's header has `x` and neither `q` nor `p_line`: the measurement of a gas
-    spring (SPEC section 7), whose input is the position."""
+    spring (docs/model.md), whose input is the position."""
     try:
         with Path(path).open(encoding="utf-8-sig") as f:
             header = {h.strip() for h in f.readline().split(",")}
@@ -82,7 +82,7 @@ def _is_position_log(path):
 
 
 def read_position_measurement(path) -> Measurement:
-    """A gas spring's measurement (SPEC section 7): `t`, the input `x` [m], optionally `T_amb`
+    """A gas spring's measurement (docs/model.md): `t`, the input `x` [m], optionally `T_amb`
     [K], and the measured `p_gas` [Pa] and/or `T_gas` [K] (positive, absolute)."""
     path = Path(path)
     outputs = ("p_gas", "T_gas")
@@ -106,7 +106,7 @@ def read_position_measurement(path) -> Measurement:
 
 
 def read_measurement(path) -> Measurement:
-    """Read and validate a measurement CSV (SPEC section 3; a gas spring's: section 7)."""
+    """Read and validate a measurement CSV (docs/measurement-csv.md)."""
     path = Path(path)
     if _is_position_log(path):
         return read_position_measurement(path)

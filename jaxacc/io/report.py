@@ -1,4 +1,4 @@
-"""Results out: trajectory.csv and summary.json of one simulation (SPEC section 3), and the cases
+"""Results out: trajectory.csv and summary.json of one simulation (docs/simulate.md), and the cases
 table of `sweep.csv` / `samples.csv`. The plots are in `plots`."""
 
 import csv
@@ -30,7 +30,7 @@ ENERGY_KEYS = ("energy_in", "heat_out", "friction_work", "orifice_work", "energy
 
 
 def columns(model, sol):
-    """The trajectory as `{column: numpy array}` in the order of SPEC section 3.
+    """The trajectory as `{column: numpy array}` in the order of docs/simulate.md.
 
     Only the samples the solver reached are kept: after a failure (step limit, cavitation, ...)
     the trajectory ends at the last computed sample instead of carrying non-finite rows.

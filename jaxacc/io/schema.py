@@ -118,7 +118,7 @@ INPUT_SCHEMA = {
     "csv": {"path": Key("str")},
     "position": {"file": Key("str", doc="CSV with columns t [s], x [m] (optionally T_amb [K])")},
 }
-# A position input (a gas spring, SPEC section 7) solves the gas side only: these tables and
+# A position input (a gas spring, docs/model.md) solves the gas side only: these tables and
 # geometry keys are not needed, and are ignored (with one note) when given.
 GAS_SPRING_UNUSED_TABLES = ("friction", "fluid", "orifice", "stops")
 GAS_SPRING_UNUSED_GEOMETRY = ("gas_dead_volume", "fluid_dead_volume", "piston_mass", "inclination")
@@ -128,7 +128,7 @@ EXTENSION_TABLES = ("wall", "leakage", "orifice")
 DISTRIBUTIONS = {"normal": ("std",), "lognormal": ("sigma",), "uniform": ("low", "high")}
 # The numeric input keys, whatever the input kind (their names do not clash between kinds).
 INPUT_KEYS = {n: k for shape in INPUT_SCHEMA.values() for n, k in shape.items() if k.kind != "str"}
-# Saved samples of one run at most (SPEC section 3): ~20 series of 8 bytes per sample is ~0.8 GB
+# Saved samples of one run at most (docs/simulate.md): ~20 series of 8 bytes per sample is ~0.8 GB
 # in memory and ~2 GB of trajectory.csv; refused before anything is allocated.
 MAX_SAMPLES = 5_000_000
 # Cases of one sweep or Monte Carlo run at most: the cases table, the metrics and the per-case

@@ -91,8 +91,8 @@ def read_input_table(path, outputs=()):
 
 
 def read_position_table(path):
-    """The prescribed piston position of a gas spring (`[input] kind = "position"`, SPEC
-    section 7): columns `t` [s], `x` [m], an optional `T_amb` [K] (positive)."""
+    """The prescribed piston position of a gas spring (`[input] kind = "position"`,
+    docs/simulate.md): columns `t` [s], `x` [m], an optional `T_amb` [K] (positive)."""
     path = Path(path)
     table = read_table(path, allowed=("t", "x", "T_amb"), required=("t", "x"))
     if "T_amb" in table:

@@ -40,7 +40,7 @@ def run_stream(cfg, measurement, alarm=0.95, noise=None, tuning=None, progress=N
 
 
 def write_estimates(path, rows):
-    """`estimates.csv`: t, then each estimate and its std (SPEC section 6), then `nis`."""
+    """`estimates.csv`: t, then each estimate and its std (docs/monitor.md), then `nis`."""
     return _write_estimate_columns(path, _columns(rows))
 
 

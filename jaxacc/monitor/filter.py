@@ -1,4 +1,4 @@
-"""Condition monitoring (SPEC section 6): track the gas mass, the seal friction and the thermal
+"""Condition monitoring (docs/monitor.md): track the gas mass, the seal friction and the thermal
 time constant online from a measurement stream, and raise an alarm when the precharge is low.
 
 Method (docs/monitor.md): an extended Kalman filter on the accumulator's state augmented with
@@ -10,7 +10,8 @@ slowly drifting parameters. The filter state, each entry scaled to order one, is
     log F_C, log F_S, log tau                      friction and thermal time constant
 
 The gas mass is a state of the project's own vector field with the `[leakage]` extension on
-(SPEC section 5) and an unknown coefficient k that starts at zero, so a leak cools the gas as
+(docs/model.md, extensions) and an unknown coefficient k that starts at zero, so a leak cools the
+gas as
 the physics says (the dm/dt term of dnu/dt) and a steady leak is tracked without lag; k, F_C,
 F_S and tau are random walks. The transition over one sample interval integrates
 `Accumulator` (paper eqs. 1-15, one copy of the physics) with diffrax's L-stable, stiffly
@@ -89,7 +90,7 @@ class FilterDivergence(RuntimeError):
 
 
 def precharge_equivalent(eos, params, mass):
-    """The precharge equivalent of the gas mass `mass` [kg] (SPEC section 6): the pressure
+    """The precharge equivalent of the gas mass `mass` [kg] (docs/monitor.md): the pressure
     [Pa] that this gas would have at `geometry.gas_volume` and `gas.precharge_temperature`,
     with the config's equation of state `eos`."""
     return eos.pressure(params.gas.precharge_temperature, params.geometry.gas_volume / mass)
@@ -117,7 +118,8 @@ class Monitor:
         self.channels = tuple(c for c in MEASURABLE if c in channels)
         self.noise = np.array([float(noise[c]) for c in self.channels])
         # the filter's model: the config's with the gas mass as a state (a [leakage] table,
-        # SPEC section 5, whose coefficient starts at zero and is estimated) and no energy
+        # docs/model.md, extensions, whose coefficient starts at zero and is estimated) and no
+        # energy
         # bookkeeping; its flags follow these parameters (Accumulator.for_parameters)
         no_leak = P.Leakage(coefficient=jnp.asarray(0.0), outside_pressure=jnp.asarray(P_OUT))
         self.params = p = eqx.tree_at(

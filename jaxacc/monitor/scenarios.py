@@ -11,10 +11,11 @@ from ..io.measurements import with_input
 from ..solve import Status
 from ..studies.rig import Sensors, _settings, _simulate
 
-# --- Condition-monitoring scenarios (issue 13, `jaxacc monitor`) ------------------------------
+# --- Condition-monitoring scenarios (`jaxacc monitor`) ---------------------------------------
 # A machine cycles the accumulator with a 0.05 Hz flow duty cycle (charge, hold, discharge,
 # hold) while the rig records p_hyd and x at 50 Hz. The truth may lose gas (the [leakage]
-# extension of SPEC section 5) or have its seal friction drift; the monitor's config is the
+# extension of docs/model.md, extensions) or have its seal friction drift; the monitor's config is
+# the
 # nominal accumulator and is told neither.
 
 MONITOR_SENSORS = Sensors(

@@ -5,7 +5,7 @@ config gave); the numbers come in as a `Parameters` pytree. States are scaled in
 (`Accumulator.scales`) so that one rtol/atol means the same for metres, kelvin and pascals.
 
 State vector (physical units), in this order:
-    x [m], v [m/s], z [m], T [K], p_hyd [Pa]       base model, SPEC section 1
+    x [m], v [m/s], z [m], T [K], p_hyd [Pa]       base model, docs/model.md
     T_wall [K]                                      with [wall]
     gas_mass [kg]                                   with [leakage]
     E_in, Q_out, W_friction, W_orifice, W_stops, W_leak, U_gas, E_fluid [J]
@@ -51,7 +51,7 @@ def _flags(p: Parameters):
 
 def balanced_start(model: "Accumulator", p: Parameters):
     """`(model, params)` with `initial.position` not given (None), so that the piston starts
-    where the gas balances the input at t = 0 (SPEC section 1's default for a line pressure):
+    where the gas balances the input at t = 0 (docs/model.md's default for a line pressure):
     the flags follow the parameters (`Accumulator.for_parameters`)."""
     p = eqx.tree_at(lambda q: q.initial.position, p, None, is_leaf=lambda x: x is None)
     return Accumulator.for_parameters(model.eos, p, energy=model.energy), p
@@ -155,7 +155,7 @@ class Accumulator(eqx.Module):
 
     def initial_state_port(self, p: Parameters, d: Derived, u0, t_amb, quantity: str):
         """Physical initial state for the port input `u0` (line pressure [Pa] or flow [m^3/s],
-        by `quantity`) and ambient temperature `t_amb` [K] at the start (SPEC section 1)."""
+        by `quantity`) and ambient temperature `t_amb` [K] at the start (docs/model.md)."""
         g = p.geometry
         T0 = p.initial.gas_temperature if self.gas_temperature_given else t_amb
         if self.position_given:

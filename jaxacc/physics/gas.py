@@ -1,6 +1,6 @@
 """Nitrogen: equations of state, heat capacity and the thermal balance of the gas.
 
-Paper eqs. (1)-(3), corrected as in SPEC section 1. An equation of state is a field-less
+Paper eqs. (1)-(3), corrected as in docs/model.md. An equation of state is a field-less
 `eqx.Module` (its constants are module-level, so they never become leaves of the parameter
 pytree); `(dp/dT)_nu` always comes from `jax.grad` of `pressure`, one source of truth.
 
@@ -173,7 +173,7 @@ class Gas(eqx.Module):
 
 def gas_mass(eos: AbstractEquationOfState, gas: Gas, gas_volume, mass_given: bool):
     """Gas mass [kg]: `gas.mass` if given, else the mass whose EOS pressure at V_g0 and the
-    precharge temperature equals the precharge pressure (SPEC section 1)."""
+    precharge temperature equals the precharge pressure (docs/model.md)."""
     if mass_given:
         assert gas.mass is not None, "mass_given without gas.mass"  # Accumulator._check
         return gas.mass

@@ -1,6 +1,6 @@
 """A gas spring: the gas side of the accumulator driven by a prescribed piston position.
 
-`[input] kind = "position"` (SPEC section 7): x(t) comes from a table (`inputs.Position`), so
+`[input] kind = "position"` (docs/model.md): x(t) comes from a table (`inputs.Position`), so
 the piston, friction, fluid and orifice (eqs. 4-15) drop out and only the gas is solved, with
 the same physics as `Accumulator`: the equation of state (eq. 2, `gas.AbstractEquationOfState`),
 the energy balance with the thermal time constant (eqs. 1 and 3, `gas.temperature_rate`) and,

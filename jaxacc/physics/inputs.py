@@ -1,6 +1,6 @@
 """Input signals of the accumulator: a flow into the port or a line pressure before the orifice,
-and the ambient temperature (paper section 3.5, SPEC section 1); or a prescribed piston position
-(`Position`, a gas spring: SPEC section 7, `jaxacc.physics.gas_spring`).
+and the ambient temperature (paper section 3.5, docs/model.md); or a prescribed piston position
+(`Position`, a gas spring: docs/model.md, `jaxacc.physics.gas_spring`).
 
 A signal's `quantity` ("flow" [m^3/s] or "pressure" [Pa]) is static: it decides whether the
 orifice is in the loop. Steps are right-continuous and report their instant as a jump time so
@@ -90,7 +90,7 @@ class Table(AbstractInput):
 
 
 class Position(AbstractInput):
-    """A prescribed piston position x(t) [m] (`[input] kind = "position"`, SPEC section 7): linear
+    """A prescribed piston position x(t) [m] (`[input] kind = "position"`, docs/model.md): linear
     between samples, held constant outside them; its velocity dx/dt [m/s] is the slope of the
     same interpolant (right-continuous at the samples, zero outside the table). An optional
     `T_amb` column gives the ambient temperature as for `Table`."""

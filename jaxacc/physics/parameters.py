@@ -27,8 +27,8 @@ from .piston import EndStops, Geometry
 
 class Initial(eqx.Module):
     """`[initial]`: piston position [m] and gas temperature [K], each None unless the config
-    gives it (then the defaults of SPEC section 1 apply, see `Accumulator`); and, for a gas
-    spring only (`GasSpring`, SPEC section 7), the gas pressure at t = 0 [Pa] that sets the
+    gives it (then the defaults of docs/model.md apply, see `Accumulator`); and, for a gas
+    spring only (`GasSpring`, docs/model.md), the gas pressure at t = 0 [Pa] that sets the
     charge instead of the precharge."""
 
     position: jax.Array | None

@@ -1,6 +1,6 @@
 """Accumulator geometry, piston dynamics and end stops, paper eqs. (4)-(5).
 
-Sign convention (SPEC section 1): x = 0 at the fluid-side end (gas volume largest), x = L at
+Sign convention (docs/model.md): x = 0 at the fluid-side end (gas volume largest), x = L at
 full stroke (gas volume = gas dead volume).
 """
 

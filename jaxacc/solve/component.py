@@ -129,7 +129,7 @@ class Component(eqx.Module):
         the port takes its place. `energy=False` drops the energy-bookkeeping integrals from the
         states (a circuit usually does its own bookkeeping). `balanced=True` ignores the config's
         `initial.position`, so that `initial_state` puts the piston where the gas balances the
-        port pressure (SPEC section 1's default). A pressure port needs the config's `[orifice]`
+        port pressure (docs/model.md's default). A pressure port needs the config's `[orifice]`
         (the restriction between the line and the accumulator's fluid volume)."""
         if quantity == "pressure" and cfg.params.orifice is None:
             _no_orifice(cfg.path)
@@ -151,7 +151,7 @@ class Component(eqx.Module):
     def initial_state(self, port0: ArrayLike, T_amb: ArrayLike) -> jax.Array:
         """Physical initial state for the port value at t = 0 (`p_line` [Pa], or the flow for
         `quantity="flow"`) and the ambient temperature [K]: piston at rest where the gas balances
-        the line pressure (unless the config gives `initial.position`), SPEC section 1."""
+        the line pressure (unless the config gives `initial.position`), docs/model.md."""
         port0, T_amb = jnp.asarray(port0, float), jnp.asarray(T_amb, float)
         return self.model.initial_state_port(self.params, self.derived, port0, T_amb, self.quantity)
 

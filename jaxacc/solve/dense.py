@@ -2,7 +2,7 @@
 
 diffrax's Kvaerno solvers interpolate between step ends with a cubic Hermite polynomial (values
 and slopes at both ends). On this model that polynomial, not the step, sets the error of the
-saved samples, for two reasons (docs/performance.md, issue 10):
+saved samples, for two reasons (docs/performance.md):
 
 1. The steps are long (up to ~3 s on a 31 s flow sine at rtol 1e-4): the cubic's truncation
    error, ~h^4 y''''/384, is 10-50x the error of the step ends in x and T.

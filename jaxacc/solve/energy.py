@@ -1,4 +1,4 @@
-"""Energy bookkeeping of a finished run (SPEC eqs. of the energy balance, docs/model.md): what went
+"""Energy bookkeeping of a finished run (docs/model.md, energy balance): what went
 in, what was dissipated, what is stored, and the residual."""
 
 import jax

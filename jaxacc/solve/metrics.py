@@ -7,7 +7,7 @@ call (see `batch`) and only these scalars, not the trajectories, leave the devic
 - `p_gas_max`, `p_gas_min`, `p_hyd_max`, `p_hyd_min` [Pa], `T_gas_max`, `T_gas_min` [K]:
   extremes over the saved samples.
 - `x_max`, `x_min` [m]; `stroke_used` [m]: `x_max - x_min`; `stroke_fraction` [-]: that over
-  the stroke L (SPEC 1).
+  the stroke L (docs/model.md).
 - `energy_stored` [J]: the port work between the instants of the cycle's pressure extremes,
   `|E_in(t at p_hyd max) - E_in(t at p_hyd min)|`, i.e. the hydraulic energy the accumulator
   takes up while charging from its lowest to its highest pressure (for a flow input `E_in` is
@@ -49,7 +49,7 @@ DESIGN = (  # the design metrics, plotted by sweep and montecarlo
     "cycle_efficiency",
 )
 # every metric tabulated in sweep.csv / samples.csv: the design metrics, then the rest of the
-# summary.json quantities (SPEC section 3), over the whole run
+# summary.json quantities (docs/simulate.md), over the whole run
 NAMES = DESIGN + (
     "x_max",
     "x_min",

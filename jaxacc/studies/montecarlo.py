@@ -1,6 +1,6 @@
 """`jaxacc montecarlo`: parameter uncertainty -> spread of pressures, temperatures and metrics.
 
-Writes into DIR (SPEC section 4):
+Writes into DIR (docs/montecarlo.md):
 
 - `samples.csv`: `sample`, the sampled keys, the design metrics (`metrics`), `steps`, `status`
   (code of `solve.Status`) and `cause` ("ok" or why it failed). A failed sample's metric cells

@@ -1,4 +1,4 @@
-"""Draws from the `[uncertainty]` table (SPEC section 2) for Monte Carlo.
+"""Draws from the `[uncertainty]` table (docs/config-reference.md) for Monte Carlo.
 
 Each entry names a dotted key and a distribution around the config's (nominal) value:
 

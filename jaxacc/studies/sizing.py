@@ -1,11 +1,11 @@
-"""Sizing an accumulator for a duty (`jaxacc size`, SPEC section 7), and a precharge converted
+"""Sizing an accumulator for a duty (`jaxacc size`, docs/model.md), and a precharge converted
 between temperatures with the real-gas equation of state (`jaxacc precharge`).
 
 **The duty.** Charged slowly to `p_max` (the gas at the ambient temperature T, the piston at rest
 in force balance: p_hyd = p_max), the accumulator must deliver `volume` of oil at the constant
 flow `volume / time` while the port pressure p_hyd stays at or above `p_min`, at every
 temperature T of the range. The gas mass is fixed at the fill: the precharge `p0` at
-`gas.precharge_temperature` in the gas volume V_g0 (SPEC section 1). Each candidate is one run of
+`gas.precharge_temperature` in the gas volume V_g0 (docs/model.md). Each candidate is one run of
 the config's own model (its equation of state, heat exchange with tau, friction, fluid
 compressibility, end stops) from that charged state, and what it *delivers* is the volume out
 when p_hyd first falls below `p_min` (linear between saved samples), so the duty holds exactly
@@ -422,7 +422,7 @@ class Sized:
 
 def size(cfg, duty: Duty, rtol=1e-3, candidates=8) -> Sized:
     """Size the config's accumulator for `duty` (module docstring): `Sized`, whose `result` is
-    the dict of sizing.json (SPEC section 7)."""
+    the dict of sizing.json (docs/model.md)."""
     sizer = Sizer(cfg, duty)
     p0 = sizer.design_precharge()
     t_hot = max(duty.temperatures)

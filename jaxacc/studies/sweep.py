@@ -1,7 +1,7 @@
 """`jaxacc sweep`: the design metrics over a cartesian product of parameter values.
 
 `--set KEY=V1,V2,...` (repeatable) names any numeric dotted key (`geometry.piston_diameter`,
-`gas.precharge_pressure`, `input.amplitude`, ...). Writes into DIR (SPEC section 4):
+`gas.precharge_pressure`, `input.amplitude`, ...). Writes into DIR (docs/sweep.md):
 
 - `sweep.csv`: one row per case, the swept keys, then the metrics of `metrics` (definitions
   there), `steps`, `status` (code of `solve.Status`) and `cause` ("ok" or why it failed); a
