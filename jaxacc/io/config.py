@@ -204,7 +204,7 @@ def _input(raw, base_dir):
     if shape == "position":
         data = read_position_table((base_dir / values["file"]).resolve())
         amb = jnp.asarray(data["T_amb"]) if "T_amb" in data else None
-        return Position(jnp.asarray(data["t"]), jnp.asarray(data["x"]), amb)
+        return Position(t=jnp.asarray(data["t"]), x=jnp.asarray(data["x"]), ambient=amb)
     path = (base_dir / values["path"]).resolve()
     data, quantity = read_input_table(path)
     value = data["q"] if quantity == "flow" else data["p_line"]
@@ -278,6 +278,7 @@ def from_dict(raw: dict, base_dir: Path = Path("."), path: Path | None = None) -
         missing = "gas.precharge_pressure" if not pre[0] else "gas.precharge_temperature"
         raise ConfigError(f"{missing}: missing required key (or give gas.mass)")
     if spring:
+        assert isinstance(inp, Position)  # `spring` is the position input kind
         _check_volume(t["geometry"], inp, raw["input"]["file"])
     if inp.quantity == "pressure" and t["orifice"] is None:
         raise ConfigError("[orifice]: required for a pressure input")
@@ -354,7 +355,8 @@ def _note_unused(raw):
 
 def _check_volume(geometry, inp: Position, file):
     """Refuse a position table that drives the gas volume V_g0 - A x to zero or below."""
-    g = Geometry(**{k: None if v is None else jnp.asarray(v) for k, v in geometry.items()})
+    values = {k: None if v is None else jnp.asarray(v) for k, v in geometry.items()}
+    g = Geometry(**values)  # pyright: ignore[reportArgumentType] (absent keys are None)
     x_max = float(jnp.max(inp.x))
     if not float(g.gas_volume_at(x_max)) > 0.0:
         raise ConfigError(

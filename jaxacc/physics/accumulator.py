@@ -207,7 +207,7 @@ class Accumulator(eqx.Module):
         # Orifice (eqs. 12-15) or flow input
         if quantity == "pressure":
             p_line = u
-            q = p.orifice.flow(p_line - p_hyd, p.fluid)
+            q = p.orifice.flow(p_line - p_hyd, p.fluid)  # pyright: ignore[reportArgumentType]
         else:
             p_line = jnp.nan
             q = u

@@ -143,7 +143,10 @@ def simulate(
     ys = ys.at[0].set(jnp.where(go & (ts[0] == 0.0), y0_phys, ys[0]))
     states = {n: ys[:, i] for i, n in enumerate(model.state_names)}
     _, outputs = jax.vmap(lambda t, y: model.evaluate(t, y, params, derived))(ts, ys)
-    outputs = {k: jnp.broadcast_to(v, ts.shape) for k, v in outputs.items()}
+    outputs = {
+        k: jnp.broadcast_to(v, ts.shape)  # pyright: ignore[reportArgumentType] (no None output)
+        for k, v in outputs.items()
+    }
     return Solution(
         ts=ts,
         states=states,
