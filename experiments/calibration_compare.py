@@ -80,7 +80,7 @@ def experiment(cfg, cols):
         "flow" if inp == "q" else "pressure",
         cols[inp],
         None,
-        {k: cols[k] for k in data.CHANNELS},
+        {k: cols[k] for k in data.CHANNELS if k in cols},
     )
     return data.experiment(cfg, m)
 

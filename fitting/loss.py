@@ -165,7 +165,7 @@ class Problem:
         for idx in self.groups:
             es = [self.experiments[i] for i in idx]
             e0 = es[0]
-            # no channel (CHANNELS: p_gas, p_hyd, x) needs the energy bookkeeping: solving
+            # no channel (CHANNELS: p_gas, p_hyd, x, T_gas) needs the energy bookkeeping: solving
             # without its 8 integrals cuts the traced program and the forward-mode tangents
             # (13 -> 5 states) at the same physics (they are quadratures, `Accumulator.energy`)
             model = e0.model

@@ -180,6 +180,8 @@ def rig_problem(truth_cfg, rig_truth, seed, start=START):
         c = rig.add_noise(cols, run, seed)
         inp = "q" if "q" in c else "p_line"
         quantity = "flow" if inp == "q" else "pressure"
-        m = data.Measurement(run, c["t"], quantity, c[inp], None, {k: c[k] for k in data.CHANNELS})
+        m = data.Measurement(
+            run, c["t"], quantity, c[inp], None, {k: c[k] for k in data.CHANNELS if k in c}
+        )
         exps.append(data.experiment(cfg, m))
     return loss.Problem(exps, FREE)

@@ -44,7 +44,7 @@ def _measurements(cols):
     for run, c in cols.items():
         inp = "q" if "q" in c else "p_line"
         kind = "flow" if inp == "q" else "pressure"
-        channels = {k: c[k] for k in data.CHANNELS}
+        channels = {k: c[k] for k in data.CHANNELS if k in c}
         out.append(data.Measurement(Path(f"{run}.csv"), c["t"], kind, c[inp], None, channels))
     return out
 

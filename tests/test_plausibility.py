@@ -28,7 +28,11 @@ BASE = CONFIGS / "piston_100mm.toml"
 
 
 def _errors(capsys):
-    return [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("jaxacc")]
+    """The CLI's lines on stderr, without its progress line before a compile."""
+    lines = capsys.readouterr().err.splitlines()
+    return [
+        ln for ln in lines if ln.startswith("jaxacc") and not ln.startswith("jaxacc: compiling")
+    ]
 
 
 def test_range_warnings_name_each_value():
@@ -74,7 +78,7 @@ def solved(monkeypatch, cycle_100mm):
     _, _, sol = cycle_100mm
     before = []
 
-    def fake(model, params, settings):
+    def fake(model, params, settings, **kwargs):  # kwargs: the CLI's `announce`
         for f in before:
             f()
         return sol

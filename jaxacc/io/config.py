@@ -322,10 +322,10 @@ def from_dict(raw: dict, base_dir: Path = Path("."), path: Path | None = None) -
     params = P.Parameters(
         geometry=make(Geometry, t["geometry"]),
         gas=make(Gas, gas_vals),
-        friction=make(LuGre, t["friction"]),
-        fluid=make(Fluid, t["fluid"]),
+        friction=block(LuGre, t["friction"]),
+        fluid=block(Fluid, t["fluid"]),
         orifice=block(Orifice, t["orifice"]),
-        stops=make(EndStops, t["stops"]),
+        stops=block(EndStops, t["stops"]),
         ambient=make(Ambient, t["ambient"]),
         initial=make(P.Initial, t["initial"]),
         input=inp,

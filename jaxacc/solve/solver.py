@@ -18,9 +18,16 @@ from . import dense
 from .implicit import implicit_solver
 from .solution import Settings, Solution, Status
 
+# Attempts, all rejected, after which a run that never took a step counts as one whose first
+# Newton solve fails (each rejection shrinks the step, so after this many the step is ~1e-15 of
+# the first one: no step size works); with fewer the step limit itself is the cause
+# (`simulation.max_steps = 1`).
+STUCK_ATTEMPTS = 50
 
-def _status(result, states, steps, before):
-    """Map diffrax's result, the saved states and the pre-step code `before` to a `Status`."""
+
+def _status(result, states, steps, rejected, before):
+    """Map diffrax's result, the saved states, the accepted and rejected step counts and the
+    pre-step code `before` to a `Status`."""
     R = diffrax.RESULTS
     S = Status
     # A gas spring (`GasSpring`: no fluid, nothing to cavitate) is watched through its T_gas.
@@ -32,7 +39,7 @@ def _status(result, states, steps, before):
         (steps == 0)
         & (result != R.successful)
         & (result != R.event_occurred)
-        & (result != R.max_steps_reached),  # max_steps = 1: the limit is the cause
+        & ((result != R.max_steps_reached) | (rejected >= STUCK_ATTEMPTS)),
         result == R.event_occurred,
         result == R.max_steps_reached,
         (result == R.nonlinear_divergence) | (result == R.nonlinear_max_steps_reached),
@@ -151,7 +158,13 @@ def simulate(
         ts=ts,
         states=states,
         outputs=outputs,
-        status=_status(sol.result, states, sol.stats["num_accepted_steps"], before),
+        status=_status(
+            sol.result,
+            states,
+            sol.stats["num_accepted_steps"],
+            sol.stats["num_rejected_steps"],
+            before,
+        ),
         steps=jnp.where(go, sol.stats["num_accepted_steps"], 0),  # no step of the model
         rejected_steps=jnp.where(go, sol.stats["num_rejected_steps"], 0),
     )
