@@ -19,7 +19,14 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .gas import AbstractEquationOfState, gas_mass, specific_volume, temperature_rate
+from .gas import (
+    AbstractEquationOfState,
+    gas_mass,
+    heat_to_wall,
+    specific_volume,
+    specific_volume_rate,
+    temperature_rate,
+)
 from .parameters import Parameters
 from .piston import G, acceleration
 
@@ -200,8 +207,8 @@ class Accumulator(eqx.Module):
         V_gas = g.gas_volume_at(x)
         nu = V_gas / m
         p_gas = self.eos.pressure(T, nu)
-        dm = -p.leakage.coefficient * (p_gas - p.leakage.outside_pressure) if self.leakage else 0.0
-        dnu = -g.area * v / m - V_gas * dm / m**2
+        dm = p.leakage.mass_rate(p_gas) if self.leakage else 0.0
+        dnu = specific_volume_rate(V_gas, -g.area * v, m, dm)
         dT = temperature_rate(self.eos, T, nu, dnu, T_wall, p.gas.thermal_time_constant)
 
         # Orifice (eqs. 12-15) or flow input
@@ -223,10 +230,9 @@ class Accumulator(eqx.Module):
         rates = dict(x=v, v=dv, z=dz, T_gas=dT, p_hyd=dp)
         heat = None
         if self.wall or self.energy:
-            heat = m * self.eos.cv(T, nu) * (T - T_wall) / p.gas.thermal_time_constant
+            heat = heat_to_wall(self.eos, m, T, nu, T_wall, p.gas.thermal_time_constant)
         if self.wall:
-            w = p.wall
-            rates["T_wall"] = (heat + w.ambient_conductance * (t_amb - T_wall)) / w.heat_capacity
+            rates["T_wall"] = p.wall.temperature_rate(heat, t_amb, T_wall)
         if self.leakage:
             rates["gas_mass"] = dm
         if self.energy:

@@ -153,6 +153,17 @@ def specific_volume(eos: AbstractEquationOfState, T, p):
     return jnp.where(sol.result == optx.RESULTS.successful, jnp.exp(sol.value), jnp.nan)
 
 
+def specific_volume_rate(V_gas, dV_dt, m, dm_dt):
+    """dnu/dt [m^3/(kg s)] of nu = V_gas / m as the volume and the mass change."""
+    return dV_dt / m - V_gas * dm_dt / m**2
+
+
+def heat_to_wall(eos, m, T, nu, T_wall, tau):
+    """Heat flow from the gas to the wall [W], the thermal time constant's Newton law of eq. (1):
+    m c_v (T - T_wall) / tau."""
+    return m * eos.cv(T, nu) * (T - T_wall) / tau
+
+
 def temperature_rate(eos, T, nu, dnu_dt, T_wall, tau):
     """Gas energy equation, eq. (1) in its consistent form [K/s].
 

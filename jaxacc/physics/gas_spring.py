@@ -20,7 +20,14 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from .accumulator import Derived
-from .gas import AbstractEquationOfState, gas_mass, specific_volume, temperature_rate
+from .gas import (
+    AbstractEquationOfState,
+    gas_mass,
+    heat_to_wall,
+    specific_volume,
+    specific_volume_rate,
+    temperature_rate,
+)
 from .parameters import Parameters
 
 
@@ -131,15 +138,14 @@ class GasSpring(eqx.Module):
         V_gas = g.gas_volume_at(x)
         nu = V_gas / m
         p_gas = self.eos.pressure(T, nu)
-        dm = -p.leakage.coefficient * (p_gas - p.leakage.outside_pressure) if self.leakage else 0.0
-        dnu = -g.area * v / m - V_gas * dm / m**2
+        dm = p.leakage.mass_rate(p_gas) if self.leakage else 0.0
+        dnu = specific_volume_rate(V_gas, -g.area * v, m, dm)
         rates = dict(
             T_gas=temperature_rate(self.eos, T, nu, dnu, T_wall, p.gas.thermal_time_constant)
         )
         if self.wall:
-            w = p.wall
-            heat = m * self.eos.cv(T, nu) * (T - T_wall) / p.gas.thermal_time_constant
-            rates["T_wall"] = (heat + w.ambient_conductance * (t_amb - T_wall)) / w.heat_capacity
+            heat = heat_to_wall(self.eos, m, T, nu, T_wall, p.gas.thermal_time_constant)
+            rates["T_wall"] = p.wall.temperature_rate(heat, t_amb, T_wall)
         if self.leakage:
             rates["gas_mass"] = dm
         outputs = dict(x=x, v=v, p_gas=p_gas, V_gas=V_gas, T_amb=t_amb)

@@ -42,12 +42,21 @@ class Wall(eqx.Module):
     heat_capacity: jax.Array
     ambient_conductance: jax.Array
 
+    def temperature_rate(self, heat, t_amb, T_wall):
+        """dT_wall/dt [K/s]: the heat from the gas `heat` [W] plus the conductance to the
+        ambient, over the wall's heat capacity."""
+        return (heat + self.ambient_conductance * (t_amb - T_wall)) / self.heat_capacity
+
 
 class Leakage(eqx.Module):
     """`[leakage]` (extension): leak coefficient k [kg/(s Pa)], outside pressure [Pa]."""
 
     coefficient: jax.Array
     outside_pressure: jax.Array
+
+    def mass_rate(self, p_gas):
+        """dm/dt [kg/s] of the gas at pressure `p_gas` [Pa] leaking to the outside pressure."""
+        return -self.coefficient * (p_gas - self.outside_pressure)
 
 
 class Parameters(eqx.Module):
