@@ -5,8 +5,10 @@ samples). Error of a run = the largest of three maxima over the saved samples, e
 rtol 1e-10 Radau solve of the plain-numpy model (`baseline_numpy.py`): |p_hyd - ref| / max
 p_hyd, |x - ref| / range of x, |T - ref| / range of T.
 
-Solvers: the headline baseline, the same model compiled by CasADi with its AD Jacobian and
-solved by SUNDIALS IDAS (BDF order <= 5) and CVODES (order <= 2) (`casadi_baseline.py`); the
+Solvers: jaxacc's linearly implicit Rodas4 (`jaxacc.solve.rosenbrock`, with the projected
+and with its own dense output) beside the default Kvaerno5; the headline baseline, the same
+model compiled by CasADi with its AD Jacobian and solved by SUNDIALS IDAS (BDF order <= 5) and
+CVODES (order <= 2) (`casadi_baseline.py`); the
 plain-numpy baselines (scipy Radau, BDF, LSODA with an analytic Jacobian; SUNDIALS CVODE BDF
 through scikit-sundae, at its default maximum order 5 and at order 2) at several rtol, each on
 one core; jaxacc (`eqx.filter_jit(jaxacc.simulate)` after compilation, the config's
@@ -116,14 +118,21 @@ def grid(quick):
         return dict(solver=solver, root_finder=root_finder, dense_output=dense_output)
 
     jx = [
+        ("jaxacc Rodas4", "jaxacc", opt(solver="Rodas4"), [1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6]),
+        (
+            "jaxacc Rodas4, its own dense output",
+            "jaxacc",
+            opt(solver="Rodas4", dense_output="hermite"),
+            [1e-4, 1e-5, 1e-6],
+        ),
         ("jaxacc Kvaerno5 (default)", "jaxacc", opt(), k5),
         ("jaxacc Kvaerno5 diffrax cubic", "jaxacc", opt(dense_output="hermite"), k5[:3]),
         ("jaxacc Kvaerno5 chord", "jaxacc", opt(root_finder="chord"), k5[:3]),
         ("jaxacc Kvaerno4", "jaxacc", opt(solver="Kvaerno4"), k5[1:3]),
         ("jaxacc Kvaerno3", "jaxacc", opt(solver="Kvaerno3"), k5[1:3]),
     ]
-    if quick:  # the default curve only
-        jx = jx[:1]
+    if quick:  # Rodas4 (both dense outputs) and the default curve only
+        jx = jx[:3]
     base = [
         ("scipy Radau", "Radau", {}, [1e-4, 1e-5, 1e-6, 1e-7, 1e-8]),
         ("CVODE BDF order<=2", "CVODE2", {}, [1e-4, 1e-5, 1e-6, 1e-7]),

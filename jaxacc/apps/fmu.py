@@ -28,7 +28,6 @@ from dataclasses import replace
 from pathlib import Path
 
 import diffrax
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -121,8 +120,6 @@ class Stepper:
         key = None if key is None else f"{key}\n{self.quantity} {FIXED_STEP_SOLVER} {NEWTON_RTOL}"
 
         def compile_(name, fn, *args):
-            if key is None:
-                return jax.jit(fn).lower(*args).compile()
             return compile_cached(f"fmu-{name}", fn, args, key)
 
         self._advance = compile_("advance", lambda q: _advance(acc, solver, q), packed)

@@ -134,7 +134,13 @@ GUIDE = {
     ),
     "simulation.duration": ("s", "-", "the horizon"),
     "simulation.sample_rate": ("Hz", "10-1000", "saved samples per second (not the step size)"),
-    "simulation.solver": ("-", "Kvaerno5", "any implicit diffrax solver"),
+    "simulation.solver": (
+        "-",
+        "Kvaerno5, Rodas4",
+        "an implicit diffrax solver (Kvaerno3/4/5), or Rodas4, the linearly implicit one: "
+        "~2.6x faster at equal sample error on the flow sine, and ~100x more accurate than "
+        "its rtol (docs/performance.md)",
+    ),
     "simulation.rtol": ("-", "1e-8-1e-4", "relative tolerance of the solver"),
     "simulation.atol": ("-", "1e-12-1e-6", "absolute tolerance on the scaled states"),
     "simulation.max_steps": ("-", "-", "step limit; a run that reaches it is reported"),

@@ -104,11 +104,17 @@ def _load_or_export(path, export_fn):
 
 
 def compile_cached(name, fn, args, key):
-    """`jax.jit(fn).lower(*args).compile()` for a function of arrays `fn` whose program depends
-    on nothing but `args`' shapes and the string `key` (what `fn` closes over, e.g. a config),
-    with the traced program kept on disk like `simulate_cached`'s: a fresh process then skips
-    the tracing, and the XLA compile hits the persistent compilation cache."""
-    folder = _folder()
+    """`jax.jit(fn)`, compiled now for `args`' shapes, for a function of arrays `fn` whose
+    program depends on nothing but those shapes and the string `key` (what `fn` closes over,
+    e.g. a config), with the traced program kept on disk like `simulate_cached`'s: a fresh
+    process then skips the tracing, and the XLA compile hits the persistent compilation cache.
+
+    A jitted function, not `.lower().compile()`'s executable: calling an executable goes
+    through Python (~42 us per call, measured), the jitted function's C++ fast path costs ~15 us
+    (thread CPU, loaded 2-core machine, 18 float64 in and out): the per-call floor of a
+    real-time caller (`jaxacc.apps.fmu.Stepper`, one call per communication step).
+    `key = None`: nothing kept on disk (traced here)."""
+    folder = None if key is None else _folder()
     if folder is not None:
         shapes = [f"{np.shape(a)}{np.asarray(a).dtype}" for a in args]
         path = folder / f"{name}-{_key([name, key, *shapes])}.pkl"
@@ -120,12 +126,18 @@ def compile_cached(name, fn, args, key):
 
             blob, _ = _load_or_export(path, export_fn)
             program = export.deserialize(bytearray(blob))
-            return jax.jit(program.call).lower(*args).compile()
+            return _compiled_now(jax.jit(program.call), args)
         except Exception as e:  # noqa: BLE001 - any failure of the cache falls back
             logging.getLogger(__name__).info(
                 "exported-program cache not used for %s (%s: %s)", name, type(e).__name__, e
             )
-    return jax.jit(fn).lower(*args).compile()
+    return _compiled_now(jax.jit(fn), args)
+
+
+def _compiled_now(jitted, args):
+    """`jitted`, called once on `args` so that it compiles here rather than at its first use."""
+    jax.block_until_ready(jitted(*args))
+    return jitted
 
 
 def _flatten(sol: Solution):

@@ -93,15 +93,15 @@ class ThreePointHermite(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedS
 
     @property
     def scan_kind(self):  # set by diffrax's ForwardMode / DirectAdjoint on the wrapped solver
-        return self.solver.scan_kind
+        return getattr(self.solver, "scan_kind", None)
 
     @property
-    def root_finder(self):
-        return self.solver.root_finder
+    def root_finder(self):  # None for a linearly implicit solver (`jaxacc.solve.rosenbrock`)
+        return getattr(self.solver, "root_finder", None)
 
     @property
     def root_find_max_steps(self):
-        return self.solver.root_find_max_steps
+        return getattr(self.solver, "root_find_max_steps", None)
 
     def order(self, terms):
         return self.solver.order(terms)
