@@ -16,6 +16,7 @@ runs the plain Levenberg-Marquardt loop from the user's start (what `jaxacc fit`
 `--modes` the timing of one loss, gradient (reverse / forward mode) and Jacobian.
 
     python experiments/bench_fit.py [--case 80mm_4] [--starts 32] [--polish 2] [--local]
+        [--solver Rodas4 --rtol 1e-5]
 
 Results: experiments/results/bench_fit.json (per case: the seconds, the fitted values, their
 errors and stds, the minima).
@@ -110,7 +111,18 @@ def run_case(name, args):
     cols = cases.case_columns(cfg, case, args.seed)
     out = dict(rig_data_seconds=clock.seconds())
     print(f"\n== {name}: {case.config}, runs {case.runs}; rig data made in {clock}")
-    pr = loss.Problem(cases.experiments(cases.start_config(cfg, case), cols), case.free)
+    fit_cfg = cases.start_config(cfg, case)
+    if args.solver:  # the fit's solver and rtol (the rig data stay the config's)
+        import dataclasses
+
+        s = fit_cfg.settings
+        rtol = args.rtol or s.rtol
+        settings = dataclasses.replace(
+            s, solver=args.solver, rtol=rtol, atol=rtol * s.atol / s.rtol
+        )
+        fit_cfg = dataclasses.replace(fit_cfg, settings=settings)
+        print(f"  fit solved with {args.solver}, rtol {rtol:g}")
+    pr = loss.Problem(cases.experiments(fit_cfg, cols), case.free)
     print(f"  {pr.n_residuals} residuals, {pr.n_params} unknowns (nuisance x0 included)")
     out.update(residuals=pr.n_residuals, unknowns=pr.n_params)
     n = len(case.free)
@@ -176,10 +188,13 @@ def main():
     ap.add_argument("--iterations", type=int, default=30)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--local", action="store_true")
+    ap.add_argument("--solver", help="the fit's solver (default: the config's), e.g. Rodas4")
+    ap.add_argument("--rtol", type=float, help="the fit's rtol with --solver")
     ap.add_argument("--modes", action="store_true")
     args = ap.parse_args()
     figures = {name: run_case(name, args) for name in args.case or list(cases.CASES)}
-    write_results("bench_fit", args, MACHINE, figures)
+    name = f"bench_fit_{args.solver}" if args.solver else "bench_fit"
+    write_results(name, args, MACHINE, figures)
 
 
 if __name__ == "__main__":

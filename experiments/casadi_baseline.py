@@ -192,9 +192,10 @@ def single(model, ts, jref, labels, rtols, reps):
     return runs
 
 
-def montecarlo(cfg, ts, n, base_rtols, jax_rtols, reps, threads, block, label):
-    """Per-sample cost of CasADi's threaded map against jaxacc's `Batch`, interleaved, with the
-    members' largest p_hyd error against their own IDAS rtol 1e-10 solves."""
+def montecarlo(cfg, ts, n, base_rtols, jax_rtols, reps, threads, block, label, jax_solvers=None):
+    """Per-sample cost of CasADi's threaded map against jaxacc's `Batch` (with each of
+    `jax_solvers`, default the config's), interleaved, with the members' largest p_hyd error
+    against their own IDAS rtol 1e-10 solves."""
     import jaxacc
     from jaxacc.studies.batch import Batch
 
@@ -204,16 +205,16 @@ def montecarlo(cfg, ts, n, base_rtols, jax_rtols, reps, threads, block, label):
     fs = {r: integrator(models[0], ts, label, r, r * 1e-3) for r in base_rtols}
     engines = {}
     s = cfg.settings
-    for r in jax_rtols:
+    for solver, r in [(v, r) for v in (jax_solvers or [s.solver]) for r in jax_rtols]:
         st = jaxacc.Settings(
             duration=float(s.duration),
             sample_rate=float(1.0 / (ts[1] - ts[0])),
-            solver=s.solver,
+            solver=solver,
             rtol=float(r),
             atol=float(r) * 1e-3,
             max_steps=int(s.max_steps),
         )
-        engines[r] = Batch(
+        engines[solver, r] = Batch(
             cfg.model,
             cfg.params,
             st,
@@ -223,30 +224,31 @@ def montecarlo(cfg, ts, n, base_rtols, jax_rtols, reps, threads, block, label):
             trajectories=("p_hyd",),
             threads=threads,
         )
-        engines[r].run(rows)  # compile
-    times = {("casadi", r): [] for r in fs} | {("jaxacc", r): [] for r in engines}
+        engines[solver, r].run(rows)  # compile
+    times = {("casadi", r): [] for r in fs} | {("jaxacc", k): [] for k in engines}
     errs = {}
     for _ in range(reps):
         for r, F in fs.items():
             ys, wall, cpu = run_map(F, models, threads)
             times["casadi", r].append((wall, cpu))
             errs["casadi", r] = [p_err(ys[i], refs[i]) for i in range(n)]
-        for r, eng in engines.items():
+        for k, eng in engines.items():
             t, c = time.perf_counter(), time.process_time()
             res = eng.run(rows)
-            times["jaxacc", r].append((time.perf_counter() - t, time.process_time() - c))
+            times["jaxacc", k].append((time.perf_counter() - t, time.process_time() - c))
             p = np.asarray(res["traj"]["p_hyd"])
-            errs["jaxacc", r] = [
+            errs["jaxacc", k] = [
                 float(np.max(np.abs(p[i] - refs[i][:, 4])) / np.max(np.abs(refs[i][:, 4])))
                 for i in range(n)
             ]
     out = []
-    for (kind, r), tt in times.items():
+    for (kind, key), tt in times.items():
         wall, cpu = min(w for w, _ in tt), min(c for _, c in tt)
-        e = errs[kind, r]
+        e = errs[kind, key]
+        r = key if kind == "casadi" else key[1]
         out.append(
             dict(
-                solver=f"{label} map" if kind == "casadi" else "jaxacc Batch",
+                solver=f"{label} map" if kind == "casadi" else f"jaxacc Batch {key[0]}",
                 rtol=r,
                 members=n,
                 threads=threads,
@@ -286,6 +288,9 @@ def main():
     ap.add_argument("--members", type=int, default=0, help="Monte Carlo members (0: skip)")
     ap.add_argument("--mc-rtols", type=float, nargs="+", default=[1e-6, 1e-7, 1e-8])
     ap.add_argument("--jax-rtols", type=float, nargs="+", default=[1e-5, 1e-6])
+    ap.add_argument(
+        "--jax-solvers", nargs="+", default=None, help="jaxacc solvers (default: the config's)"
+    )
     ap.add_argument("--block", type=int, default=16)
     ap.add_argument("--mc-solver", default="CasADi IDAS tuned", choices=list(SOLVERS))
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1)
@@ -318,6 +323,7 @@ def main():
             args.threads,
             args.block,
             args.mc_solver,
+            args.jax_solvers,
         )
     write_results(args.results, args, machine, figures)
 
