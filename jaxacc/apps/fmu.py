@@ -5,11 +5,11 @@ Two parts:
 - `Stepper`: the co-simulation itself, independent of any FMI library. It compiles one program
   per communication step when it is created and keeps the state between steps. A step is the
   accumulator's vector field (`Component`, which calls `Accumulator.evaluate_port`, the physics
-  of `jaxacc simulate`) integrated with the fixed-step L-stable Kvaerno3 of the monitor
-  (`jaxacc.solve.implicit.fixed_steps`) at internal steps of at most 1 ms, with the inputs held
-  over the step (zero-order hold, the usual co-simulation semantics; the FMU does not
-  interpolate inputs), and the outputs evaluated in the same compiled call (the cost per step:
-  docs/system.md, "The FMU").
+  of `jaxacc simulate`) integrated with the fixed-step, L-stable, linearly implicit Rodas4
+  (`jaxacc.solve.rosenbrock`, `jaxacc.solve.implicit.fixed_steps`) at internal steps of at
+  most 1 ms, with the inputs held over the step (zero-order hold, the usual co-simulation
+  semantics; the FMU does not interpolate inputs), and the outputs evaluated in the same
+  compiled call (the cost per step: docs/system.md, "The FMU").
 - `export_fmu`: packs the config and `fmu_slave.py` (a `pythonfmu.Fmi2Slave` that drives a
   `Stepper`) into an FMU with pythonfmu's binaries.
 
@@ -34,11 +34,15 @@ import numpy as np
 from ..errors import ConfigError, JaxaccError
 from ..solve.compiled import compile_cached
 from ..solve.component import Component
-from ..solve.implicit import FIXED_STEP_SOLVER, fixed_steps, implicit_solver
+from ..solve.implicit import fixed_steps, implicit_solver
 
 CONFIG_RESOURCE = "jaxacc_config.json"  # the config inside the FMU's resources folder
 OUTPUTS = ("p_hyd", "q", "x", "v", "p_gas", "T_gas", "F_friction")
 INTERNAL_STEP = 1e-3  # [s] longest internal step of the FMU's fixed-step solver
+# The FMU's fixed-step method: linearly implicit (`jaxacc.solve.rosenbrock`), L-stable and
+# stiffly accurate like the monitor's Kvaerno3 (`solve.implicit.FIXED_STEP_SOLVER`), with one
+# Jacobian and LU per step instead of a Newton iteration per stage.
+FMU_SOLVER = "Rodas4"
 NEWTON_RTOL = 1e-8  # the rtol that sets the stage equations' Newton tolerance (as the monitor)
 
 
@@ -93,10 +97,10 @@ class Stepper:
     are traced here.
 
     A step is one call of one compiled program (`_advance`), compiled here, once: the fixed-step
-    L-stable `FIXED_STEP_SOLVER` (Kvaerno3, as the monitor's transition) at internal steps of at
+    L-stable `FMU_SOLVER` (Rodas4) at internal steps of at
     most `internal_step` [s] (default `INTERNAL_STEP`), the outputs evaluated in the same call;
     the state stays a NumPy array between calls. On the 6 +- 1 MPa line-pressure test case the
-    FMU's p_hyd is within 2e-4 of the maximum pressure of `jaxacc simulate` at 1 ms steps
+    FMU's p_hyd is within 2.5e-4 of the maximum pressure of `jaxacc simulate` at 1 ms steps
     (tests/test_fmu.py). Adaptive steps would resolve the ~2 kHz piston-on-oil mode (~15
     internal steps per 1 ms, measured) for accuracy that the held inputs do not have anyway."""
 
@@ -106,7 +110,7 @@ class Stepper:
         acc = Component(model, cfg.params, self.quantity)
         self.component = acc
         self.internal_step = INTERNAL_STEP if internal_step is None else float(internal_step)
-        solver = implicit_solver(FIXED_STEP_SOLVER, NEWTON_RTOL)
+        solver = implicit_solver(FMU_SOLVER, NEWTON_RTOL)
         p = cfg.params
         self.u = float(p.input(0.0))
         self.t_amb = float(p.input.ambient_temperature(0.0, p.ambient))
@@ -117,7 +121,7 @@ class Stepper:
         packed = np.zeros(n + 5)
         # the programs depend on the config (closed over) and the solver settings: with `key`
         # (the config as text) a fresh process loads them traced (`compile_cached`)
-        key = None if key is None else f"{key}\n{self.quantity} {FIXED_STEP_SOLVER} {NEWTON_RTOL}"
+        key = None if key is None else f"{key}\n{self.quantity} {FMU_SOLVER} {NEWTON_RTOL}"
 
         def compile_(name, fn, *args):
             return compile_cached(f"fmu-{name}", fn, args, key)
@@ -144,7 +148,7 @@ class Stepper:
 
     def step(self, t, dt):
         """Advance from t to t + dt; False (and the state kept at t) when the solve fails
-        (Newton divergence, non-finite state or cavitation: p_hyd < 0)."""
+        (non-finite state or cavitation: p_hyd < 0)."""
         out = self._call(t, dt, max(1, math.ceil(dt / self.internal_step - 1e-9)))
         if not out[-1]:
             self.failed = t
