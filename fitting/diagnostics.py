@@ -17,6 +17,15 @@ optimum are white with unit variance, so:
   compared with a Bonferroni threshold over all channels and both tests (family-wise false-alarm
   probability `WHITE_ALPHA`).
 
+When residuals are not white, the Gauss-Newton covariance (which assumes independent residuals)
+is too small: for residuals that follow an AR(1) process with lag-1 autocorrelation rho, the
+variance of a mean over them is (1 + rho) / (1 - rho) times that of independent ones (the
+effective number of samples is N (1 - rho) / (1 + rho)). `correlation_inflation` multiplies the
+covariance by that factor, from the largest rho of the channels that fail the whiteness test
+(nothing for white residuals), says so in a warning, and the weak directions below are found on
+the inflated covariance: a real log (docs/validation.md, "Against measurements") has rho ~ 0.98,
+a factor ~100 in variance, without which a parameter the data barely touch shows a tiny std.
+
 The Gauss-Newton covariance of `fitting.uncertainty` is local. Two places where it misleads are
 flagged here: a parameter that ran to a bound of its transform (log: x -> 0 or infinity; logit:
 one end of its interval), whose std is then meaningless (reported null), and the weakly
@@ -129,6 +138,30 @@ def goodness(problem, r, name=lambda e: e.name):
                     "systematic misfit, the stds are not to be trusted"
                 )
     return dict(reduced_chi_square=red, dof=dof, chi_square=chi, whiteness=white, warnings=warnings)
+
+
+RHO_MAX = 0.999  # lag-1 autocorrelation at which the inflation is capped (factor ~2000)
+
+
+def correlation_inflation(whiteness):
+    """`(factor, warnings)`: the variance factor (1 + rho) / (1 - rho) of the module docstring
+    for the largest lag-1 autocorrelation rho among the channels of `whiteness` (`goodness`'s)
+    that are not white; 1 when all are white or rho <= 0."""
+    worst = None
+    for key, chans in whiteness.items():
+        for c, w in chans.items():
+            if not w["white"] and (worst is None or w["lag1"] > worst[2]):
+                worst = (key, c, float(w["lag1"]))
+    if worst is None or not worst[2] > 0.0:
+        return 1.0, []
+    key, c, rho = worst
+    rho = min(rho, RHO_MAX)
+    factor = (1.0 + rho) / (1.0 - rho)
+    return factor, [
+        f"stds and weak directions are inflated x{math.sqrt(factor):.3g} for correlated residuals "
+        f"({key}, channel {c}: lag-1 autocorrelation {rho:+.3f}, so ~1/{factor:.3g} as many "
+        "independent samples as rows); still a local, model-conditional estimate"
+    ]
 
 
 def at_bound(transform, u):
@@ -327,9 +360,11 @@ def assess(problem, result, profile_keys=(), profile_iterations=10):
     with np.errstate(divide="ignore", invalid="ignore"):
         std_u = std / np.abs(problem.dx_du(u))
     std, corr, cov = std[:n], corr[:n, :n], cov[:n, :n]
+    fit_ = goodness(problem, result["r"])
+    inflation, inflation_msgs = correlation_inflation(fit_["whiteness"])
+    std, std_u, cov = std * math.sqrt(inflation), std_u * math.sqrt(inflation), cov * inflation
     std, bound_msgs = bounds_check(problem.free, u[:n], std)
     skip = [i for i in range(n) if np.isnan(std[i])]
-    fit_ = goodness(problem, result["r"])
     values = [float(result["values"][k]) for k in problem.free.keys]
     weak, weak_msgs = weak_directions(problem.free.keys, values, cov, skip)
     import warnings as _w
@@ -345,7 +380,7 @@ def assess(problem, result, profile_keys=(), profile_iterations=10):
             result["loss"],
             std_u,
             keys=profile_keys,
-            scale=fit_["reduced_chi_square"],
+            scale=fit_["reduced_chi_square"] * inflation,
             iterations=profile_iterations,
         )
     return dict(
@@ -355,5 +390,6 @@ def assess(problem, result, profile_keys=(), profile_iterations=10):
         weak_directions=weak,
         profile=prof,
         **{k: fit_[k] for k in ("reduced_chi_square", "dof", "chi_square", "whiteness")},
-        warnings=fit_["warnings"] + bound_msgs + corr_msgs + weak_msgs + prof_msgs,
+        std_inflation=math.sqrt(inflation),
+        warnings=fit_["warnings"] + inflation_msgs + bound_msgs + corr_msgs + weak_msgs + prof_msgs,
     )

@@ -49,6 +49,7 @@ def report_dict(free, result, diag):
             "matrix": np.round(np.asarray(diag["corr"]), 6).tolist(),
         },
         "weak_directions": diag["weak_directions"],
+        "std_inflation": float(diag["std_inflation"]),
         "whiteness": diag["whiteness"],
         "loss_history": [float(x) for x in result["history"]],
     }

@@ -128,7 +128,6 @@ def _sweep(args):
     from ..studies import sweep
 
     cfg = load(args.config)
-    _refuse_gas_spring(cfg, "sweep")
     values = sweep.parse_sets(args.set, cfg)
     out = Path(args.out or Path("runs") / f"sweep_{Path(args.config).stem}")
     res = sweep.run(
@@ -151,7 +150,6 @@ def _montecarlo(args):
     from ..studies import montecarlo
 
     cfg = load(args.config)
-    _refuse_gas_spring(cfg, "montecarlo")
     out = Path(args.out or Path("runs") / f"montecarlo_{Path(args.config).stem}")
     res = montecarlo.run(
         cfg,

@@ -120,12 +120,13 @@ def axis_label(key):
     return f"{key} [{unit}]" if unit and unit != "-" else key
 
 
-def sweep(out, keys, rows, mat, ok):
-    """sweep_<metric>.png: each design metric against each swept key, one line per combination
-    of the other keys; returns the paths written."""
+def sweep(out, keys, rows, mat, ok, names=M.NAMES, design=M.DESIGN):
+    """sweep_<metric>.png: each design metric (`design`, columns of `mat` named by `names`)
+    against each swept key, one line per combination of the other keys; returns the paths
+    written."""
     written = []
-    for name in M.DESIGN:
-        m = M.NAMES.index(name)
+    for name in design:
+        m = names.index(name)
         fig, axes = figure(1, len(keys), figsize=(5 * len(keys), 4), squeeze=False)
         for j, (ax, key) in enumerate(zip(axes[0], keys, strict=True)):
             others = [i for i in range(len(keys)) if i != j]
@@ -159,12 +160,15 @@ def bands(path, ts, names, q, n):
     return save(fig, path, dpi=100)
 
 
-def histograms(path, metrics_ok):
-    """metrics.png: histograms of the design metrics over the successful samples
-    (`metrics_ok[n, len(metrics.NAMES)]`)."""
-    fig, axes = figure(3, 4, figsize=(14, 9))
-    for ax, name in zip(axes.ravel(), M.DESIGN, strict=True):
-        ax.hist(metrics_ok[:, M.NAMES.index(name)], bins=30)
+def histograms(path, metrics_ok, names=M.NAMES, design=M.DESIGN):
+    """metrics.png: histograms of the design metrics `design` over the successful samples
+    (`metrics_ok[n, len(names)]`), four to a row."""
+    rows = -(-len(design) // 4)
+    fig, axes = figure(rows, 4, figsize=(14, 3 * rows), squeeze=False)
+    for ax in axes.ravel()[len(design) :]:
+        ax.set_visible(False)
+    for ax, name in zip(axes.ravel(), design, strict=False):
+        ax.hist(metrics_ok[:, names.index(name)], bins=30)
         ax.set_title(f"{name} [{M.UNITS[name]}]", fontsize=9)
     return save(fig, path, dpi=90)
 

@@ -109,13 +109,16 @@ def cause(code, reason=""):
     return "ok" if int(code) == Status.OK else Status(int(code)).message
 
 
-def write_cases(path, keys, rows, metrics, steps, status, reasons=None, index=None):
+def write_cases(path, keys, rows, metrics, steps, status, reasons=None, index=None, names=None):
     """The cases table of `sweep.csv` and `samples.csv`: one row per case, `[index column]`, the
     varied `keys`, the metrics of `metrics.NAMES` (`metrics[n, len(NAMES)]`), `steps`, `status`
     and `cause`. A failed case's metric cells are empty, never NaN. `index`: name of a leading
     column numbering the cases (`"sample"`), or None. `reasons[i]`: a cause that overrides the
-    status message (an invalid draw)."""
+    status message (an invalid draw). `names`: the metric columns (default `metrics.NAMES`;
+    `metrics.names(model)` for a gas spring)."""
     from ..solve import metrics as M
+
+    names = M.NAMES if names is None else tuple(names)
 
     def fmt(v):
         return f"{v:.10g}"
@@ -123,10 +126,10 @@ def write_cases(path, keys, rows, metrics, steps, status, reasons=None, index=No
     status = np.asarray(status)
     with Path(path).open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow([*([index] if index else []), *keys, *M.NAMES, "steps", "status", "cause"])
+        w.writerow([*([index] if index else []), *keys, *names, "steps", "status", "cause"])
         for i in range(len(rows)):
             ok = int(status[i]) == Status.OK
-            mvals = [fmt(v) for v in metrics[i]] if ok else [""] * len(M.NAMES)
+            mvals = [fmt(v) for v in metrics[i]] if ok else [""] * len(names)
             reason = reasons[i] if reasons is not None else ""
             w.writerow(
                 [

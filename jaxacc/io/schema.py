@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..physics import parameters as P
+from ..physics.inputs import Position
 from ..physics.piston import Geometry
 
 REQ = object()  # marks a required key
@@ -200,12 +201,36 @@ RULES = (
 )
 
 
-def rule_errors(values):
-    """Per member, the message of the first rule of `RULES` that `values` (`{dotted key:
+def position_rule(x_max):
+    """The rule of a position input (a gas spring) whose table reaches `x_max` [m]: the gas
+    volume V_g0 - A x_max stays positive (what `config` checks of the file, per member)."""
+
+    def volume(v):
+        return v["geometry.gas_volume"] - math.pi / 4 * v["geometry.piston_diameter"] ** 2 * x_max
+
+    return Rule(
+        ("geometry.gas_volume", "geometry.piston_diameter"),
+        lambda v: volume(v) > 0,
+        lambda v: (
+            f"the position table reaches x = {x_max:g} m, where the gas volume "
+            f"geometry.gas_volume - A x = {volume(v):g} m^3 is not positive"
+        ),
+    )
+
+
+def rules_for(params):
+    """`RULES`, and `position_rule` for a position input."""
+    if isinstance(params.input, Position):
+        return (*RULES, position_rule(float(np.max(np.asarray(params.input.x)))))
+    return RULES
+
+
+def rule_errors(values, rules=RULES):
+    """Per member, the message of the first rule of `rules` that `values` (`{dotted key:
     array[n]}`) breaks, or "" (object array [n]). Rules whose keys are absent are skipped."""
     n = len(next(iter(values.values())))
     out = np.full(n, "", dtype=object)
-    for rule in RULES:
+    for rule in rules:
         if not all(k in values for k in rule.keys):
             continue
         with np.errstate(all="ignore"):
@@ -238,9 +263,10 @@ def member_errors(params, keys, rows):
     out = bound_errors(keys, rows)
     given = set(P.keys(params))
     values = {k: rows[:, j] for j, k in enumerate(keys)}
-    for rule in RULES:
+    rules = rules_for(params)
+    for rule in rules:
         for k in rule.keys:
             if k not in values and k in given:
                 values[k] = np.full(len(rows), float(P.get(params, k)))
-    rules = rule_errors(values) if len(rows) else out
+    rules = rule_errors(values, rules) if len(rows) else out
     return np.where(out == "", rules, out)

@@ -9,7 +9,16 @@ when their tables are present, the wall node and the leakage extensions.
     V_gas = V_g0 - A x(t),   dV_gas/dt = -A dx/dt   (from the same linear interpolant)
 
 State vector (physical units): T_gas [K], then T_wall [K] with [wall], gas_mass [kg] with
-[leakage]. Outputs: x, v, p_gas, V_gas, T_amb.
+[leakage], then with `energy` (off by default; `sweep` and `montecarlo` switch it on for their
+metrics, `solve.metrics`) the bookkeeping integrals [J]:
+
+    W_gas    work done on the gas by the piston, the integral of -p_gas dV_gas/dt
+    Q_out    heat from the gas to the wall (eq. 1's Newton term times m c_v, `gas.heat_to_wall`)
+    W_leak   flow work carried out by leaked gas, -p_gas nu dm/dt (as for `Accumulator`)
+    U_gas    the integral of m du of the gas left in the spring (`gas.internal_energy_rate`)
+
+so that W_gas - Q_out - W_leak - U_gas is zero for an exact solution (`solve.energy`).
+Outputs: x, v, p_gas, V_gas, T_amb.
 
 The gas charge is either the precharge (as for the accumulator, `gas.gas_mass`) or
 `initial.gas_pressure` at `V_gas(0)` and the initial temperature (`initial.gas_temperature`,
@@ -24,11 +33,14 @@ from .gas import (
     AbstractEquationOfState,
     gas_mass,
     heat_to_wall,
+    internal_energy_rate,
     specific_volume,
     specific_volume_rate,
     temperature_rate,
 )
 from .parameters import Parameters
+
+ENERGY_STATES = ("W_gas", "Q_out", "W_leak", "U_gas")  # the bookkeeping integrals (`energy`)
 
 
 def _flags(p: Parameters):
@@ -51,13 +63,10 @@ class GasSpring(eqx.Module):
     mass_given: bool = eqx.field(static=True, default=False)
     pressure_given: bool = eqx.field(static=True, default=False)
     gas_temperature_given: bool = eqx.field(static=True, default=False)
+    energy: bool = eqx.field(static=True, default=False)
 
-    # What the solver and the writers ask of a model, answered for a gas spring: no energy
-    # integrals, no piston state (its position is the input), no stiff pair to project.
-    @property
-    def energy(self):
-        return False
-
+    # What the solver and the writers ask of a model, answered for a gas spring: no piston
+    # state (its position is the input), no stiff pair to project.
     @property
     def position_given(self):
         return False
@@ -68,7 +77,8 @@ class GasSpring(eqx.Module):
 
     @property
     def n_quadratures(self):
-        return 0
+        """The trailing bookkeeping integrals: no rate depends on them."""
+        return len(ENERGY_STATES) if self.energy else 0
 
     @property
     def state_names(self):
@@ -77,15 +87,17 @@ class GasSpring(eqx.Module):
             names += ("T_wall",)
         if self.leakage:
             names += ("gas_mass",)
+        if self.energy:
+            names += ENERGY_STATES
         return names
 
     def index(self, name):
         return self.state_names.index(name)
 
     @classmethod
-    def for_parameters(cls, eos, p: Parameters):
+    def for_parameters(cls, eos, p: Parameters, energy: bool = False):
         """The model whose flags match `p` (as `Accumulator.for_parameters`)."""
-        return cls(eos=eos, **_flags(p))
+        return cls(eos=eos, energy=energy, **_flags(p))
 
     def _check(self, p: Parameters):
         flags = _flags(p)
@@ -112,14 +124,16 @@ class GasSpring(eqx.Module):
         else:
             mass = gas_mass(self.eos, p.gas, g.gas_volume, self.mass_given)
         t_ref = p.ambient.temperature
+        e_ref = self.eos.pressure(t_ref, g.gas_volume / mass) * g.gas_volume  # [J]
         ref = dict(T_gas=t_ref, T_wall=t_ref, gas_mass=mass)
-        return Derived(gas_mass=mass, scales=jnp.stack([ref[n] for n in self.state_names]))
+        scales = jnp.stack([ref.get(n, e_ref) for n in self.state_names])
+        return Derived(gas_mass=mass, scales=scales)
 
     def initial_state(self, p: Parameters, d: Derived):
         """Physical initial state: T_gas(0), the wall at the ambient temperature, the charge."""
         t_amb = p.input.ambient_temperature(0.0, p.ambient)
         y = dict(T_gas=self.initial_temperature(p), T_wall=t_amb, gas_mass=d.gas_mass)
-        return jnp.stack([jnp.asarray(y[n], float) for n in self.state_names])
+        return jnp.stack([jnp.asarray(y.get(n, 0.0), float) for n in self.state_names])
 
     # --- the model --------------------------------------------------------------------------
     def evaluate(self, t, y, p: Parameters, d: Derived):
@@ -140,14 +154,23 @@ class GasSpring(eqx.Module):
         p_gas = self.eos.pressure(T, nu)
         dm = p.leakage.mass_rate(p_gas) if self.leakage else 0.0
         dnu = specific_volume_rate(V_gas, -g.area * v, m, dm)
-        rates = dict(
-            T_gas=temperature_rate(self.eos, T, nu, dnu, T_wall, p.gas.thermal_time_constant)
-        )
+        tau = p.gas.thermal_time_constant
+        dT = temperature_rate(self.eos, T, nu, dnu, T_wall, tau)
+        rates = dict(T_gas=dT)
+        heat = None
+        if self.wall or self.energy:
+            heat = heat_to_wall(self.eos, m, T, nu, T_wall, tau)
         if self.wall:
-            heat = heat_to_wall(self.eos, m, T, nu, T_wall, p.gas.thermal_time_constant)
             rates["T_wall"] = p.wall.temperature_rate(heat, t_amb, T_wall)
         if self.leakage:
             rates["gas_mass"] = dm
+        if self.energy:
+            rates.update(
+                W_gas=p_gas * g.area * v,
+                Q_out=heat,
+                W_leak=-p_gas * nu * dm,
+                U_gas=internal_energy_rate(self.eos, m, T, nu, dT, dnu),
+            )
         outputs = dict(x=x, v=v, p_gas=p_gas, V_gas=V_gas, T_amb=t_amb)
         return rates, outputs
 

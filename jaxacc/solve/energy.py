@@ -5,8 +5,31 @@ import jax
 import jax.numpy as jnp
 
 from ..physics.accumulator import Accumulator
+from ..physics.gas_spring import GasSpring
 from ..physics.parameters import Parameters
 from .solution import Solution
+
+
+def gas_spring_balance(model: GasSpring, sol: Solution) -> dict[str, jax.Array]:
+    """Energy bookkeeping of a gas spring at the end of the run [J] (`GasSpring.energy`):
+
+    residual = W_gas - heat out - leak work - change of gas internal energy,
+
+    the gas alone (with [wall], `heat_out` is the heat from the gas to the wall). With the
+    position prescribed, eq. (1)'s rates make it vanish identically: it is round-off (a check
+    of the bookkeeping's rates), not an integration error as for the accumulator."""
+    if not model.energy:
+        raise ValueError("energy bookkeeping is off for this model")
+    s = sol.states
+    out = {k: s[k][-1] for k in ("W_gas", "Q_out", "W_leak", "U_gas")}
+    return dict(
+        work_in=out["W_gas"],
+        heat_out=out["Q_out"],
+        leak_work=out["W_leak"],
+        gas_internal_energy_change=out["U_gas"],
+        work_moved=jnp.sum(jnp.abs(jnp.diff(s["W_gas"]))),
+        energy_balance_residual=out["W_gas"] - out["Q_out"] - out["W_leak"] - out["U_gas"],
+    )
 
 
 def energy_balance(model: Accumulator, params: Parameters, sol: Solution) -> dict[str, jax.Array]:

@@ -27,12 +27,30 @@ call (see `batch`) and only these scalars, not the trajectories, leave the devic
   in `summary.json` (`solve.energy_balance`), over the whole run.
 
 These need the energy-bookkeeping states (`Accumulator.energy`, on by default).
+
+A gas spring (a position input, `GasSpring`) has no hydraulic side, piston dynamics or
+friction: its metrics (`GAS_SPRING_NAMES`) are the gas's alone, and none of the above that needs
+p_hyd, the port, friction or the stroke is reported for it; nor is x (the input). `p_gas_*`,
+`T_gas_*` and `heat_loss_per_cycle` as above (a position table is not a sine: the whole run),
+and, from the gas spring's bookkeeping (`GasSpring.energy`, switched on by `with_bookkeeping`):
+
+- `cycle_efficiency` [-]: work the gas gives back to the piston over the work the piston does
+  on it, over the whole run (as above with the piston work W_gas in place of the port work): 1
+  for an adiabatic or isothermal spring, below 1 by the heat-exchange hysteresis.
+- `work_in`, `heat_out`, `leak_work` [J]: net piston work on the gas, heat from the gas to the
+  wall, flow work of leaked gas (`energy.gas_spring_balance`), over the whole run. The
+  balance's residual is not a metric here: with the position prescribed, the gas's rates
+  satisfy W_gas - Q_out - W_leak - U_gas = 0 identically, so it is round-off, not a measure of
+  the integration error as it is for the accumulator.
 """
+
+import dataclasses
 
 import jax.numpy as jnp
 
+from ..physics.gas_spring import is_gas_spring
 from ..physics.inputs import Sine
-from .energy import energy_balance
+from .energy import energy_balance, gas_spring_balance
 
 DESIGN = (  # the design metrics, plotted by sweep and montecarlo
     "p_gas_max",
@@ -82,6 +100,42 @@ UNITS = dict(
 )
 
 
+GAS_SPRING_DESIGN = (
+    "p_gas_max",
+    "p_gas_min",
+    "T_gas_max",
+    "T_gas_min",
+    "heat_loss_per_cycle",
+    "cycle_efficiency",
+)
+GAS_SPRING_NAMES = GAS_SPRING_DESIGN + ("work_in", "heat_out", "leak_work")
+UNITS |= dict(work_in="J", leak_work="J")
+
+
+def names(model):
+    """The metrics tabulated for `model` (`NAMES`, or `GAS_SPRING_NAMES` for a gas spring)."""
+    return GAS_SPRING_NAMES if is_gas_spring(model) else NAMES
+
+
+def design(model):
+    """The design metrics plotted for `model` (`DESIGN` or `GAS_SPRING_DESIGN`)."""
+    return GAS_SPRING_DESIGN if is_gas_spring(model) else DESIGN
+
+
+def with_bookkeeping(model):
+    """`model` with the energy-bookkeeping integrals these metrics read (a config's
+    `Accumulator` has them on already; a `GasSpring` has them off for `simulate` and `fit`)."""
+    return model if model.energy else dataclasses.replace(model, energy=True)
+
+
+def _efficiency(moved, net):
+    """Energy given back over energy taken in, from the total variation `moved` and the net
+    value `net` of a signed work integral: taken = (moved + net)/2, given = (moved - net)/2."""
+    taken = jnp.maximum(0.5 * (moved + net), 0.0)
+    given = jnp.maximum(0.5 * (moved - net), 0.0)  # >= 0 up to round-off
+    return jnp.where(taken > 0, given / jnp.where(taken > 0, taken, 1.0), 1.0)
+
+
 def cycles(params, ts):
     """Number of input cycles in the run: duration x frequency for a sine input, else 1."""
     if isinstance(params.input, Sine):
@@ -105,13 +159,12 @@ def last_cycle(params, ts, integral):
 def design_metrics(model, params, sol):
     """The metrics of the module docstring, `{name: scalar}` (traced; no Python control flow on
     values)."""
+    if is_gas_spring(model):
+        return gas_spring_metrics(model, params, sol)
     s = sol.series
     p_hyd, x = s("p_hyd"), s("x")
     e = energy_balance(model, params, sol)
     e_in = s("E_in")
-    moved, net = e["energy_moved"], e["energy_in"]
-    taken = jnp.maximum(0.5 * (moved + net), 0.0)
-    given = jnp.maximum(0.5 * (moved - net), 0.0)  # >= 0 up to round-off
     stroke_used = jnp.max(x) - jnp.min(x)
     return dict(
         p_gas_max=jnp.max(s("p_gas")),
@@ -127,7 +180,7 @@ def design_metrics(model, params, sol):
         energy_stored=jnp.abs(e_in[jnp.argmax(p_hyd)] - e_in[jnp.argmin(p_hyd)]),
         heat_loss_per_cycle=last_cycle(params, sol.ts, s("Q_out")),
         friction_loss_per_cycle=last_cycle(params, sol.ts, s("W_friction")),
-        cycle_efficiency=jnp.where(taken > 0, given / jnp.where(taken > 0, taken, 1.0), 1.0),
+        cycle_efficiency=_efficiency(e["energy_moved"], e["energy_in"]),
         **{
             k: e[k]
             for k in (
@@ -138,4 +191,19 @@ def design_metrics(model, params, sol):
                 "energy_balance_residual",
             )
         },
+    )
+
+
+def gas_spring_metrics(model, params, sol):
+    """`design_metrics` of a gas spring: `GAS_SPRING_NAMES` (module docstring)."""
+    s = sol.series
+    e = gas_spring_balance(model, sol)
+    return dict(
+        p_gas_max=jnp.max(s("p_gas")),
+        p_gas_min=jnp.min(s("p_gas")),
+        T_gas_max=jnp.max(s("T_gas")),
+        T_gas_min=jnp.min(s("T_gas")),
+        heat_loss_per_cycle=last_cycle(params, sol.ts, s("Q_out")),
+        cycle_efficiency=_efficiency(e["work_moved"], e["work_in"]),
+        **{k: e[k] for k in ("work_in", "heat_out", "leak_work")},
     )

@@ -72,7 +72,9 @@ def cartesian(values):
 
 
 def member(model, settings, keys, trajectories=()):
-    """`f(params, row) -> {status, steps, metrics: {...}, traj: {...}}` for one row."""
+    """`f(params, row) -> {status, steps, metrics: {...}, traj: {...}}` for one row (the model
+    with the energy bookkeeping its metrics read, `metrics.with_bookkeeping`)."""
+    model = M.with_bookkeeping(model)
 
     def f(params, row):
         p = parameters.set_many(params, {k: row[i] for i, k in enumerate(keys)})

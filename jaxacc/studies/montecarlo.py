@@ -9,8 +9,9 @@ Writes into DIR (docs/montecarlo.md):
   status `invalid` (6), cause "invalid draw: <the rule's message>", excluded from bands and
   sensitivities.
 - `bands.csv`: `t` and the 5/50/95 % quantiles over the successful samples of `p_gas`,
-  `p_hyd`, `x`, `T_gas` at each saved time (`p_gas_q05`, ...), and `n_samples`, how many
-  samples the quantiles hold (`sketch.QuantileSketch`).
+  `p_hyd`, `x`, `T_gas` (a gas spring: `p_gas`, `x`, `T_gas`; `sketch.tracked`) at each saved
+  time (`p_gas_q05`, ...), and `n_samples`, how many samples the quantiles hold
+  (`sketch.QuantileSketch`). A gas spring's metrics are its own (`metrics.GAS_SPRING_NAMES`).
 - `sensitivity.csv`: local derivatives, elasticities and rank correlations (`sensitivity`).
 - `bands.png`, `metrics.png` (`plots`).
 
@@ -41,7 +42,7 @@ from .cluster import Job, check_options, chunk_results
 from .sensitivity import local_sensitivities as local_sensitivities
 from .sensitivity import spearman as spearman
 from .sketch import BINS as BINS
-from .sketch import PILOT, QUANTILES, TRACKED
+from .sketch import PILOT, QUANTILES, tracked
 from .sketch import QuantileSketch as QuantileSketch
 
 OK = Status.OK
@@ -53,13 +54,14 @@ class _State:
     """Everything a run has accumulated: per-sample results up to row `done`, and either the
     sketch or (before the grid is fixed) the buffered trajectories of successful samples."""
 
-    def __init__(self, n):
+    def __init__(self, n, names, tracked):
+        self.names, self.tracked = names, tracked  # metric columns, trajectories of the bands
         self.done = 0
-        self.metrics = np.zeros((n, len(M.NAMES)))
+        self.metrics = np.zeros((n, len(names)))
         self.status = np.zeros(n, np.int64)
         self.steps = np.zeros(n, np.int64)
         self.sketch = None
-        self.buffer = {k: [] for k in TRACKED}
+        self.buffer = {k: [] for k in tracked}
         self.buffer_idx = []
         self.pilot = PILOT
 
@@ -67,16 +69,16 @@ class _State:
         """Take the results of rows lo:hi (`ok` marks successful rows); returns the record of
         the chunk that the checkpoint keeps (`replay` of it restores the same state)."""
         rec = dict(
-            metrics=np.stack([res["metrics"][k] for k in M.NAMES], axis=1),
+            metrics=np.stack([res["metrics"][k] for k in self.names], axis=1),
             status=np.asarray(res["status"], np.int64),  # OK exactly where `ok`
             steps=np.asarray(res["steps"], np.int64),
             ok=np.asarray(ok, bool),
         )
-        traj = {k: res["traj"][k][ok] for k in TRACKED}
+        traj = {k: res["traj"][k][ok] for k in self.tracked}
         if self.sketch is not None:
             rec.update(zip(("bins", "mins", "maxs"), self.sketch.binned(traj), strict=True))
         else:
-            rec.update({f"traj_{k}": traj[k] for k in TRACKED})
+            rec.update({f"traj_{k}": traj[k] for k in self.tracked})
         self.replay(lo, hi, rec)
         return rec
 
@@ -88,7 +90,7 @@ class _State:
         if "bins" in rec:
             self.sketch.add_binned(rec["bins"], rec["mins"], rec["maxs"])
         else:
-            for k in TRACKED:
+            for k in self.tracked:
                 self.buffer[k].append(rec[f"traj_{k}"])
             self.buffer_idx.extend(np.arange(lo, hi)[rec["ok"]])
         self.done = hi
@@ -103,10 +105,11 @@ class _State:
                     return  # no successful sample at all
                 if not use.any():
                     use = np.ones_like(idx, bool)
-                buf = {k: np.concatenate(self.buffer[k]) for k in TRACKED}
-                self.sketch = QuantileSketch.from_pilot({k: v[use] for k, v in buf.items()})
+                buf = {k: np.concatenate(self.buffer[k]) for k in self.tracked}
+                pilot = {k: v[use] for k, v in buf.items()}
+                self.sketch = QuantileSketch.from_pilot(pilot, self.tracked)
                 self.sketch.add(buf)
-                self.buffer, self.buffer_idx = {k: [] for k in TRACKED}, []
+                self.buffer, self.buffer_idx = {k: [] for k in self.tracked}, []
             else:
                 self.pilot *= 2
 
@@ -146,10 +149,10 @@ def run(
     check_options(workers, scheduler)  # before the folder: a bad address leaves nothing
     out = Path(out)
     with OutLock(out):
-        job = Job(cfg.model, cfg.params, cfg.settings, keys, block, chunk, TRACKED)
+        job = Job(cfg.model, cfg.params, cfg.settings, keys, block, chunk, tracked(cfg.model))
         fingerprint = dict(command="montecarlo", raw=cfg.raw, n=n, seed=seed, block=block)
         ck = Checkpoint(out / "checkpoint", fingerprint, resume)
-        state = _State(n)
+        state = _State(n, M.names(cfg.model), tracked(cfg.model))
         for lo, hi, path in ck.finished():
             state.replay(lo, hi, ck.read(path))
         # invalid draws are simulated with the nominal values by the batch (kept in it so that
@@ -191,6 +194,7 @@ def _write(cfg, stage, keys, rows, bad, state, with_sensitivity, with_plots):
                 state.status,
                 reasons=bad,
                 index="sample",
+                names=state.names,
             )
         ]
     sk = state.sketch
@@ -198,7 +202,7 @@ def _write(cfg, stage, keys, rows, bad, state, with_sensitivity, with_plots):
     q = sk.quantiles() if sk is not None and sk.n > 0 else None
     if q is not None:
         cols = {"t": ts}
-        for v, name in enumerate(TRACKED):
+        for v, name in enumerate(state.tracked):
             for j, qq in enumerate(QUANTILES):
                 cols[f"{name}_q{round(qq * 100):02d}"] = q[j, v]
         cols["n_samples"] = np.full(len(ts), sk.n)
@@ -218,6 +222,9 @@ def _write(cfg, stage, keys, rows, bad, state, with_sensitivity, with_plots):
     if with_plots and ok.any():
         with stage.writing("the plots"):
             if q is not None:
-                written.append(plots.bands(out / "bands.png", ts, TRACKED, q, sk.n))
-            written.append(plots.histograms(out / "metrics.png", state.metrics[ok]))
+                written.append(plots.bands(out / "bands.png", ts, state.tracked, q, sk.n))
+            design = M.design(cfg.model)
+            written.append(
+                plots.histograms(out / "metrics.png", state.metrics[ok], state.names, design)
+            )
     return dict(written=written, n_ok=int(ok.sum()), n_failed=int((~ok).sum()), complete=True)

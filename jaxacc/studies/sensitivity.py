@@ -30,6 +30,8 @@ def fmt(v):
 def _value_and_jacobian(model, settings, keys, params, x):
     """(d metrics / d x, (metrics, status)) at the values `x` of `keys`, forward mode."""
 
+    model = M.with_bookkeeping(model)
+
     def f(x):  # metrics, and (metrics, status) as aux: value and Jacobian in one pass
         p = parameters.set_many(params, dict(zip(keys, x, strict=True)))
         sol = simulate(model, p, settings, adjoint=diffrax.ForwardMode())
@@ -74,7 +76,7 @@ def write(path, cfg, keys, rows_ok, metrics_ok):
     with p.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["metric", "key", "nominal", "derivative", "elasticity", "spearman", "cause"])
-        for m, name in enumerate(M.NAMES):
+        for m, name in enumerate(M.names(cfg.model)):
             for j, key in enumerate(keys):
                 d, v = float(jac[name][j]), float(val[name])
                 cause = nominal_cause or ("" if np.isfinite(d) else "derivative not finite")

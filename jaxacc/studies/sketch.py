@@ -8,7 +8,17 @@ workers or the order in which their chunks come back.
 
 import numpy as np
 
+from ..physics.gas_spring import is_gas_spring
+
 TRACKED = ("p_gas", "p_hyd", "x", "T_gas")  # trajectories the Monte Carlo bands follow
+GAS_SPRING_TRACKED = ("p_gas", "x", "T_gas")  # a gas spring has no p_hyd
+
+
+def tracked(model):
+    """The trajectories the Monte Carlo bands of `model` follow."""
+    return GAS_SPRING_TRACKED if is_gas_spring(model) else TRACKED
+
+
 QUANTILES = (0.05, 0.50, 0.95)
 PILOT = 64  # samples whose range fixes the sketch grid
 BINS = 256  # bins per time sample inside the grid

@@ -33,9 +33,10 @@ from ..io.outputs import Outputs
 from ..io.schema import MAX_CASES, bound_errors, member_errors
 from ..solve import Status
 from ..solve import metrics as M
-from .batch import TRACKED, cartesian
+from .batch import cartesian
 from .checkpoint import Checkpoint, OutLock
 from .cluster import Job, check_options, chunk_results
+from .sketch import tracked
 
 
 def parse_sets(items, cfg):
@@ -120,12 +121,13 @@ def run(
             keys,
             block,
             min(chunk, len(rows)),
-            TRACKED,
+            tracked(cfg.model),
             return_trajectories=False,
         )
         fingerprint = dict(command="sweep", raw=cfg.raw, values=values, block=block)
         ck = Checkpoint(out / "checkpoint", fingerprint, resume)
-        mat = np.zeros((len(rows), len(M.NAMES)))
+        names = M.names(cfg.model)
+        mat = np.zeros((len(rows), len(names)))
         status = np.zeros(len(rows), np.int64)
         steps = np.zeros(len(rows), np.int64)
 
@@ -151,7 +153,7 @@ def run(
             for lo, hi, r in results:
                 r.pop("traj", None)
                 rec = dict(
-                    metrics=np.stack([r["metrics"][m] for m in M.NAMES], axis=1),
+                    metrics=np.stack([r["metrics"][m] for m in names], axis=1),
                     status=np.asarray(r["status"], np.int64),
                     steps=np.asarray(r["steps"], np.int64),
                 )
@@ -161,10 +163,12 @@ def run(
         reasons = [f"invalid: {r}" if r else "" for r in invalid]
         with Outputs(out) as stage:  # all files or none (an interrupted run leaves none)
             with stage.writing("sweep.csv") as p:
-                written = [report.write_cases(p, keys, rows, mat, steps, status, reasons)]
+                written = [
+                    report.write_cases(p, keys, rows, mat, steps, status, reasons, names=names)
+                ]
             if plots and ok.any():
                 with stage.writing("the plots"):
-                    written += P.sweep(stage.dir, keys, rows, mat, ok)
+                    written += P.sweep(stage.dir, keys, rows, mat, ok, names, M.design(cfg.model))
         written = stage.final(written)
     return dict(
         written=written,
