@@ -10,7 +10,9 @@ against the source's polytropic model fitted the same way. The full logs:
 experiments/mbari_study.py (docs/validation.md, "Against measurements").
 """
 
+import csv
 import importlib.util
+import json
 import math
 
 import equinox as eqx
@@ -81,13 +83,22 @@ atol = 1e-9
     return load(tmp_path / "spring.toml")
 
 
-def test_adiabatic_and_isothermal_limits(tmp_path):
-    """Ideal gas compressed 20 L -> 10 L in 1 s: with tau = 1e7 s the end temperature is the
-    isentrope's, int c_v0(T)/T dT = R ln(V0/V1) (eq. 3 by quadrature, an independent
-    reference); with tau = 1e-4 s the pressure is m R T_amb / V at every sample."""
+def _isentrope_end():
+    """T1 [K] of ideal gas compressed 20 L -> 10 L from 293.15 K without heat exchange:
+    int c_v0(T)/T dT = R ln(V0/V1) (eq. 3 by quadrature, an independent reference)."""
     from scipy.integrate import quad
     from scipy.optimize import brentq
 
+    def entropy(T1):
+        return quad(lambda T: float(gas.cv_ideal(T)) / T, 293.15, T1)[0] - gas.R * math.log(2.0)
+
+    return brentq(entropy, 293.15, 600.0, xtol=1e-10)
+
+
+def test_adiabatic_and_isothermal_limits(tmp_path):
+    """Ideal gas compressed 20 L -> 10 L in 1 s: with tau = 1e7 s the end temperature is the
+    isentrope's (`_isentrope_end`); with tau = 1e-4 s the pressure is m R T_amb / V at every
+    sample."""
     t = np.linspace(0.0, 1.0, 11)
     x = np.linspace(0.0, 1.0, 11)  # A x: 0 .. 10 L
     sim = eqx.filter_jit(jaxacc.simulate)
@@ -98,10 +109,7 @@ def test_adiabatic_and_isothermal_limits(tmp_path):
     np.testing.assert_allclose(sol.series("V_gas"), 0.02 - 0.01 * x, rtol=1e-12)
     np.testing.assert_allclose(sol.series("v")[:-1], 1.0, rtol=1e-12)
 
-    def entropy(T1):
-        return quad(lambda T: float(gas.cv_ideal(T)) / T, 293.15, T1)[0] - gas.R * math.log(2.0)
-
-    T1 = brentq(entropy, 293.15, 600.0, xtol=1e-10)
+    T1 = _isentrope_end()
     assert float(sol.series("T_gas")[-1]) == pytest.approx(T1, rel=1e-6)
     assert float(sol.series("p_gas")[0]) == pytest.approx(5.0e5, rel=1e-12)  # the charge
 
@@ -226,12 +234,103 @@ def test_position_measurement_checks(tmp_path, mi):
         experiment(cfg, m)
 
 
-@pytest.mark.parametrize("command", ["montecarlo", "monitor"])
-def test_unsupported_commands_refuse_a_position_input(tmp_path, capsys, command):
-    """`montecarlo` and `monitor` (and `sweep`) do not take a gas spring yet: one line, exit 2."""
-    t = np.array([0.0, 1.0, 2.0])
-    cfg = _spring(tmp_path, np.array([0.0, 1.0, 0.0]), t, 1.0)
-    extra = ["--samples", "2"] if command == "montecarlo" else ["--data", str(tmp_path / "x.csv")]
-    assert cli.main([command, str(cfg.path), *extra, "--out", str(tmp_path / "out")]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and f"jaxacc {command} does not support a gas spring" in err[0], err
+def test_sweep_and_montecarlo_of_a_gas_spring(tmp_path):
+    """`sweep` and `montecarlo` take a gas spring, with the gas side's metrics only. The same
+    compression 20 L -> 10 L in 1 s: at tau = 1e-4 s the piston work and the heat to the wall
+    are both the isotherm's p0 V0 ln 2; at tau = 1e7 s no heat leaves and the work is the
+    isentrope's internal-energy rise m int c_v0 dT (`_isentrope_end`). A member whose volume the
+    table drives to zero is not simulated (invalid, the rule named). Every Monte Carlo sample
+    (tau drawn lognormal about 0.3 s) does a work between the isotherm's and the isentrope's and
+    loses heat; its bands follow p_gas, x, T_gas (no p_hyd)."""
+    from scipy.integrate import quad
+
+    from jaxacc.solve import metrics as M
+    from jaxacc.studies import montecarlo, sweep
+
+    t = np.linspace(0.0, 1.0, 11)
+    cfg = _spring(
+        tmp_path,
+        t,
+        t,
+        0.3,
+        extra='[uncertainty]\n"gas.thermal_time_constant" = { dist = "lognormal", sigma = 0.5 }',
+    )
+    values = {"gas.thermal_time_constant": [1e-4, 1e7], "geometry.gas_volume": [0.02, 0.009]}
+    res = sweep.run(cfg, values, tmp_path / "sweep", progress=False, plots=False)
+    assert (res["n_ok"], res["n_failed"]) == (2, 2)
+    rows = list(csv.DictReader((tmp_path / "sweep" / "sweep.csv").open()))
+    assert list(rows[0])[2:-3] == list(M.GAS_SPRING_NAMES)  # no p_hyd, stroke, friction
+    bad = [r for r in rows if r["geometry.gas_volume"] == "0.009"]
+    assert all(r["status"] == "6" and "is not positive" in r["cause"] for r in bad), bad
+    iso, adia = (r for r in rows if r["geometry.gas_volume"] == "0.02")
+    pv = 5.0e5 * 0.02
+    assert float(iso["work_in"]) == pytest.approx(pv * math.log(2.0), rel=1e-3)
+    assert float(iso["heat_out"]) == pytest.approx(pv * math.log(2.0), rel=1e-3)
+    T1 = _isentrope_end()
+    u_rise = pv / (gas.R * 293.15) * quad(lambda T: float(gas.cv_ideal(T)), 293.15, T1)[0]
+    assert float(adia["work_in"]) == pytest.approx(u_rise, rel=1e-5)
+    assert abs(float(adia["heat_out"])) < 1e-5 * u_rise
+    assert float(adia["T_gas_max"]) == pytest.approx(T1, rel=1e-6)
+
+    # the block of the sweep's (4 cases): one compiled program for both studies
+    res = montecarlo.run(
+        cfg, 4, out=tmp_path / "mc", block=4, progress=False, sensitivity=False, plots=False
+    )
+    assert res["n_ok"] == 4
+    samples = list(csv.DictReader((tmp_path / "mc" / "samples.csv").open()))
+    for r in samples:
+        assert pv * math.log(2.0) < float(r["work_in"]) < u_rise, r
+        assert float(r["heat_out"]) > 0.0, r
+    header = (tmp_path / "mc" / "bands.csv").read_text().splitlines()[0].split(",")
+    assert {h.rsplit("_q", 1)[0] for h in header[1:-1]} == {"p_gas", "x", "T_gas"}
+
+
+def _leaking_spring(t, k, tau, t_amb=293.15, p0=5.0e5, v0=0.02, area=0.01):
+    """An independent reference: an ideal gas spring (eqs. 1-3 with c_v0(T)) driven by x(t) =
+    0.5 (1 - cos(2 pi t / 10 s)) m, leaking dm/dt = -k (p - 101325 Pa), solved by scipy's
+    LSODA at rtol 1e-10. Returns x, p_gas, gas mass and the mass rate at the times t."""
+    from scipy.integrate import solve_ivp
+
+    w = 2 * math.pi / 10.0
+
+    def rhs(s, y):
+        T, m = y
+        V, dV = v0 - area * 0.5 * (1 - math.cos(w * s)), -area * 0.5 * w * math.sin(w * s)
+        dm = -k * (m * gas.R * T / V - 101325.0)
+        dnu = dV / m - V * dm / m**2
+        return [(t_amb - T) / tau - gas.R * T / float(gas.cv_ideal(T)) * m / V * dnu, dm]
+
+    m0 = p0 * v0 / (gas.R * t_amb)
+    T, m = solve_ivp(
+        rhs, (0, t[-1]), [t_amb, m0], t_eval=t, rtol=1e-10, atol=[1e-9, 1e-14], method="LSODA"
+    ).y
+    x = 0.5 * (1 - np.cos(w * t))
+    p = m * gas.R * T / (v0 - area * x)
+    return x, p, m, -k * (p - 101325.0)
+
+
+def test_monitor_recovers_a_gas_spring_leak(tmp_path, capsys):
+    """`jaxacc monitor` on a gas spring's stream t, x, p_gas (5 Hz, 40 s, 200 Pa noise) from a
+    spring that loses 8 % of its gas (`_leaking_spring`), with a config that knows of no leak
+    and a time constant 5 s for the true 3 s: the gas-only filter recovers the mass rate and the
+    mass within 3 std and 2 %, the time constant within 5 %, raises the low-charge alarm, and
+    writes no friction columns."""
+    t = np.arange(0.0, 40.0 + 1e-9, 0.2)
+    x, p, m, rate = _leaking_spring(t, 4e-10, 3.0)
+    noisy = p + np.random.default_rng(1).normal(0.0, 200.0, p.shape)
+    np.savetxt(tmp_path / "stream.csv", np.column_stack([t, x, noisy]), delimiter=",",
+               header="t,x,p_gas", comments="")  # fmt: skip
+    cfg = _spring(tmp_path, x, t, 5.0)
+    out = tmp_path / "out"
+    args = ["monitor", str(cfg.path), "--data", str(tmp_path / "stream.csv"), "--out", str(out)]
+    assert cli.main(args) == 0
+    assert "1 alarms" in capsys.readouterr().out
+    summary = json.loads((out / "monitor.json").read_text())
+    f = summary["final"]
+    assert summary["not_estimable"] == {} and summary["warnings"] == []
+    for name, truth in (("gas_mass_rate", rate[-1]), ("gas_mass", m[-1])):
+        assert abs(f[name] - truth) <= 3 * f[name + "_std"], (name, f[name], truth)
+        assert f[name] == pytest.approx(truth, rel=0.02), name
+    assert f["thermal_time_constant"] == pytest.approx(3.0, rel=0.05)
+    header = (out / "estimates.csv").read_text().splitlines()[0]
+    assert "friction" not in header and "gas_mass_rate_std" in header

@@ -110,19 +110,6 @@ def _fit(args):
     return 0
 
 
-def _refuse_gas_spring(cfg, command):
-    """`sweep`, `montecarlo` and `monitor` do not take a position input yet: say so (exit 2)
-    instead of failing on the piston's metrics (docs/model.md asks for them: not done)."""
-    from ..errors import ConfigError
-    from ..physics.gas_spring import is_gas_spring
-
-    if is_gas_spring(cfg.model):
-        raise ConfigError(
-            f'{cfg.path}: input.kind = "position": jaxacc {command} does not support a gas '
-            "spring yet (simulate and fit do)"
-        )
-
-
 def _sweep(args):
     from ..io.config import load
     from ..studies import sweep
@@ -184,6 +171,12 @@ def _monitor_fleet(args):
                 f"jaxacc: warning: stream {name}: suspect data (see its monitor.json)",
                 file=sys.stderr,
             )
+        if s["status"] != "refused" and not s["consistent"]:
+            print(
+                f"jaxacc: warning: stream {name}: the filter is inconsistent with the stream, "
+                "its stds are optimistic (see its monitor.json)",
+                file=sys.stderr,
+            )
         if s.get("alarms"):
             print(f"stream {name}: {s['alarms']} alarms")
     rate = summary["sample_rate_sustained"]
@@ -195,10 +188,8 @@ def _monitor_fleet(args):
 
 
 def _monitor(args):
-    from ..io.config import load
     from ..monitor import FilterDivergence, run_files
 
-    _refuse_gas_spring(load(args.config), "monitor")
     if len(args.data) > 1:
         return _monitor_fleet(args)
     args.data = args.data[0]
@@ -211,6 +202,8 @@ def _monitor(args):
         print(f"wrote {p}")
     for name, why in summary["not_estimable"].items():
         print(f"jaxacc: warning: cannot estimate {name}: {why}", file=sys.stderr)
+    for w in summary["warnings"]:
+        print(f"jaxacc: warning: {w}", file=sys.stderr)
     f = summary["final"]
     print(
         f"precharge equivalent {f['precharge_equivalent'] / 1e6:.4f} +- "

@@ -311,10 +311,12 @@ def check_stream(m: Measurement, cfg):
 
 def _precharge(cfg):
     """The precharge pressure [Pa] of `cfg` (from the gas mass at ambient temperature when the
-    config gives the mass)."""
+    config gives the mass; a gas spring charged by `initial.gas_pressure`: that pressure)."""
     g = cfg.params.gas
     if g.precharge_pressure is not None:
         return float(g.precharge_pressure)
+    if is_gas_spring(cfg.model) and cfg.params.initial.gas_pressure is not None:
+        return float(cfg.params.initial.gas_pressure)  # the charge at the table's first row
     nu = cfg.params.geometry.gas_volume / g.mass
     return float(cfg.model.eos.pressure(cfg.params.ambient.temperature, nu))
 

@@ -6,7 +6,7 @@ import numpy as np
 
 from ..errors import ConfigError, DataError
 from ..io.measurements import estimate_noise
-from .filter import REPORTED, Monitor, Tuning
+from .filter import Monitor, Tuning
 from .fleet import Fleet
 
 COLUMNS = (
@@ -17,7 +17,30 @@ COLUMNS = (
     ("thermal_time_constant", "thermal_time_constant"),
     ("gas_mass_rate", "gas_mass_rate"),
     ("T_gas", "T_gas"),
-)
+)  # estimates.csv: (column, estimate); a gas spring has no friction columns (`Monitor.reported`)
+
+
+NIS_LIMIT = 3.0  # mean normalised innovation squared above which the filter is inconsistent
+
+
+def consistency(nis):
+    """`(nis_mean, warnings)` of a stream's normalised innovations squared after the first
+    sample (`nis`, about 1 each for a filter whose model and noise explain the stream). A mean
+    above `NIS_LIMIT` says the innovations are several times their predicted variance: the model
+    misses the stream (a real machine, docs/validation.md) and the stds of the estimates are
+    optimistic by about sqrt(mean); their excursions are then not evidence of a change."""
+    nis = np.asarray(nis, float)[1:]
+    nis = nis[np.isfinite(nis)]
+    if not len(nis):
+        return None, []
+    mean = float(np.mean(nis))
+    if not mean > NIS_LIMIT:
+        return mean, []
+    return mean, [
+        f"mean normalised innovation squared {mean:.3g} (about 1 for a consistent filter, limit "
+        f"{NIS_LIMIT:g}): the model does not explain the stream; the stds are optimistic by "
+        f"~x{np.sqrt(mean):.2g} and drifts of the estimates within that are not evidence"
+    ]
 
 
 def run_stream(cfg, measurement, alarm=0.95, noise=None, tuning=None, progress=None):
@@ -49,18 +72,20 @@ def _columns(rows):
     return {k: np.array([r[k] for r in rows]) for k in rows[0] if k != "unidentified"}
 
 
-def _fleet_columns(t, rows):
-    """`{key: array}` of one stream's `Fleet.update` rows (values, stds, nis) at times t."""
-    n = len(REPORTED)
+def _fleet_columns(t, rows, reported):
+    """`{key: array}` of one stream's `Fleet.update` rows (values, stds, nis) at times t, for
+    the estimates `reported` (`Monitor.reported`)."""
+    n = len(reported)
     cols = {"t": np.asarray(t), "nis": rows[:, 2 * n]}
-    for i, k in enumerate(REPORTED):
+    for i, k in enumerate(reported):
         cols[k], cols[k + "_std"] = rows[:, i], rows[:, n + i]
     return cols
 
 
 def _write_estimate_columns(path, cols):
-    names = ["t"] + [f"{c}{s}" for c, _ in COLUMNS for s in ("", "_std")] + ["nis"]
-    keys = ["t"] + [f"{k}{s}" for _, k in COLUMNS for s in ("", "_std")] + ["nis"]
+    have = [(c, k) for c, k in COLUMNS if k in cols]
+    names = ["t"] + [f"{c}{s}" for c, _ in have for s in ("", "_std")] + ["nis"]
+    keys = ["t"] + [f"{k}{s}" for _, k in have for s in ("", "_std")] + ["nis"]
     data = np.stack([cols[k] for k in keys], axis=1)
     np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
     return path
@@ -80,7 +105,8 @@ def plot_monitor(path, rows, alarms, threshold, not_estimable, title=""):
         ("thermal time constant [s]", [("thermal_time_constant", 1.0)]),
         ("gas mass rate [g/min]", [("gas_mass_rate", 6e4)]),
     ]
-    fig, axes = figure(len(panels), 1, figsize=(9, 10), sharex=True)
+    panels = [(label, s) for label, s in panels if all(k in cols for k, _ in s)]
+    fig, axes = figure(len(panels), 1, figsize=(9, 2.5 * len(panels)), sharex=True)
     for ax, (label, series) in zip(axes, panels, strict=True):
         for key, scale in series:
             v, s = cols[key] * scale, cols[key + "_std"] * scale
@@ -137,6 +163,7 @@ def _monitor_into(cfg, meas, data, out, alarm):
     wall = max(time.perf_counter() - first[0], 1e-9)
     compile_time = first[0] - start
     unknown = rows[-1]["unidentified"]
+    nis_mean, warnings = consistency([r["nis"] for r in rows])
     span = float(meas.t[-1] - meas.t[0])
     summary = dict(
         samples=len(rows),
@@ -149,6 +176,8 @@ def _monitor_into(cfg, meas, data, out, alarm):
         noise=noise,
         alarm_threshold=mon.alarm_threshold,
         not_estimable=unknown,
+        nis_mean=nis_mean,
+        warnings=warnings,
         final={k: rows[-1][k] for k in rows[-1] if k not in ("unidentified",)},
     )
     paths = [
@@ -232,14 +261,15 @@ def run_fleet(cfg, measurements, alarm=0.95, tuning=None):
         z = np.stack([_padded([m.channels[c] for m in ms], k_max) for c in channels], axis=2)
         z = z[..., order]
         ta = _padded([m.ambient for m in ms], k_max) if ambient else None
-        rows = np.full((k_max, len(ms), 2 * len(REPORTED) + 1), np.nan)
+        rows = np.full((k_max, len(ms), fleet.n_reported), np.nan)
         for k in range(k_max):
             rows[k], _ = fleet.update(
                 t[:, k], u[:, k], z[:, k], None if ta is None else ta[:, k], k < lengths
             )
         for i, (n, m) in enumerate(zip(names, ms, strict=True)):
             good = np.isfinite(rows[: lengths[i], i, 0])
-            out[n] = (_fleet_columns(m.t[good], rows[: lengths[i], i][good]), fleet, i, noise[i])
+            cols = _fleet_columns(m.t[good], rows[: lengths[i], i][good], fleet.design.reported)
+            out[n] = (cols, fleet, i, noise[i])
     return out
 
 
@@ -300,6 +330,7 @@ def run_fleet_files(config, data, out=None, alarm=0.95, plot=True):
         m = measurements[name]
         cols, fleet, i, noise = results[name]
         unknown = fleet.not_estimable(i)
+        nis_mean, warnings = consistency(cols["nis"])
         stopped = None
         if np.isfinite(fleet.failed[i]):
             stopped = dict(t=float(fleet.failed[i]), error=fleet.errors[i])
@@ -310,6 +341,8 @@ def run_fleet_files(config, data, out=None, alarm=0.95, plot=True):
             noise=noise,
             alarm_threshold=fleet.alarm_threshold,
             not_estimable=unknown,
+            nis_mean=nis_mean,
+            warnings=warnings,
             final={k: float(v[-1]) for k, v in cols.items()} if len(cols["t"]) else {},
             data_flags=data_flags(m),
             stopped=stopped,
@@ -338,6 +371,7 @@ def run_fleet_files(config, data, out=None, alarm=0.95, plot=True):
             samples=summary["samples"],
             alarms=len(fleet.alarms[i]),
             suspect_data=bool(flags["gaps"] or flags["stuck"]),
+            consistent=not summary["warnings"],
             **({"error": stopped["error"]} if stopped else {}),
         )
     total = sum(s.get("samples", 0) for s in streams.values())

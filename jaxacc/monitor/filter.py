@@ -23,10 +23,23 @@ instead of resolving them, while the slow states (x, T_gas, gas_mass) keep the m
 The Jacobians of the transition and of the measurement come from `jax.jacfwd`; predict and
 update are one compiled function.
 
-The precharge equivalent is `eos.pressure(gas.precharge_temperature, V_g0 / m_gas)` with the
-config's EOS, its std by the delta method (`jax.grad`). A quantity whose posterior std is still
-above `IDENTIFIED_RATIO` x its prior std is reported as not estimable, by name and reason; the
-precharge alarm never fires on a precharge that is not estimable.
+A gas spring (a position input, `GasSpring`; streams t, x, p_gas and/or T_gas) runs the same
+filter on the gas alone: the state is
+
+    T_gas, [T_wall], gas_mass                     `GasSpring`'s states (/ its scales)
+    leak, log tau                                 as above
+
+the measured x is the input (linear between samples, as `inputs.Position` tabulates it), the
+transition integrates `GasSpring` (eqs. 1-3) and the measurements are p_gas and/or T_gas. There
+is no friction to track; the gas mass (a leak) and the thermal time constant are what such a
+condition monitor follows. Its nominal gas mass is the config's charge.
+
+The precharge equivalent is `eos.pressure(T_ref, V_g0 / m_gas)` with the config's EOS and
+T_ref = `gas.precharge_temperature` (a gas spring charged by `initial.gas_pressure` or
+`gas.mass` has none: `ambient.temperature`), its std by the delta method (`jax.grad`). A
+quantity whose posterior std is still above `IDENTIFIED_RATIO` x its prior std is reported as
+not estimable, by name and reason; the precharge alarm never fires on a precharge that is not
+estimable.
 """
 
 import dataclasses
@@ -42,11 +55,14 @@ from ..errors import ConfigError, DataError
 from ..physics import parameters as P
 from ..physics.accumulator import Accumulator, Derived
 from ..physics.gas import gas_mass
-from ..physics.inputs import Table
+from ..physics.gas_spring import GasSpring, is_gas_spring
+from ..physics.inputs import Position, Table
 from ..solve.implicit import FIXED_STEP_SOLVER, implicit_solver
 
 MEASURABLE = ("p_gas", "p_hyd", "x")
+SPRING_MEASURABLE = ("p_gas", "T_gas")  # a gas spring's measured outputs (x is its input)
 AUGMENTED = ("leak", "log_coulomb", "log_static", "log_tau")  # parameters in the filter state
+SPRING_AUGMENTED = ("leak", "log_tau")
 # estimates reported (estimates.csv columns, with `_std`) and the filter state each rests on
 ESTIMATES = {
     "gas_mass": "gas_mass",
@@ -57,6 +73,8 @@ ESTIMATES = {
     "gas_mass_rate": "leak",
 }
 REPORTED = (*ESTIMATES, "T_gas", "x")  # in the order of `Monitor.update`'s packed output
+SPRING_ESTIMATES = {k: ESTIMATES[k] for k in ESTIMATES if k not in ("coulomb", "static")}
+SPRING_REPORTED = (*SPRING_ESTIMATES, "T_gas")
 P_OUT = 101325.0  # [Pa] pressure outside the gas valve
 IDENTIFIED_RATIO = 0.5  # posterior/prior std above which a quantity counts as not estimable
 
@@ -89,11 +107,18 @@ class FilterDivergence(RuntimeError):
     step, or a stream far outside the model); the state before that sample is kept."""
 
 
+def reference_temperature(params):
+    """T_ref [K] of the precharge equivalent: `gas.precharge_temperature`, or for a config
+    without one (a gas spring charged by its mass or initial pressure) `ambient.temperature`."""
+    t = params.gas.precharge_temperature
+    return params.ambient.temperature if t is None else t
+
+
 def precharge_equivalent(eos, params, mass):
     """The precharge equivalent of the gas mass `mass` [kg] (docs/monitor.md): the pressure
-    [Pa] that this gas would have at `geometry.gas_volume` and `gas.precharge_temperature`,
-    with the config's equation of state `eos`."""
-    return eos.pressure(params.gas.precharge_temperature, params.geometry.gas_volume / mass)
+    [Pa] that this gas would have at `geometry.gas_volume` and `reference_temperature`, with
+    the config's equation of state `eos`."""
+    return eos.pressure(reference_temperature(params), params.geometry.gas_volume / mass)
 
 
 class Monitor:
@@ -101,21 +126,33 @@ class Monitor:
 
     `cfg` is the nominal accumulator (a `jaxacc.Config`); `quantity` "flow" (input `q`) or
     "pressure" (input `p_line`); `channels` the measured outputs (subset of p_gas, p_hyd, x) and
-    `noise` their 1-sigma sensor noise. The first call initialises the filter at rest at the
-    first measurement; each later call predicts over the interval since the previous sample
-    and updates with the new measurements (NaN: that channel missing at this sample).
+    `noise` their 1-sigma sensor noise. For a gas spring (`cfg` with a position input),
+    `quantity` is "position" (input `x`) and `channels` a subset of p_gas, T_gas. The first
+    call initialises the filter at rest at the first measurement; each later call predicts
+    over the interval since the previous sample and updates with the new measurements (NaN:
+    that channel missing at this sample).
     """
 
     def __init__(self, cfg, channels, noise, quantity="flow", tuning=Tuning(), alarm=0.95):
-        unknown = [c for c in channels if c not in MEASURABLE]
+        self.spring = spring = is_gas_spring(cfg.model)
+        measurable = SPRING_MEASURABLE if spring else MEASURABLE
+        unknown = [c for c in channels if c not in measurable]
         if unknown or not channels:
             raise DataError(
-                f"monitor: measured channels must be among {MEASURABLE}, got {channels}"
+                f"monitor: measured channels must be among {measurable}, got {channels}"
+            )
+        if spring != (quantity == "position"):
+            raise DataError(
+                f"monitor: a {'gas spring' if spring else 'accumulator'} config cannot monitor a "
+                f"stream whose input is {quantity!r}"
             )
         if quantity == "pressure" and cfg.params.orifice is None:
             raise ConfigError("a line-pressure input ('p_line') needs an [orifice] table")
         self.cfg, self.tuning, self.quantity = cfg, tuning, quantity
-        self.channels = tuple(c for c in MEASURABLE if c in channels)
+        self.augmented = SPRING_AUGMENTED if spring else AUGMENTED
+        self.estimates = SPRING_ESTIMATES if spring else ESTIMATES
+        self.reported = SPRING_REPORTED if spring else REPORTED
+        self.channels = tuple(c for c in measurable if c in channels)
         self.noise = np.array([float(noise[c]) for c in self.channels])
         # the filter's model: the config's with the gas mass as a state (a [leakage] table,
         # docs/model.md, extensions, whose coefficient starts at zero and is estimated) and no
@@ -125,28 +162,35 @@ class Monitor:
         self.params = p = eqx.tree_at(
             lambda q: q.leakage, cfg.params, no_leak, is_leaf=lambda x: x is None
         )
-        self.model = model = Accumulator.for_parameters(cfg.model.eos, p, energy=False)
-        self.m0 = float(gas_mass(model.eos, p.gas, p.geometry.gas_volume, model.mass_given))
+        if spring:  # the charge as the config gives it (`GasSpring.derived`)
+            self.model = model = GasSpring.for_parameters(cfg.model.eos, p)
+            self.m0 = float(model.derived(p).gas_mass)
+        else:
+            self.model = model = Accumulator.for_parameters(cfg.model.eos, p, energy=False)
+            self.m0 = float(gas_mass(model.eos, p.gas, p.geometry.gas_volume, model.mass_given))
         d = model.derived(p)
         self.scales = np.asarray(d.scales)
         self.n_base = len(model.state_names)
-        self.names = model.state_names + AUGMENTED
+        self.names = model.state_names + self.augmented
         # leak coefficient k [kg/(s Pa)] = leak state x leak_scale: the state is then the
         # relative rate of gas loss at the precharge pressure [1/s]
         self.leak_scale = self.m0 / (float(self._nominal_precharge()) - P_OUT)
-        self.alarm_threshold = alarm * float(self._nominal_precharge())
+        self.p_nominal = float(self._nominal_precharge())  # [Pa]
+        self.alarm_threshold = alarm * self.p_nominal
         summary = self._make_summary()
         step = self._make_step()
 
-        def packed(s, P, nis):
+        def packed(s, P, nis, x):
             """Everything the host needs after an update, in one array (one transfer)."""
-            values, stds = summary(s, P)
-            flat = [values[k] for k in REPORTED] + [stds[k] for k in REPORTED] + [nis]
+            values, stds = summary(s, P, x)
+            rep = self.reported
+            flat = [values[k] for k in rep] + [stds[k] for k in rep] + [nis]
             return s, P, jnp.concatenate([jnp.stack(flat), jnp.sqrt(jnp.diag(P))])
 
-        # unjitted as well, for `Fleet`'s vmap over streams
-        self.packed_first = lambda s, P: packed(s, P, jnp.zeros(()))
-        self.packed_step = lambda *a: packed(*step(*a))
+        # unjitted as well, for `Fleet`'s vmap over streams; `x`, a gas spring's position now
+        # (the input; an accumulator's x is a state)
+        self.packed_first = lambda s, P, x: packed(s, P, jnp.zeros(()), x)
+        self.packed_step = lambda s, P, t0, t1, u, *a: packed(*step(s, P, t0, t1, u, *a), u[-1])
         self._first = jax.jit(self.packed_first)
         self._step = jax.jit(self.packed_step)
         self.state = None
@@ -158,6 +202,8 @@ class Monitor:
     # --- set-up ------------------------------------------------------------------------------
     def _nominal_precharge(self):
         p = self.params
+        if self.spring:
+            return precharge_equivalent(self.model.eos, p, self.m0)
         if self.model.mass_given:
             return self.model.eos.pressure(
                 p.gas.precharge_temperature, p.geometry.gas_volume / p.gas.mass
@@ -173,16 +219,26 @@ class Monitor:
         p = self.params
         y = s[: self.n_base] * self.scales
         ex = lambda n: jnp.exp(s[self.i(n)])  # noqa: E731
+        gas = eqx.tree_at(lambda g: g.thermal_time_constant, p.gas, ex("log_tau"))
+        leak = P.Leakage(coefficient=s[self.i("leak")] * self.leak_scale, outside_pressure=P_OUT)
+        d = Derived(gas_mass=jnp.asarray(self.m0), scales=jnp.asarray(self.scales))
+        if self.spring:
+            # x linear over the interval, extended by one more interval at the same slope, so
+            # that dx/dt at t1 (where the stiffly accurate step's last stage sits) is the
+            # interval's slope, not the zero `Position` gives past the end of its table
+            t, x = jnp.stack([t0, t1, 2 * t1 - t0]), jnp.stack([u[0], u[1], 2 * u[1] - u[0]])
+            amb = None if ta is None else jnp.stack([ta[0], ta[1], ta[1]])
+            inp = Position(t=t, x=x, ambient=amb)
+            params = eqx.tree_at(lambda q: (q.gas, q.input, q.leakage), p, (gas, inp, leak))
+            return y, params, d
         fr = eqx.tree_at(
             lambda f: (f.coulomb, f.static), p.friction, (ex("log_coulomb"), ex("log_static"))
         )
-        gas = eqx.tree_at(lambda g: g.thermal_time_constant, p.gas, ex("log_tau"))
-        leak = P.Leakage(coefficient=s[self.i("leak")] * self.leak_scale, outside_pressure=P_OUT)
         inp = Table(jnp.stack([t0, t1]), u, ta, quantity=self.quantity)
         params = eqx.tree_at(
             lambda q: (q.friction, q.gas, q.input, q.leakage), p, (fr, gas, inp, leak)
         )
-        return y, params, Derived(gas_mass=jnp.asarray(self.m0), scales=jnp.asarray(self.scales))
+        return y, params, d
 
     def _transition(self, s, t0, t1, u, ta):
         """Filter state at t1 from the state at t0: the accumulator ODE over one interval, the
@@ -206,6 +262,8 @@ class Monitor:
         return jnp.concatenate([sol.ys[-1], s[self.n_base :]])
 
     def _channel_scale(self, c):
+        if self.spring:  # pressures by the nominal charge, T_gas by its state scale
+            return self.p_nominal if c == "p_gas" else self.scales[0]
         return self.scales[self.model.index("x" if c == "x" else "p_hyd")]
 
     def _measure(self, s, t, u, ta):
@@ -228,14 +286,13 @@ class Monitor:
         )
         q_diag = np.array([drift.get(n, tn.state_noise) ** 2 for n in self.names])
 
-        ix = self.i("x")
-        area, x_scale = float(self.params.geometry.area), float(self.scales[ix])
-
         def q_input(u, h):
             """Process noise of x from the input's error: a flow known to `input_error`
             moves the piston by an uncertain input_error |q| h / A in one interval."""
             if self.quantity != "flow":
                 return jnp.zeros(len(self.names))
+            ix = self.i("x")
+            area, x_scale = float(self.params.geometry.area), float(self.scales[ix])
             sx = tn.input_error * jnp.mean(jnp.abs(u)) * h / area / x_scale
             return jnp.zeros(len(self.names)).at[ix].set(sx**2)
 
@@ -269,15 +326,33 @@ class Monitor:
         eos = self.model.eos
         scale = dict(zip(self.model.state_names, self.scales, strict=True))
 
-        def summary(s, P):
+        def summary(s, P, x):
+            """Estimates and stds of `self.reported` from the filter state `s`, `P` (`x`: a gas
+            spring's position now, the input)."""
             std = jnp.sqrt(jnp.diag(P))
             val = lambda n: s[self.i(n)] * scale.get(n, 1.0)  # noqa: E731
             sd = lambda n: std[self.i(n)] * scale.get(n, 1.0)  # noqa: E731
             mass = val("gas_mass")
             peq = lambda m: precharge_equivalent(eos, p, m)  # noqa: E731
-            y, params, d = self._unpack(s, -1.0, 0.0, jnp.zeros(2), None)
+            y, params, d = self._unpack(s, -1.0, 0.0, jnp.stack([x, x]), None)
             p_gas = self.model.evaluate(0.0, y, params, d)[1]["p_gas"]
             lost = self.leak_scale * (p_gas - P_OUT)  # d(gas mass rate)/d(leak state)
+            if self.spring:
+                values = dict(
+                    gas_mass=mass,
+                    precharge_equivalent=peq(mass),
+                    thermal_time_constant=jnp.exp(val("log_tau")),
+                    gas_mass_rate=-val("leak") * lost,
+                    T_gas=val("T_gas"),
+                )
+                stds = dict(
+                    gas_mass=sd("gas_mass"),
+                    precharge_equivalent=jnp.abs(jax.grad(peq)(mass)) * sd("gas_mass"),
+                    thermal_time_constant=values["thermal_time_constant"] * sd("log_tau"),
+                    gas_mass_rate=sd("leak") * jnp.abs(lost),
+                    T_gas=sd("T_gas"),
+                )
+                return values, stds
             values = dict(
                 gas_mass=mass,
                 precharge_equivalent=peq(mass),
@@ -312,6 +387,8 @@ class Monitor:
         g = p.geometry
         meas = dict(zip(self.channels, z, strict=True))
         t_amb = float(ta) if ta is not None else float(p.ambient.temperature)
+        if self.spring:
+            return self._initial_spring(meas, noise, t_amb)
         if "x" in meas and np.isfinite(meas["x"]):
             x0, sx = float(meas["x"]), float(noise[self.channels.index("x")])
         else:
@@ -355,6 +432,32 @@ class Monitor:
         std0 = np.array([std[n] / scale.get(n, 1.0) for n in self.names])
         return jnp.asarray(s0), jnp.diag(jnp.asarray(std0**2))
 
+    def _initial_spring(self, meas, noise, t_amb):
+        """`_initial` of a gas spring: the gas at rest at the ambient temperature (at a measured
+        T_gas when there is one), the config's charge known to `mass_prior`."""
+        tn, scale = self.tuning, dict(zip(self.model.state_names, self.scales, strict=True))
+        T0, sT = t_amb, tn.temperature_prior
+        if "T_gas" in meas and np.isfinite(meas["T_gas"]):
+            T0, sT = float(meas["T_gas"]), float(noise[self.channels.index("T_gas")])
+        p = self.params
+        mean = dict(
+            T_gas=T0,
+            T_wall=t_amb,
+            gas_mass=self.m0,
+            leak=0.0,
+            log_tau=math.log(float(p.gas.thermal_time_constant)),
+        )
+        std = dict(
+            T_gas=sT,
+            T_wall=tn.temperature_prior,
+            gas_mass=tn.mass_prior * self.m0,
+            leak=tn.rate_prior,
+            log_tau=tn.tau_prior,
+        )
+        s0 = np.array([mean[n] / scale.get(n, 1.0) for n in self.names])
+        std0 = np.array([std[n] / scale.get(n, 1.0) for n in self.names])
+        return jnp.asarray(s0), jnp.diag(jnp.asarray(std0**2))
+
     def update(self, t, u, measurements, T_amb=None):
         """Take one sample: time t [s], input u (q [m^3/s] or p_line [Pa]), `{channel: value}`
         (a missing or NaN channel is skipped), optional ambient temperature [K].
@@ -364,20 +467,20 @@ class Monitor:
         """
         z = np.array([float(measurements.get(c, np.nan)) for c in self.channels])
         if self.state is None:
-            s, P, out = self._first(*self._initial(t, u, z, T_amb))
+            s, P, out = self._first(*self._initial(t, u, z, T_amb), jnp.asarray(float(u)))
         else:
             s, P, out = self._step(*self.state, *self.step_args(self._last, t, u, T_amb, z))
         out = np.asarray(out)
         if not np.all(np.isfinite(out)):
             raise FilterDivergence(divergence_message(t))
         self.state = (s, P)
-        n = len(REPORTED)
+        n = len(self.reported)
         self.std = out[2 * n + 1 :]
         if self.prior_std is None:
             self.prior_std = self.std
         self._last = (float(t), float(u), None if T_amb is None else float(T_amb))
         est = {"t": float(t), "nis": float(out[2 * n])}
-        for i, k in enumerate(REPORTED):
+        for i, k in enumerate(self.reported):
             est[k] = float(out[i])
             est[k + "_std"] = float(out[n + i])
         est["unidentified"] = self.not_estimable()
@@ -426,11 +529,11 @@ def not_estimable(monitor, std, prior_std):
     """`{quantity: reason}` of `Monitor.not_estimable` for the filter-state stds `std` and their
     priors `prior_std` of a stream monitored by `monitor`'s design."""
     out = {}
-    for name, n in ESTIMATES.items():
+    for name, n in monitor.estimates.items():
         ratio = std[monitor.i(n)] / prior_std[monitor.i(n)]
         if ratio > IDENTIFIED_RATIO:
             out[name] = f"posterior std is {ratio:.0%} of the prior std: not informed by the data"
-    if "x" not in monitor.channels:
+    if not monitor.spring and "x" not in monitor.channels:
         out["x"] = (
             "not measured: the piston position is dead-reckoned from the input, assumed "
             f"exact to {monitor.tuning.input_error:.0%}; an input bias reads as a gas leak"

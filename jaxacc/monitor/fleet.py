@@ -17,9 +17,7 @@ import numpy as np
 
 from ..errors import DataError
 from .filter import (
-    ESTIMATES,
     IDENTIFIED_RATIO,
-    REPORTED,
     Monitor,
     Tuning,
     alarm_record,
@@ -27,8 +25,6 @@ from .filter import (
     divergence_message,
     not_estimable,
 )
-
-N_REPORTED = 2 * len(REPORTED) + 1  # values, stds, nis: the columns of `Fleet.update`'s rows
 
 
 class Fleet:
@@ -47,6 +43,8 @@ class Fleet:
         noise = np.atleast_2d(np.asarray(noise, float))
         first = dict(zip(channels, noise[0], strict=True))
         self.design = mon = Monitor(cfg, channels, first, quantity, tuning, alarm)
+        # values, stds, nis: the columns of `update`'s rows
+        self.n_reported = 2 * len(mon.reported) + 1
         self.channels, self.ambient = mon.channels, bool(ambient)
         order = [tuple(channels).index(c) for c in mon.channels]
         self.noise = noise[:, order]
@@ -64,14 +62,14 @@ class Fleet:
         self.alarm_threshold = mon.alarm_threshold
         axes = (0, 0, 0, 0, 0, 0 if self.ambient else None, 0, 0)
         self._step = jax.jit(jax.vmap(mon.packed_step, in_axes=axes))
-        self._i_gas = mon.i(ESTIMATES["precharge_equivalent"])
-        self._i_p = REPORTED.index("precharge_equivalent")
+        self._i_gas = mon.i(mon.estimates["precharge_equivalent"])
+        self._i_p = mon.reported.index("precharge_equivalent")
 
     def update(self, t, u, z, T_amb=None, active=None):
         """Take one sample of every stream: times `t` [s], inputs `u`, measurements `z`
         (N, channels; NaN: missing), ambient temperatures `T_amb` (N,) when the fleet has them;
         `active` (N,) bool, default all: inactive streams (ended, or not started) are left as
-        they are. Returns `(rows, new_alarms)`: rows (N, `N_REPORTED`) = the `REPORTED`
+        they are. Returns `(rows, new_alarms)`: rows (N, `n_reported`) = the `reported`
         values, their stds and the NIS of each stream (NaN where inactive or stopped), and
         `{stream: [alarm, ...]}` for the alarms raised by this sample."""
         t, u = np.asarray(t, float), np.asarray(u, float)
@@ -79,18 +77,18 @@ class Fleet:
         ta = np.asarray(T_amb, float) if self.ambient else np.full(self.n, np.nan)
         active = np.ones(self.n, bool) if active is None else np.asarray(active, bool)
         active = active & np.isnan(self.failed)
-        out = np.full((self.n, N_REPORTED + self.state[0].shape[1]), np.nan)
+        out = np.full((self.n, self.n_reported + self.state[0].shape[1]), np.nan)
         fresh = active & ~self.started
         for i in np.nonzero(fresh)[0]:  # first samples: as `Monitor`
             mon = self.design
             s0, P0 = mon._initial(t[i], u[i], z[i], ta[i] if self.ambient else None, self.noise[i])
-            s, P, o = mon._first(s0, P0)
+            s, P, o = mon._first(s0, P0, u[i])
             self._accept(i, t[i], u[i], ta[i], np.asarray(s), np.asarray(P), np.asarray(o), out)
             self.started[i] = True
         going = active & ~fresh
         if going.any():
             self._advance(going, t, u, z, ta, out)
-        return out[:, :N_REPORTED], self._check_alarms(out)
+        return out[:, : self.n_reported], self._check_alarms(out)
 
     def _advance(self, going, t, u, z, ta, out):
         """The compiled update of the streams in `going`. Every stream goes through the one
@@ -111,7 +109,7 @@ class Fleet:
         s, P, o = np.asarray(s), np.asarray(P), np.asarray(o)
         ok = going & np.all(np.isfinite(o), axis=1)
         self.state[0][ok], self.state[1][ok] = s[ok], P[ok]
-        self.std[ok] = o[ok, N_REPORTED:]
+        self.std[ok] = o[ok, self.n_reported :]
         self.last[ok] = np.stack([t, u, ta], 1)[ok]
         out[ok] = o[ok]
         for i in np.nonzero(going & ~ok)[0]:
@@ -120,7 +118,7 @@ class Fleet:
 
     def _accept(self, i, t, u, ta, s, P, o, out):
         self.state[0][i], self.state[1][i] = s, P
-        self.std[i] = o[N_REPORTED:]
+        self.std[i] = o[self.n_reported :]
         if not self.started[i]:
             self.prior_std[i] = self.std[i]
         self.last[i] = t, u, ta
@@ -129,7 +127,7 @@ class Fleet:
     def _check_alarms(self, out):
         """`Monitor._check_alarms` for every stream updated by this sample."""
         done = np.isfinite(out[:, 0])
-        p, s = out[:, self._i_p], out[:, len(REPORTED) + self._i_p]
+        p, s = out[:, self._i_p], out[:, len(self.design.reported) + self._i_p]
         ratio = self.std[:, self._i_gas] / self.prior_std[:, self._i_gas]
         known = ratio <= IDENTIFIED_RATIO
         on, raised = alarm_transition(self.alarm_on, p, s, known, self.alarm_threshold)
