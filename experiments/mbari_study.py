@@ -43,6 +43,15 @@ MODELS = {
         "[wall]\nheat_capacity = 2000.0\nambient_conductance = 20.0\n",
     ),
     "ideal_tau": ("ideal", 10.0, ["gas.thermal_time_constant"], ""),
+    # a leak to a constant outside pressure, both fitted: a crude stand-in for the gas exchange
+    # across the piston (the rest pressures drift over the 2022 log); starts at the log's first
+    # pressure, i.e. no net leak
+    "bwr_tau_leak": (
+        "bwr",
+        10.0,
+        ["gas.thermal_time_constant", "leakage.coefficient", "leakage.outside_pressure"],
+        "[leakage]\ncoefficient = 1e-11\noutside_pressure = {p0!r}\n",
+    ),
     "adiabatic": ("bwr", 1e6, [], ""),
     "isothermal": ("bwr", 1e-3, [], ""),
 }
@@ -50,6 +59,7 @@ LABELS = {
     "bwr_tau": "jaxacc BWR + tau",
     "bwr_tau_wall": "jaxacc BWR + tau + wall node",
     "ideal_tau": "jaxacc ideal gas + tau",
+    "bwr_tau_leak": "jaxacc BWR + tau + leakage to a fitted pressure",
     "adiabatic": "adiabatic (BWR)",
     "isothermal": "isothermal (BWR)",
     "polytropic": "polytropic n_c, n_e + Newton cooling r (source)",
@@ -76,7 +86,7 @@ def write_case(folder, name, data, model, rtol, t0=None):
     text = mi.config_text(name, data, f"{name}_x.csv", tau=tau, gas_model=gas, rtol=rtol)
     if t0 is not None:
         text = text.replace("[initial]\n", f"[initial]\ngas_temperature = {t0!r}\n")
-    (folder / f"{name}.toml").write_text(text + extra)
+    (folder / f"{name}.toml").write_text(text + extra.format(p0=float(data["p_gas"][0])))
     return folder / f"{name}.toml", folder / f"{name}.csv"
 
 

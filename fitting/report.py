@@ -16,15 +16,16 @@ from jaxacc.io.toml_text import dumps_toml as dumps_toml  # re-exported: fitted.
 
 
 def fitted_config(cfg, values):
-    """`cfg.raw` with `{dotted key: value}` in place; a relative `input.path` is made absolute
-    (the fitted file lives elsewhere)."""
+    """`cfg.raw` with `{dotted key: value}` in place; a relative `input.path` (a csv input) or
+    `input.file` (a position input) is made absolute (the fitted file lives elsewhere)."""
     raw = {k: (dict(v) if isinstance(v, dict) else v) for k, v in cfg.raw.items()}
     for key, value in values.items():
         table, name = key.split(".")
         raw.setdefault(table, {})[name] = float(value)
     inp = raw.get("input", {})
-    if isinstance(inp.get("path"), str) and cfg.path is not None:
-        inp["path"] = str((Path(cfg.path).parent / inp["path"]).resolve())
+    for name in ("path", "file"):
+        if isinstance(inp.get(name), str) and cfg.path is not None:
+            inp[name] = str((Path(cfg.path).parent / inp[name]).resolve())
     return raw
 
 

@@ -292,3 +292,33 @@ def test_negative_counts_refused(files, capsys, tmp_path, option, value):
     d, csv, cfgs = files
     argv = ["fit", str(cfgs["start"]), "--data", str(csv["sine"]), "--free", "friction.coulomb"]
     _one_line_error(capsys, argv + [option, value, "--out", str(tmp_path)], option, value)
+
+
+def test_correlated_residuals_inflate_the_stds():
+    """`correlation_inflation` against the spread it predicts: the least-squares estimate of a
+    constant under AR(1) noise (rho = 0.98, the lag-1 autocorrelation of a real log's
+    residuals) over 300 realisations. The Gauss-Newton std, which treats the residuals as
+    independent, is several times too small; inflated by the factor from each realisation's
+    own residuals it matches the empirical spread within 25 %. White residuals: factor 1."""
+    from scipy.signal import lfilter
+
+    from fitting.diagnostics import correlation_inflation, lag1
+
+    rng = np.random.default_rng(0)
+    n, rho = 2000, 0.98
+    estimates, gauss_newton, inflated = [], [], []
+    for _ in range(300):
+        e = lfilter([1.0], [1.0, -rho], rng.normal(size=n))
+        a = e.mean()  # the least-squares constant
+        r = e - a
+        std = math.sqrt(float(r @ r) / (n - 1) / n)
+        white = {"log": {"p": {"white": False, "lag1": lag1(r)[0]}}}
+        factor, msgs = correlation_inflation(white)
+        assert len(msgs) == 1 and "inflated" in msgs[0]
+        estimates.append(a)
+        gauss_newton.append(std)
+        inflated.append(std * math.sqrt(factor))
+    spread = float(np.std(estimates))
+    assert spread > 4.0 * float(np.mean(gauss_newton))
+    assert float(np.mean(inflated)) == pytest.approx(spread, rel=0.25)
+    assert correlation_inflation({"log": {"p": {"white": True, "lag1": 0.5}}}) == (1.0, [])

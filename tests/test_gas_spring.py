@@ -203,12 +203,15 @@ def identified(tmp_path_factory, study):
 def test_fit_on_measured_log(identified):
     """The fitted pressure within 0.75 % (RMS) of the log's pressure range; a dead volume
     within the source's quoted range widened by 1.5; honest diagnostics: the residuals of a
-    real log are not white and the fit says so."""
+    real log are not white, the fit says so and inflates its stds."""
     r = identified
     assert r["fit"]["rms"] <= 0.75, r["fit"]
     dead = r["values"]["geometry.gas_volume"] - 0.0115 * 2.03
     assert 0.0363 / 1.5 <= dead <= 0.0546 * 1.5, dead
     assert any("not white" in w for w in r["diag"]["warnings"])
+    # correlated residuals: the stds are inflated (fitting.diagnostics.correlation_inflation)
+    assert r["diag"]["std_inflation"] > 3.0
+    assert any("inflated" in w for w in r["diag"]["warnings"])
 
 
 def test_prediction_beats_the_polytropic_model(identified):
