@@ -313,13 +313,13 @@ def _leaking_spring(t, k, tau, t_amb=293.15, p0=5.0e5, v0=0.02, area=0.01):
 
 
 def test_monitor_recovers_a_gas_spring_leak(tmp_path, capsys):
-    """`jaxacc monitor` on a gas spring's stream t, x, p_gas (5 Hz, 40 s, 200 Pa noise) from a
+    """`jaxacc monitor` on a gas spring's stream t, x, p_gas (5 Hz, 20 s, 200 Pa noise) from a
     spring that loses 8 % of its gas (`_leaking_spring`), with a config that knows of no leak
     and a time constant 5 s for the true 3 s: the gas-only filter recovers the mass rate and the
     mass within 3 std and 2 %, the time constant within 5 %, raises the low-charge alarm, and
     writes no friction columns."""
-    t = np.arange(0.0, 40.0 + 1e-9, 0.2)
-    x, p, m, rate = _leaking_spring(t, 4e-10, 3.0)
+    t = np.arange(0.0, 20.0 + 1e-9, 0.2)
+    x, p, m, rate = _leaking_spring(t, 8e-10, 3.0)
     noisy = p + np.random.default_rng(1).normal(0.0, 200.0, p.shape)
     np.savetxt(tmp_path / "stream.csv", np.column_stack([t, x, noisy]), delimiter=",",
                header="t,x,p_gas", comments="")  # fmt: skip
