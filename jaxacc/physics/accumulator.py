@@ -245,7 +245,7 @@ class Accumulator(eqx.Module):
                 W_orifice=(p_line - p_hyd) * q if quantity == "pressure" else 0.0,
                 W_stops=-f_stop * v - dstop_el,
                 W_leak=-p_gas * nu * dm,
-                U_gas=internal_energy_rate(self.eos, m, T, nu, dT, dnu),
+                U_gas=internal_energy_rate(self.eos, m, T, nu, p_gas, dT, dnu),
                 E_fluid=p_hyd * V_hyd / p.fluid.bulk_modulus * dp,
             )
             if self.wall:

@@ -164,11 +164,10 @@ def heat_to_wall(eos, m, T, nu, T_wall, tau):
     return m * eos.cv(T, nu) * (T - T_wall) / tau
 
 
-def internal_energy_rate(eos, m, T, nu, dT_dt, dnu_dt):
-    """m du/dt [W] of the gas of mass m: du = c_v dT + (T (dp/dT)_nu - p) dnu, the caloric
-    equation of state of eqs. (1)-(2) (its integral is the internal-energy change when no gas
-    leaks; the energy bookkeeping's `U_gas`)."""
-    p = eos.pressure(T, nu)
+def internal_energy_rate(eos, m, T, nu, p, dT_dt, dnu_dt):
+    """m du/dt [W] of the gas of mass m at pressure p = `eos.pressure(T, nu)`: du = c_v dT +
+    (T (dp/dT)_nu - p) dnu, the caloric equation of state of eqs. (1)-(2) (its integral is the
+    internal-energy change when no gas leaks; the energy bookkeeping's `U_gas`)."""
     return m * (eos.cv(T, nu) * dT_dt + (T * eos.dp_dT(T, nu) - p) * dnu_dt)
 
 

@@ -169,7 +169,7 @@ class GasSpring(eqx.Module):
                 W_gas=p_gas * g.area * v,
                 Q_out=heat,
                 W_leak=-p_gas * nu * dm,
-                U_gas=internal_energy_rate(self.eos, m, T, nu, dT, dnu),
+                U_gas=internal_energy_rate(self.eos, m, T, nu, p_gas, dT, dnu),
             )
         outputs = dict(x=x, v=v, p_gas=p_gas, V_gas=V_gas, T_amb=t_amb)
         return rates, outputs
