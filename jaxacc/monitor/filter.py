@@ -286,13 +286,15 @@ class Monitor:
         )
         q_diag = np.array([drift.get(n, tn.state_noise) ** 2 for n in self.names])
 
+        if self.quantity == "flow":  # (concrete here, outside the traced step)
+            ix = self.i("x")
+            area, x_scale = float(self.params.geometry.area), float(self.scales[ix])
+
         def q_input(u, h):
             """Process noise of x from the input's error: a flow known to `input_error`
             moves the piston by an uncertain input_error |q| h / A in one interval."""
             if self.quantity != "flow":
                 return jnp.zeros(len(self.names))
-            ix = self.i("x")
-            area, x_scale = float(self.params.geometry.area), float(self.scales[ix])
             sx = tn.input_error * jnp.mean(jnp.abs(u)) * h / area / x_scale
             return jnp.zeros(len(self.names)).at[ix].set(sx**2)
 
