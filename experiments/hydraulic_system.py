@@ -48,7 +48,8 @@ from common import begin, write_results
 
 # The CLI's process settings. Among them EQX_ON_ERROR=nan: failed checks inside compiled code
 # (e.g. the implicit-function linear solve of a Newton iteration that diverged in a step the
-# controller then rejects) give NaN instead of raising; `optimise` refuses non-finite gradients.
+# controller then rejects) give NaN instead of raising; `solve` uses `ReverseSafe` so that such
+# a rejected step does not reach the gradient, and `optimise` stops on a non-finite gradient.
 MACHINE = begin()
 
 import diffrax  # noqa: E402
@@ -61,7 +62,7 @@ import jaxacc  # noqa: E402
 from jaxacc.io import plots  # noqa: E402
 from jaxacc.physics import parameters as P  # noqa: E402
 from jaxacc.physics.accumulator import balanced_start  # noqa: E402
-from jaxacc.solve import implicit_solver  # noqa: E402
+from jaxacc.solve import ReverseSafe, implicit_solver  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DIAMETERS_MM = (60, 80, 100, 125, 140)
@@ -154,7 +155,7 @@ def solve(acc, circuit, ts, rtol=1e-6, atol=1e-8, max_steps=50_000, dtmax=None):
     )
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(rhs),
-        implicit_solver("Kvaerno5", rtol, n_quadratures=2),
+        ReverseSafe(implicit_solver("Kvaerno5", rtol, n_quadratures=2)),
         0.0,
         ts[-1],
         None,
@@ -243,12 +244,6 @@ def optimise(cfg, circuit, gas_volumes, steps, precharge0=5e6, lr=0.05):
         for k in range(steps):
             args = (cfg.model, cfg.params, circuit, ts, jnp.asarray(vol))
             (j, (energy, _, p_min, result)), g = vg(theta, *args, jnp.asarray(1e3))
-            retried = not bool(jnp.all(jnp.isfinite(g)))
-            if retried:
-                # A NaN gradient with a finite objective: a Newton iteration that diverged in a
-                # step the controller rejected leaves NaN in the backward pass (0 * NaN through
-                # the accept/reject select). Another step sequence (dtmax) avoids that step.
-                (j, (energy, _, p_min, result)), g = vg(theta, *args, jnp.asarray(0.02))
             history.append(
                 dict(
                     step=k,
@@ -259,13 +254,11 @@ def optimise(cfg, circuit, gas_volumes, steps, precharge0=5e6, lr=0.05):
                     energy=float(energy),
                     p_min=float(p_min),
                     ok=bool(result == diffrax.RESULTS.successful),
-                    retried=retried,
                 )
             )
             h = history[-1]
-            note = " (dtmax 0.02 s)" if retried else ""
             print(
-                f"  V0 {vol * 1e3:.1f} L, step {k:2d}{note}: precharge "
+                f"  V0 {vol * 1e3:.1f} L, step {k:2d}: precharge "
                 f"{h['precharge'] / 1e6:.3f} MPa, E {h['energy'] / 1e3:.4f} kJ/cycle, "
                 f"min p_L {h['p_min'] / 1e6:.4f} MPa, J {h['J']:.5f}, dJ/dtheta {h['grad']:+.3g}",
                 flush=True,

@@ -42,18 +42,25 @@ class Outputs:
             raise
 
     def final(self, paths):
-        """The paths the staged `paths` will have once committed."""
-        return [self.folder / Path(p).name for p in paths]
+        """The paths the staged `paths` (in `dir`, or bare file names) will have once
+        committed."""
+        return [
+            self.folder / (p.relative_to(self.dir) if p.is_relative_to(self.dir) else p.name)
+            for p in map(Path, paths)
+        ]
 
     def commit(self):
-        """Move every staged file into the folder (one rename each); returns their paths."""
+        """Move every staged file into the folder (one rename each; a staged subfolder, e.g. a
+        fleet's DIR/<stream>/, becomes that subfolder of DIR); returns their paths."""
         out = []
-        for p in sorted(self.dir.iterdir()):
-            target = self.folder / p.name
-            with self.writing(p.name):
+        for p in sorted(q for q in self.dir.rglob("*") if not q.is_dir()):
+            rel = p.relative_to(self.dir)
+            target = self.folder / rel
+            with self.writing(str(rel)):
+                target.parent.mkdir(parents=True, exist_ok=True)
                 os.replace(p, target)
             out.append(target)
-        self.dir.rmdir()
+        shutil.rmtree(self.dir)
         return out
 
     def __exit__(self, exc_type, *exc):

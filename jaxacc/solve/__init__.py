@@ -5,6 +5,7 @@ bookkeeping (`energy`), design metrics (`metrics`), exported programs (`compiled
 accumulator as a component of a circuit (`component`). Imports only `jaxacc.physics`."""
 
 from .energy import energy_balance as energy_balance
+from .implicit import ReverseSafe as ReverseSafe
 from .implicit import implicit_solver as implicit_solver
 from .solution import STATUS as STATUS
 from .solution import Settings as Settings

@@ -145,3 +145,92 @@ def fixed_steps(solver, term, t0, t1, y0, args, n, observe=None):
         shapes = jax.eval_shape(observe, y0)
         seen = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
     return jax.lax.fori_loop(0, n, body, (y0, jnp.asarray(True), seen))
+
+
+def _failed(out):
+    """A step diffrax rejects whatever its error estimate: its root find failed (diffrax then
+    sets the error estimate to inf) or its candidate is not finite."""
+    y1, _, _, _, result = out
+    return (result != diffrax.RESULTS.successful) | ~jnp.all(jnp.isfinite(y1))
+
+
+@eqx.filter_custom_jvp
+def _step(solver, terms, t0, t1, y0, args, state, made_jump):
+    return solver.step(terms, t0, t1, y0, args, state, made_jump)
+
+
+@_step.def_jvp
+def _step_jvp(primals, tangents):
+    """The step's JVP with its input tangents set to 0 in a failed step (`_failed`).
+
+    A failed step is rejected and its output discarded (diffrax's `jnp.where(keep_step, y1,
+    y0)`), so it contributes no derivative; but a Newton iteration that diverged leaves inf/NaN
+    in the step's linearisation, and reverse mode, which transposes this JVP, multiplies the
+    zero cotangent the select hands back by them: 0 * NaN = NaN in the gradient (the "NaN in the
+    untaken branch of `where`" problem). Masking the tangents at the step's input puts the
+    select after the transposed step, where it discards the NaN (the double-`where` trick).
+    One primal evaluation (`jax.linearize`); accepted steps get the plain JVP."""
+    spec = jax.tree.map(lambda t: t is not None, tangents, is_leaf=lambda t: t is None)
+    diff, static = eqx.partition(primals, spec)
+
+    def inexact_outputs(d):
+        solver, *inputs = eqx.combine(d, static)
+        return eqx.partition(solver.step(*inputs), eqx.is_inexact_array)
+
+    out_f, linear, out_rest = jax.linearize(inexact_outputs, diff, has_aux=True)
+    out = eqx.combine(out_f, out_rest)
+    keep = ~_failed(out)
+    tangents = eqx.filter(tangents, spec)
+    masked = jax.tree.map(lambda p, t: jnp.where(keep, t, jnp.zeros_like(p)), diff, tangents)
+    return out, linear(masked)
+
+
+class ReverseSafe(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):
+    """The wrapped implicit solver's steps, with a failed step's derivative zero (`_step_jvp`),
+    for an adaptive solve (a step-size controller that rejects a failed step, as diffrax's
+    `PIDController` does): reverse-mode gradients stay finite when a rejected step's Newton
+    iteration diverged. Same steps and values as the wrapped solver; forward mode unchanged.
+
+    Not for fixed steps (`ConstantStepSize`, `fixed_steps`), which keep a failed step: there
+    its derivative is the NaN that says so.
+
+    Found in experiments/hydraulic_system.py: `jax.grad` of the design objective was NaN at 15
+    of 450 precharge x size points (3 %) with a finite objective, each time with one rejected
+    ~0.9 s step of the second cycle whose Newton iterate went to NaN (tests/test_gradients.py)."""
+
+    solver: diffrax.AbstractSolver
+
+    @property
+    def scan_kind(self):  # set by diffrax's ForwardMode / DirectAdjoint on the wrapped solver
+        return self.solver.scan_kind
+
+    @property
+    def term_structure(self):
+        return self.solver.term_structure
+
+    @property
+    def interpolation_cls(self):
+        return self.solver.interpolation_cls
+
+    @property
+    def root_finder(self):
+        return self.solver.root_finder
+
+    @property
+    def root_find_max_steps(self):
+        return self.solver.root_find_max_steps
+
+    def order(self, terms):
+        return self.solver.order(terms)
+
+    def error_order(self, terms):
+        return self.solver.error_order(terms)
+
+    def init(self, terms, t0, t1, y0, args):
+        return self.solver.init(terms, t0, t1, y0, args)
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        return _step(self.solver, terms, t0, t1, y0, args, solver_state, made_jump)
+
+    def func(self, terms, t0, y0, args):
+        return self.solver.func(terms, t0, y0, args)

@@ -15,7 +15,7 @@ from ..physics.gas_spring import GasSpring
 from ..physics.parameters import Parameters
 from ..setup import require_float64
 from . import dense
-from .implicit import implicit_solver
+from .implicit import ReverseSafe, implicit_solver
 from .solution import Settings, Solution, Status
 
 # Attempts, all rejected, after which a run that never took a step counts as one whose first
@@ -122,7 +122,8 @@ def simulate(
     controller = diffrax.PIDController(rtol=settings.rtol, atol=settings.atol)
     if jumps is not None:
         controller = diffrax.ClipStepSizeController(controller, jump_ts=jumps)
-    solver = implicit_solver(settings.solver, settings.rtol, model.n_quadratures)
+    # a rejected step's diverged Newton iteration must not make a reverse-mode gradient NaN
+    solver = ReverseSafe(implicit_solver(settings.solver, settings.rtol, model.n_quadratures))
     projected = settings.dense_output == "projected" and bool(model.fast_states)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(lambda t, y, args: jnp.where(go, model(t, y, args), 0.0)),
