@@ -6,6 +6,7 @@ import numpy as np
 
 from ..errors import ConfigError, DataError
 from ..io.measurements import estimate_noise
+from ..io.outputs import Outputs
 from .filter import REPORTED, Monitor, Tuning
 from .fleet import Fleet
 
@@ -124,7 +125,8 @@ def run_files(config, data, out=None, alarm=0.95):
 
 
 def _monitor_into(cfg, meas, data, out, alarm):
-    """`run_files` once the inputs are checked and `out` is locked."""
+    """`run_files` once the inputs are checked and `out` is locked; the files are staged
+    (`io.outputs.Outputs`)."""
     import time
 
     from ..io.report import write_json
@@ -151,17 +153,17 @@ def _monitor_into(cfg, meas, data, out, alarm):
         not_estimable=unknown,
         final={k: rows[-1][k] for k in rows[-1] if k not in ("unidentified",)},
     )
-    paths = [
-        write_estimates(out / "estimates.csv", rows),
-        out / "alarms.json",
-        out / "monitor.json",
-    ]
-    write_json(paths[1], mon.alarms)
-    write_json(paths[2], summary)
-    paths.append(
-        plot_monitor(out / "monitor.png", rows, mon.alarms, mon.alarm_threshold, unknown, data.name)
-    )
-    return summary, paths
+    with Outputs(out) as stage:  # all files or none (an interrupted run leaves none)
+        with stage.writing("estimates.csv") as p:
+            write_estimates(p, rows)
+        with stage.writing("alarms.json") as p:
+            write_json(p, mon.alarms)
+        with stage.writing("monitor.json") as p:
+            write_json(p, summary)
+        with stage.writing("monitor.png") as p:
+            plot_monitor(p, rows, mon.alarms, mon.alarm_threshold, unknown, data.name)
+    names = ["estimates.csv", "alarms.json", "monitor.json", "monitor.png"]
+    return summary, stage.final(names)
 
 
 GAP_FACTOR = 3.0  # a sample interval this many times the median one is a gap in the stream
@@ -268,18 +270,31 @@ def run_fleet_files(config, data, out=None, alarm=0.95, plot=True):
     `run_fleet`, then DIR/<stream>/ estimates.csv, alarms.json, monitor.json (with
     `data_flags` and, for a stream that stopped, `stopped`), monitor.png (unless `plot` is
     False), and DIR/fleet.json. A stream that cannot be read (DataError) gets only a
-    monitor.json with its `error`; the others go on. Returns `(fleet summary, written paths)`."""
-    import time
+    monitor.json with its `error`; the others go on. The `--out` folder is locked and the
+    files are staged (`io.outputs.Outputs`): all of them or none. Returns `(fleet summary,
+    written paths)`."""
     from pathlib import Path
 
     from ..io.config import load
-    from ..io.measurements import read_measurement
+    from ..studies.checkpoint import OutLock
 
     if not (0.0 < alarm < 10.0):
         raise ConfigError(f"--precharge-alarm: {alarm:g} is not a fraction of the precharge")
     cfg = load(config)
     names = stream_names(data)
     out = Path(out or Path("runs") / f"monitor_fleet_{Path(config).stem}")
+    with OutLock(out), Outputs(out) as stage:
+        summary, paths = _fleet_into(cfg, names, data, stage.dir, alarm, plot)
+    return summary, stage.final(paths)
+
+
+def _fleet_into(cfg, names, data, out, alarm, plot):
+    """`run_fleet_files` with `out` locked: its files written into `out` (the staging folder)."""
+    import time
+    from pathlib import Path
+
+    from ..io.measurements import read_measurement
+
     measurements, errors = {}, {}
     for name, path in zip(names, data, strict=True):
         try:
