@@ -6,6 +6,7 @@ every command takes the `--out` lock, and a NaN Jacobian is a rejected step with
 Most cases need no new solve: the CLI's solver is replaced by the solution of the shared
 `cycle_100mm` fixture where only the plumbing around it is under test."""
 
+import csv
 import errno
 import json
 import os
@@ -247,3 +248,87 @@ def test_nan_jacobian_is_a_rejected_step_with_its_cause():
     assert np.all(np.isfinite(res["u"])) and np.isfinite(res["loss"])
     assert res["failures"] and set(res["failures"]) == {optimize.NAN_JACOBIAN}
     assert np.all(np.isfinite(res["J"]))  # the last accepted point's, never a NaN one
+
+
+_IN_RANGE = dict(p_gas_min=5e6, T_gas_min=290.0, T_gas_max=300.0)  # metrics of a plain run
+
+
+def test_member_warnings_name_each_member_and_key():
+    """A batch member's varied pressure/temperature keys and its simulated extremes are
+    checked as a config's are; the config's own values once; invalid and failed members
+    are left out (an invalid one has its cause, a failed one no extremes)."""
+    from jaxacc.solve import metrics as M
+
+    hot = config_with(BASE, ambient={"temperature": 450.0})
+    keys = ("gas.precharge_pressure", "friction.coulomb")
+    rows = np.array([[5e6, 100.0], [5e7, 100.0], [5e6, 100.0], [9e7, 100.0]])
+    metrics = np.array([[_IN_RANGE.get(k, 1.0) for k in M.NAMES]] * 4)
+    metrics[:, M.NAMES.index("p_gas_max")] = [45e6, 60e6, 80e6, 20e6]
+    ok = np.array([True, True, False, True])
+    invalid = np.array(["", "", "", "a config rule"])
+    config, members = plausibility.member_warnings(
+        hot.model, hot.params, keys, rows, metrics, ok, M.NAMES, invalid
+    )
+    assert len(config) == 1 and config[0].startswith("ambient.temperature = 450 K")
+    assert sorted(members) == [0, 1]
+    assert [w.split(" is ")[0] for w in members[0]] == ["p_gas max = 45 MPa"]
+    assert [w.split(" is ")[0] for w in members[1]] == [
+        "gas.precharge_pressure = 50 MPa",
+        "p_gas max = 60 MPa",
+    ]
+
+
+def _fake_chunks(p_gas_max):
+    """`chunk_results` without a batch: every member OK with p_gas_max from `p_gas_max(row)`
+    (the other metrics plain, trajectories constant)."""
+    from jaxacc.solve import metrics as M
+    from jaxacc.studies.sketch import TRACKED
+
+    def fake(job, rows, start=0, **kwargs):
+        lo, hi = start, len(rows)
+        n = hi - lo
+        metrics = {k: np.full(n, _IN_RANGE.get(k, 1.0)) for k in M.NAMES}
+        metrics["p_gas_max"] = np.array([p_gas_max(r) for r in rows[lo:hi]])
+        traj = {k: np.ones((n, len(job.settings.ts))) for k in TRACKED}
+        yield lo, hi, dict(metrics=metrics, status=np.zeros(n), steps=np.ones(n), traj=traj)
+
+    return fake
+
+
+def test_sweep_members_warned_by_index_on_stderr_and_in_warnings_json(
+    tmp_path, capsys, monkeypatch
+):
+    """`--set gas.precharge_pressure=5e6,5e7`: case 1 (50 MPa, above the BWR's 40) is named
+    with its key, case 0 for its simulated p_gas max (45 MPa, faked), on stderr and in
+    DIR/warnings.json."""
+    monkeypatch.setattr(
+        sweep, "chunk_results", _fake_chunks(lambda r: 45e6 if r[0] < 1e7 else 20e6)
+    )
+    out = tmp_path / "out"
+    argv = ["sweep", str(BASE), "--set", "gas.precharge_pressure=5e6,5e7", "--out", str(out)]
+    assert cli.main(argv) == 0
+    warned = [ln for ln in _errors(capsys) if ln.startswith("jaxacc: warning: ")]
+    assert [w.split(" is ")[0] for w in warned] == [
+        "jaxacc: warning: case 0: p_gas max = 45 MPa",
+        "jaxacc: warning: case 1: gas.precharge_pressure = 50 MPa",
+    ]
+    said = json.loads((out / "warnings.json").read_text())
+    assert said["config"] == [] and [c["case"] for c in said["cases"]] == [0, 1]
+    assert said["cases"][1]["warnings"] == [warned[1].split("case 1: ")[1]]
+
+
+def test_montecarlo_draws_warned_by_sample_index(tmp_path, monkeypatch):
+    """Draws of the precharge from 35-45 MPa: each draw above 40 MPa is in warnings.json with
+    its sample index (the row of samples.csv), and no other."""
+    cfg = config_with(
+        BASE, uncertainty={"gas.precharge_pressure": {"dist": "uniform", "low": 35e6, "high": 45e6}}
+    )
+    monkeypatch.setattr(montecarlo, "chunk_results", _fake_chunks(lambda r: 20e6))
+    out = tmp_path / "mc"
+    res = montecarlo.run(cfg, 20, out=out, progress=False, sensitivity=False, plots=False)
+    with (out / "samples.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    high = [int(r["sample"]) for r in rows if float(r["gas.precharge_pressure"]) > 40e6]
+    said = json.loads((out / "warnings.json").read_text())
+    assert 0 < len(high) < 20 and [s["sample"] for s in said["samples"]] == high
+    assert sorted(res["warnings"][1]) == high

@@ -142,8 +142,29 @@ def _sweep(args):
     )
     for p in res["written"]:
         print(f"wrote {p}")
+    _member_warnings(res["warnings"], "case")
     print(f"{res['n_ok']} cases ok, {res['n_failed']} failed (see status/cause in sweep.csv)")
     return 0 if res["n_ok"] else 1
+
+
+SHOWN_MEMBER_WARNINGS = 5  # members whose warnings go to stderr; all of them in warnings.json
+
+
+def _member_warnings(warned, index):
+    """The range warnings of a batch (`plausibility.member_warnings`) on stderr: the config's,
+    then each member's by index (the first `SHOWN_MEMBER_WARNINGS`), then how many in all."""
+    config, members = warned
+    for w in config:
+        print(f"jaxacc: warning: {w}", file=sys.stderr)
+    for i in sorted(members)[:SHOWN_MEMBER_WARNINGS]:
+        for w in members[i]:
+            print(f"jaxacc: warning: {index} {i}: {w}", file=sys.stderr)
+    if len(members) > SHOWN_MEMBER_WARNINGS:
+        print(
+            f"jaxacc: warning: {len(members)} {index}s in all have values outside the validated "
+            "range (each one in warnings.json)",
+            file=sys.stderr,
+        )
 
 
 def _montecarlo(args):
@@ -165,6 +186,8 @@ def _montecarlo(args):
     )
     for p in res["written"]:
         print(f"wrote {p}")
+    if res.get("complete"):
+        _member_warnings(res["warnings"], "sample")
     print(f"{res['n_ok']} samples ok, {res['n_failed']} failed (see status/cause in samples.csv)")
     return 0 if res["n_ok"] else 1
 

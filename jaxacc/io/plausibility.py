@@ -48,23 +48,13 @@ def _outside(name, value, bounds, unit, scale, eos, accept_low=None):
     )
 
 
-def range_warnings(model, params, extremes=None):
-    """Messages, one per value outside `VALIDATED[eos]`: the pressure and temperature keys of
-    the config (`params`), and `extremes` (`{"p_gas_max": Pa, "T_gas_min": K, ...}`, e.g. a
-    summary.json) of a solved run. Pressures below the range down to one atmosphere are not
-    warned about: there every equation here tends to the ideal gas, which is exact in that limit."""
-    from ..physics import parameters as P
+EXTREMES = ("p_gas_min", "p_gas_max", "T_gas_min", "T_gas_max")  # summary.json / metrics names
 
-    eos = eos_name(model)
+
+def _warnings(eos, values):
+    """The messages of the `(name, value, "p" or "T")` outside `VALIDATED[eos]`."""
     (p_lo, p_hi), t_range = VALIDATED[eos]
-    given = set(P.keys(params))
     out = []
-    values = [(k, float(P.get(params, k)), "p") for k in PRESSURE_KEYS if k in given]
-    values += [(k, float(P.get(params, k)), "T") for k in TEMPERATURE_KEYS if k in given]
-    for name in ("p_gas_min", "p_gas_max", "T_gas_min", "T_gas_max"):
-        v = (extremes or {}).get(name)
-        if v is not None and np.isfinite(v):
-            values.append((name.replace("_max", " max").replace("_min", " min"), v, name[0]))
     for name, v, kind in values:
         if kind == "p":
             why = _outside(name, v, (p_lo, p_hi), "MPa", MPA, eos, accept_low=ATMOSPHERE)
@@ -73,6 +63,59 @@ def range_warnings(model, params, extremes=None):
         if why:
             out.append(why)
     return out
+
+
+def _extreme_values(extremes):
+    values = []
+    for name in EXTREMES:
+        v = extremes.get(name)
+        if v is not None and np.isfinite(v):
+            values.append((name.replace("_max", " max").replace("_min", " min"), v, name[0]))
+    return values
+
+
+def _key_kind(key):
+    return "p" if key in PRESSURE_KEYS else "T" if key in TEMPERATURE_KEYS else None
+
+
+def range_warnings(model, params, extremes=None):
+    """Messages, one per value outside `VALIDATED[eos]`: the pressure and temperature keys of
+    the config (`params`), and `extremes` (`{"p_gas_max": Pa, "T_gas_min": K, ...}`, e.g. a
+    summary.json) of a solved run. Pressures below the range down to one atmosphere are not
+    warned about: there every equation here tends to the ideal gas, which is exact in that limit."""
+    from ..physics import parameters as P
+
+    given = set(P.keys(params))
+    keys = [k for k in PRESSURE_KEYS + TEMPERATURE_KEYS if k in given]
+    values = [(k, float(P.get(params, k)), _key_kind(k)) for k in keys]
+    return _warnings(eos_name(model), values + _extreme_values(extremes or {}))
+
+
+def member_warnings(model, params, keys, rows, metrics=None, ok=None, names=(), invalid=None):
+    """`range_warnings` for each member of a batch (sweep case, Monte Carlo sample): member i
+    has the values `rows[i]` of `keys` and the config's (`params`) elsewhere; `metrics[i]`
+    (columns `names`, e.g. `metrics.NAMES`) are its simulated extremes where `ok[i]`; a member
+    with a non-empty `invalid[i]` (it broke a config rule: that is its cause) is left out.
+    Returns `(config, members)`: the warnings of the config's own values that no member
+    changes, and `{i: [messages]}` for the members with any."""
+    eos = eos_name(model)
+    config = [
+        w for w in range_warnings(model, params) if not any(w.startswith(f"{k} =") for k in keys)
+    ]
+    rows = np.asarray(rows, float).reshape(len(rows), len(keys))
+    varied = [(j, k, _key_kind(k)) for j, k in enumerate(keys) if _key_kind(k)]
+    cols = [names.index(n) for n in EXTREMES if n in names] if metrics is not None else []
+    members = {}
+    for i in range(len(rows)):
+        if invalid is not None and invalid[i]:
+            continue
+        values = [(k, float(rows[i, j]), kind) for j, k, kind in varied]
+        if cols and (ok is None or ok[i]):
+            values += _extreme_values({names[c]: float(metrics[i, c]) for c in cols})
+        said = _warnings(eos, values) if values else []
+        if said:
+            members[i] = said
+    return config, members
 
 
 def input_warnings(params, settings):

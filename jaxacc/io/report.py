@@ -101,6 +101,15 @@ def write_json(path, obj):
     Path(path).write_text(json.dumps(obj, indent=2, allow_nan=False) + "\n")
 
 
+def write_member_warnings(path, config, members, index):
+    """warnings.json of a batch: `{"config": [...], "<index>s": [{"<index>": i, "warnings":
+    [...]}, ...]}` (`plausibility.member_warnings`; `index` "case" or "sample", the member's
+    row in sweep.csv / samples.csv, from 0)."""
+    cases = [{index: int(i), "warnings": w} for i, w in sorted(members.items())]
+    write_json(path, {"config": config, f"{index}s": cases})
+    return Path(path)
+
+
 def cause(code, reason=""):
     """The `cause` cell of a case: "ok", the given `reason` (e.g. an invalid draw), or the
     message of the solver status `code`."""

@@ -32,6 +32,7 @@ import numpy as np
 from ..errors import ConfigError
 from ..io import plots, report
 from ..io.outputs import Outputs
+from ..io.plausibility import member_warnings
 from ..io.schema import MAX_CASES, member_errors
 from ..solve import Status
 from ..solve import metrics as M
@@ -193,6 +194,10 @@ def _write(cfg, stage, keys, rows, bad, state, with_sensitivity, with_plots):
                 index="sample",
             )
         ]
+    warned = member_warnings(cfg.model, cfg.params, keys, rows, state.metrics, ok, M.NAMES, bad)
+    if warned[0] or warned[1]:
+        with stage.writing("warnings.json") as p:
+            written.append(report.write_member_warnings(p, *warned, "sample"))
     sk = state.sketch
     ts = np.asarray(cfg.settings.ts)
     q = sk.quantiles() if sk is not None and sk.n > 0 else None
@@ -220,4 +225,10 @@ def _write(cfg, stage, keys, rows, bad, state, with_sensitivity, with_plots):
             if q is not None:
                 written.append(plots.bands(out / "bands.png", ts, TRACKED, q, sk.n))
             written.append(plots.histograms(out / "metrics.png", state.metrics[ok]))
-    return dict(written=written, n_ok=int(ok.sum()), n_failed=int((~ok).sum()), complete=True)
+    return dict(
+        written=written,
+        n_ok=int(ok.sum()),
+        n_failed=int((~ok).sum()),
+        complete=True,
+        warnings=warned,
+    )

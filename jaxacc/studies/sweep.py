@@ -30,6 +30,7 @@ from ..errors import ConfigError
 from ..io import plots as P
 from ..io import report
 from ..io.outputs import Outputs
+from ..io.plausibility import member_warnings
 from ..io.schema import MAX_CASES, bound_errors, member_errors
 from ..solve import Status
 from ..solve import metrics as M
@@ -159,9 +160,13 @@ def run(
                 ck.write(lo, hi, rec)
         ok = status == Status.OK
         reasons = [f"invalid: {r}" if r else "" for r in invalid]
+        warned = member_warnings(cfg.model, cfg.params, keys, rows, mat, ok, M.NAMES, invalid)
         with Outputs(out) as stage:  # all files or none (an interrupted run leaves none)
             with stage.writing("sweep.csv") as p:
                 written = [report.write_cases(p, keys, rows, mat, steps, status, reasons)]
+            if warned[0] or warned[1]:
+                with stage.writing("warnings.json") as p:
+                    written.append(report.write_member_warnings(p, *warned, "case"))
             if plots and ok.any():
                 with stage.writing("the plots"):
                     written += P.sweep(stage.dir, keys, rows, mat, ok)
@@ -171,4 +176,5 @@ def run(
         n_ok=int(ok.sum()),
         n_failed=int((~ok).sum()),
         result=dict(keys=keys, rows=rows, metrics=mat, status=status),
+        warnings=warned,
     )
