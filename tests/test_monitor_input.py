@@ -174,4 +174,4 @@ def test_interrupted_fleet_leaves_no_results(tmp_path, monkeypatch, capsys):
     assert cli.main(argv) == 0
     written = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
     streams = [f"{s}/{f}" for s in ("stream", "stream_2") for f in per_stream + ["monitor.png"]]
-    assert written == sorted(["fleet.json", *streams])
+    assert written == sorted([".outputs", "fleet.json", *streams])

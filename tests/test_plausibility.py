@@ -21,7 +21,7 @@ import jaxacc
 from jaxacc.apps import cli
 from jaxacc.errors import ConfigError
 from jaxacc.io import plausibility, report
-from jaxacc.io.outputs import Outputs
+from jaxacc.io.outputs import Outputs, clear
 from jaxacc.solve import Status
 from jaxacc.studies import montecarlo, sweep
 
@@ -142,7 +142,12 @@ def test_outputs_all_or_none(tmp_path):
         (stage.dir / "a.csv").write_text("1")
         (stage.dir / "b.png").write_text("2")
         assert not (tmp_path / "a.csv").exists()
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.csv", "b.png", "old.csv"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".outputs", "a.csv", "b.png", "old.csv"]
+    with Outputs(tmp_path) as stage:  # a later set without b.png: the stale one goes
+        (stage.dir / "a.csv").write_text("3")
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".outputs", "a.csv", "old.csv"]
+    clear(tmp_path)  # starting over: the set goes, a file that is not one of ours stays
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["old.csv"]
 
 
 def test_step_limit_before_first_step(tmp_path, capsys):
@@ -315,6 +320,10 @@ def test_sweep_members_warned_by_index_on_stderr_and_in_warnings_json(
     said = json.loads((out / "warnings.json").read_text())
     assert said["config"] == [] and [c["case"] for c in said["cases"]] == [0, 1]
     assert said["cases"][1]["warnings"] == [warned[1].split("case 1: ")[1]]
+    # the same folder again, a sweep without warnings: no warnings.json left from the first
+    monkeypatch.setattr(sweep, "chunk_results", _fake_chunks(lambda r: 20e6))
+    assert cli.main([*argv[:3], "gas.precharge_pressure=5e6,6e6", *argv[4:]]) == 0
+    assert not (out / "warnings.json").exists() and (out / "sweep.csv").exists()
 
 
 def test_montecarlo_draws_warned_by_sample_index(tmp_path, monkeypatch):

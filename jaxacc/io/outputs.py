@@ -8,6 +8,13 @@ Ctrl-C or SIGTERM the staging folder is removed: DIR keeps what it had (a checkp
 an earlier complete run) and gets none of the new files. A `.partial-*` folder left in DIR (the
 process was killed with SIGKILL) says that a run did not finish.
 
+`DIR/.outputs` lists the files of the last complete set (one relative path a line). A commit
+removes those of the previous set that the new one does not rewrite (a plot or warnings.json
+that this run has no reason to write is not left from an earlier run), and `clear(DIR)` removes
+the whole previous set: `sweep` and `montecarlo` call it when they start over (no `--resume`),
+when they also drop the old checkpoint, so that an interrupted new run does not leave the old
+run's results beside its own checkpoint.
+
 `stage.writing(name)` names the file being written in any I/O error without a file name (a full
 disk raises ENOSPC from `write()`, which knows no path), so the command can say which file failed.
 """
@@ -16,6 +23,32 @@ import contextlib
 import os
 import shutil
 from pathlib import Path
+
+MANIFEST = ".outputs"
+
+
+def _listed(folder):
+    try:
+        return (Path(folder) / MANIFEST).read_text().splitlines()
+    except FileNotFoundError:
+        return []
+
+
+def _remove(folder, rel):
+    path = Path(folder) / rel
+    path.unlink(missing_ok=True)
+    for parent in path.parents:  # a fleet's DIR/<stream>/ once empty
+        if parent == Path(folder) or not parent.is_relative_to(folder):
+            break
+        with contextlib.suppress(OSError):
+            parent.rmdir()
+
+
+def clear(folder):
+    """Remove the files of the folder's last complete set of outputs (`MANIFEST`)."""
+    for rel in _listed(folder):
+        _remove(folder, rel)
+    (Path(folder) / MANIFEST).unlink(missing_ok=True)
 
 
 class Outputs:
@@ -52,7 +85,7 @@ class Outputs:
     def commit(self):
         """Move every staged file into the folder (one rename each; a staged subfolder, e.g. a
         fleet's DIR/<stream>/, becomes that subfolder of DIR); returns their paths."""
-        out = []
+        out, names = [], []
         for p in sorted(q for q in self.dir.rglob("*") if not q.is_dir()):
             rel = p.relative_to(self.dir)
             target = self.folder / rel
@@ -60,7 +93,14 @@ class Outputs:
                 target.parent.mkdir(parents=True, exist_ok=True)
                 os.replace(p, target)
             out.append(target)
+            names.append(str(rel))
         shutil.rmtree(self.dir)
+        for rel in set(_listed(self.folder)) - set(names):
+            _remove(self.folder, rel)
+        tmp = self.folder / (MANIFEST + ".tmp")
+        with self.writing(MANIFEST):
+            tmp.write_text("".join(f"{n}\n" for n in names))
+            os.replace(tmp, self.folder / MANIFEST)
         return out
 
     def __exit__(self, exc_type, *exc):

@@ -32,6 +32,7 @@ import numpy as np
 from ..errors import ConfigError
 from ..io import plots, report
 from ..io.outputs import Outputs
+from ..io.outputs import clear as clear_outputs
 from ..io.plausibility import member_warnings
 from ..io.schema import MAX_CASES, member_errors
 from ..solve import Status
@@ -150,6 +151,8 @@ def run(
         job = Job(cfg.model, cfg.params, cfg.settings, keys, block, chunk, TRACKED)
         fingerprint = dict(command="montecarlo", raw=cfg.raw, n=n, seed=seed, block=block)
         ck = Checkpoint(out / "checkpoint", fingerprint, resume)
+        if not resume:
+            clear_outputs(out)  # starting over: the old results go with the old checkpoint
         state = _State(n)
         for lo, hi, path in ck.finished():
             state.replay(lo, hi, ck.read(path))

@@ -30,6 +30,7 @@ from ..errors import ConfigError
 from ..io import plots as P
 from ..io import report
 from ..io.outputs import Outputs
+from ..io.outputs import clear as clear_outputs
 from ..io.plausibility import member_warnings
 from ..io.schema import MAX_CASES, bound_errors, member_errors
 from ..solve import Status
@@ -126,6 +127,8 @@ def run(
         )
         fingerprint = dict(command="sweep", raw=cfg.raw, values=values, block=block)
         ck = Checkpoint(out / "checkpoint", fingerprint, resume)
+        if not resume:
+            clear_outputs(out)  # starting over: the old results go with the old checkpoint
         mat = np.zeros((len(rows), len(M.NAMES)))
         status = np.zeros(len(rows), np.int64)
         steps = np.zeros(len(rows), np.int64)
