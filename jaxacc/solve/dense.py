@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import linalg
+from .implicit import ReverseSafe, reverse_safe_step
 
 DENSE_OUTPUTS = ("projected", "hermite")
 PROJECTION_ITERATIONS = 2
@@ -83,7 +84,9 @@ class HermiteQuintic(diffrax.AbstractLocalInterpolation):
 class ThreePointHermite(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):
     """A Runge-Kutta solver whose dense output is `HermiteQuintic`: the steps are the wrapped
     solver's own (same y1, error estimate and step sizes); the solver state carries the start
-    of the previous accepted step (time, value, slope) besides the wrapped solver's state."""
+    of the previous accepted step (time, value, slope) besides the wrapped solver's state. The
+    steps are reverse-safe (`implicit.reverse_safe_step`: a failed, rejected step has zero
+    derivative), without a second wrapper level (`implicit.ReverseSafe`)."""
 
     solver: diffrax.AbstractSolver
 
@@ -130,8 +133,8 @@ class ThreePointHermite(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedS
         state, previous = solver_state
         t_prev, y_prev, f_prev, have_prev = previous
         previous = (t_prev, y_prev, f_prev, have_prev & ~jnp.asarray(made_jump))
-        y1, y_error, dense_info, state, result = self.solver.step(
-            terms, t0, t1, y0, args, state, made_jump
+        y1, y_error, dense_info, state, result = reverse_safe_step(
+            self.solver, terms, t0, t1, y0, args, state, made_jump
         )
         f0 = dense_info["k"][0] / (t1 - t0)  # the first stage's slope, h f(y0), over h
         start = (jnp.asarray(t0, dtype=y0.dtype), y0, f0, jnp.asarray(True))
@@ -208,9 +211,10 @@ def project(vector_field, fast, ts, ys, ys_shifted, args, jumps=None):
 
 
 def dense_solver(solver, dense_output):
-    """The solver with the dense output `dense_output` (see `DENSE_OUTPUTS`)."""
+    """The solver with the dense output `dense_output` (see `DENSE_OUTPUTS`), its steps
+    reverse-safe (`implicit.ReverseSafe`)."""
     if dense_output == "projected":
         return ThreePointHermite(solver)
     if dense_output == "hermite":
-        return solver
+        return ReverseSafe(solver)
     raise ValueError(f"unknown dense output {dense_output!r} ({', '.join(DENSE_OUTPUTS)})")

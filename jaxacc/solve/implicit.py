@@ -155,11 +155,12 @@ def _failed(out):
 
 
 @eqx.filter_custom_jvp
-def _step(solver, terms, t0, t1, y0, args, state, made_jump):
+def reverse_safe_step(solver, terms, t0, t1, y0, args, state, made_jump):
+    """`solver.step(...)`, whose derivative is zero where the step failed (`ReverseSafe`)."""
     return solver.step(terms, t0, t1, y0, args, state, made_jump)
 
 
-@_step.def_jvp
+@reverse_safe_step.def_jvp
 def _step_jvp(primals, tangents):
     """The step's JVP with its input tangents set to 0 in a failed step (`_failed`).
 
@@ -192,7 +193,10 @@ class ReverseSafe(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver)
     iteration diverged. Same steps and values as the wrapped solver; forward mode unchanged.
 
     Not for fixed steps (`ConstantStepSize`, `fixed_steps`), which keep a failed step: there
-    its derivative is the NaN that says so.
+    its derivative is the NaN that says so. Do not wrap it in another wrapped solver (or wrap
+    one): diffrax forwards `isinstance` checks through one wrapper only, and behind two its
+    forward mode (`ForwardMode`) no longer finds the Runge-Kutta solver and fails; a wrapper
+    calls `reverse_safe_step` instead (`dense.ThreePointHermite`).
 
     Found in experiments/hydraulic_system.py: `jax.grad` of the design objective was NaN at 15
     of 450 precharge x size points (3 %) with a finite objective, each time with one rejected
@@ -230,7 +234,7 @@ class ReverseSafe(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver)
         return self.solver.init(terms, t0, t1, y0, args)
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
-        return _step(self.solver, terms, t0, t1, y0, args, solver_state, made_jump)
+        return reverse_safe_step(self.solver, terms, t0, t1, y0, args, solver_state, made_jump)
 
     def func(self, terms, t0, y0, args):
         return self.solver.func(terms, t0, y0, args)

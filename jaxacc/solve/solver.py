@@ -15,7 +15,7 @@ from ..physics.gas_spring import GasSpring
 from ..physics.parameters import Parameters
 from ..setup import require_float64
 from . import dense
-from .implicit import ReverseSafe, implicit_solver
+from .implicit import implicit_solver
 from .solution import Settings, Solution, Status
 
 # Attempts, all rejected, after which a run that never took a step counts as one whose first
@@ -122,12 +122,11 @@ def simulate(
     controller = diffrax.PIDController(rtol=settings.rtol, atol=settings.atol)
     if jumps is not None:
         controller = diffrax.ClipStepSizeController(controller, jump_ts=jumps)
-    # a rejected step's diverged Newton iteration must not make a reverse-mode gradient NaN
-    solver = ReverseSafe(implicit_solver(settings.solver, settings.rtol, model.n_quadratures))
+    solver = implicit_solver(settings.solver, settings.rtol, model.n_quadratures)
     projected = settings.dense_output == "projected" and bool(model.fast_states)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(lambda t, y, args: jnp.where(go, model(t, y, args), 0.0)),
-        dense.dense_solver(solver, settings.dense_output),
+        dense.dense_solver(solver, settings.dense_output),  # reverse-safe steps (ReverseSafe)
         t0=0.0,
         t1=ts[-1],
         dt0=None,
