@@ -195,11 +195,20 @@ def check_resume(out, inputs):
         )
 
 
-def _count(name, value):
+# Upper limits of the fit's counts: each iteration or Adam step is a solve with its Jacobian,
+# each start a simulation of every experiment; beyond these a run would take days (or its design
+# would not fit in memory) and a typo (1e9 for 1e3) should be an error, not a hang.
+MAX_ITERATIONS = 10_000
+MAX_STARTS = 4096
+
+
+def _count(name, value, high):
     from jaxacc.errors import ConfigError
 
     if isinstance(value, bool) or not isinstance(value, int) or value < 0:
         raise ConfigError(f"{name}: {value!r} is not a non-negative whole number")
+    if value > high:
+        raise ConfigError(f"{name}: {value} is more than {high} (a typo?)")
     return value
 
 
@@ -232,9 +241,9 @@ def run_fit(
     from .loss import Problem
     from .transforms import FreeParameters
 
-    _count("--iterations", iterations)
-    _count("--adam", adam_steps)
-    _count("--starts", starts)
+    _count("--iterations", iterations, MAX_ITERATIONS)
+    _count("--adam", adam_steps, MAX_ITERATIONS)
+    _count("--starts", starts, MAX_STARTS)
     cfg = load(config)
     keys = [k.strip() for k in ",".join(free).split(",") if k.strip()]
     FreeParameters(cfg.params, keys)  # names an unknown key before the data are read
