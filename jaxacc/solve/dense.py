@@ -27,7 +27,10 @@ Measured on `configs/piston_100mm.toml` (62.5 s, 50 Hz, rtol 1e-5): largest samp
 (`experiments/work_precision.py`). `[simulation] dense_output = "hermite"` keeps diffrax's cubic.
 """
 
+from functools import partial
+
 import diffrax
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -85,10 +88,12 @@ class ThreePointHermite(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedS
     """A Runge-Kutta solver whose dense output is `HermiteQuintic`: the steps are the wrapped
     solver's own (same y1, error estimate and step sizes); the solver state carries the start
     of the previous accepted step (time, value, slope) besides the wrapped solver's state. The
-    steps are reverse-safe (`implicit.reverse_safe_step`: a failed, rejected step has zero
-    derivative), without a second wrapper level (`implicit.ReverseSafe`)."""
+    steps are reverse-safe with `reverse_safe` (`implicit.reverse_safe_step`: a failed,
+    rejected step has zero derivative), without a second wrapper level (`implicit.ReverseSafe`).
+    """
 
     solver: diffrax.AbstractSolver
+    reverse_safe: bool = eqx.field(static=True, default=True)
 
     @property
     def term_structure(self):
@@ -133,9 +138,8 @@ class ThreePointHermite(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedS
         state, previous = solver_state
         t_prev, y_prev, f_prev, have_prev = previous
         previous = (t_prev, y_prev, f_prev, have_prev & ~jnp.asarray(made_jump))
-        y1, y_error, dense_info, state, result = reverse_safe_step(
-            self.solver, terms, t0, t1, y0, args, state, made_jump
-        )
+        step = partial(reverse_safe_step, self.solver) if self.reverse_safe else self.solver.step
+        y1, y_error, dense_info, state, result = step(terms, t0, t1, y0, args, state, made_jump)
         f0 = dense_info["k"][0] / (t1 - t0)  # the first stage's slope, h f(y0), over h
         start = (jnp.asarray(t0, dtype=y0.dtype), y0, f0, jnp.asarray(True))
         return y1, y_error, dict(dense_info, previous=previous), (state, start), result
@@ -210,11 +214,12 @@ def project(vector_field, fast, ts, ys, ys_shifted, args, jumps=None):
     return jnp.where((finite & ~keep)[:, None], projected, ys)
 
 
-def dense_solver(solver, dense_output):
+def dense_solver(solver, dense_output, reverse_safe=True):
     """The solver with the dense output `dense_output` (see `DENSE_OUTPUTS`), its steps
-    reverse-safe (`implicit.ReverseSafe`)."""
+    reverse-safe (`implicit.ReverseSafe`) unless `reverse_safe` is False (forward mode needs
+    no masking: its select discards a rejected step's tangent)."""
     if dense_output == "projected":
-        return ThreePointHermite(solver)
+        return ThreePointHermite(solver, reverse_safe)
     if dense_output == "hermite":
-        return ReverseSafe(solver)
+        return ReverseSafe(solver) if reverse_safe else solver
     raise ValueError(f"unknown dense output {dense_output!r} ({', '.join(DENSE_OUTPUTS)})")

@@ -170,20 +170,19 @@ def _step_jvp(primals, tangents):
     zero cotangent the select hands back by them: 0 * NaN = NaN in the gradient (the "NaN in the
     untaken branch of `where`" problem). Masking the tangents at the step's input puts the
     select after the transposed step, where it discards the NaN (the double-`where` trick).
-    One primal evaluation (`jax.linearize`); accepted steps get the plain JVP."""
+    The step is evaluated once for `keep` and once inside `jax.jvp` (`jax.linearize`, which
+    would share it, leaks tracers here under `vmap`); only differentiated programs pay that."""
     spec = jax.tree.map(lambda t: t is not None, tangents, is_leaf=lambda t: t is None)
     diff, static = eqx.partition(primals, spec)
 
-    def inexact_outputs(d):
+    def step(d):
         solver, *inputs = eqx.combine(d, static)
-        return eqx.partition(solver.step(*inputs), eqx.is_inexact_array)
+        return solver.step(*inputs)
 
-    out_f, linear, out_rest = jax.linearize(inexact_outputs, diff, has_aux=True)
-    out = eqx.combine(out_f, out_rest)
-    keep = ~_failed(out)
+    keep = ~_failed(step(diff))
     tangents = eqx.filter(tangents, spec)
     masked = jax.tree.map(lambda p, t: jnp.where(keep, t, jnp.zeros_like(p)), diff, tangents)
-    return out, linear(masked)
+    return eqx.filter_jvp(step, (diff,), (masked,))
 
 
 class ReverseSafe(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):

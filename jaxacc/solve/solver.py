@@ -123,10 +123,13 @@ def simulate(
     if jumps is not None:
         controller = diffrax.ClipStepSizeController(controller, jump_ts=jumps)
     solver = implicit_solver(settings.solver, settings.rtol, model.n_quadratures)
+    adjoint = default_adjoint(settings) if adjoint is None else adjoint
+    # reverse mode: a rejected step's diverged Newton iteration must not make the gradient NaN
+    reverse_safe = not isinstance(adjoint, diffrax.ForwardMode)
     projected = settings.dense_output == "projected" and bool(model.fast_states)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(lambda t, y, args: jnp.where(go, model(t, y, args), 0.0)),
-        dense.dense_solver(solver, settings.dense_output),  # reverse-safe steps (ReverseSafe)
+        dense.dense_solver(solver, settings.dense_output, reverse_safe),
         t0=0.0,
         t1=ts[-1],
         dt0=None,
@@ -137,7 +140,7 @@ def simulate(
         max_steps=settings.max_steps,
         event=_cavitation_event(model),
         throw=False,
-        adjoint=default_adjoint(settings) if adjoint is None else adjoint,
+        adjoint=adjoint,
     )
     ys = sol.ys
     if projected:  # the stiff pair solved from the interpolant's slope (`jaxacc.solve.dense`)
