@@ -103,7 +103,9 @@ class Component(eqx.Module):
     diffeqsolve `adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=max_steps)`, as
     `jaxacc.solve.default_adjoint` does: with diffrax's default checkpoints the backward pass
     recomputes steps in another code generator's rounding (reverse-mode gradients off by up to
-    ~1e-3 relative, measured on the fit loss).
+    ~1e-3 relative, measured on the fit loss). For reverse mode through an adaptive solve, pass
+    `jaxacc.solve.ReverseSafe(implicit_solver(...))` as the solver: a rejected step whose Newton
+    iteration diverged then has zero derivative instead of a NaN (docs/system.md).
     """
 
     model: Accumulator
