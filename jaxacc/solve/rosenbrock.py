@@ -166,7 +166,11 @@ class Rodas4(diffrax.AbstractAdaptiveSolver):
         k1 = sum(c * ui for c, ui in zip(H1, u, strict=False))
         k2 = sum(c * ui for c, ui in zip(H2, u, strict=False))
         dense_info = dict(y0=y0, y1=y1, k=jnp.stack([h * f0, k1, k2, h * f1]))
-        return y1, error, dense_info, None, diffrax.RESULTS.successful
+        # a non-finite step says so (`fixed_steps` then reports a failed step, and
+        # `implicit.ReverseSafe` gives it a zero derivative); diffrax rejects it whatever the code
+        R = diffrax.RESULTS
+        result = R.where(finite, R.successful, R.nonlinear_divergence)
+        return y1, error, dense_info, None, result
 
     def func(self, terms, t0, y0, args):
         return terms.vf(t0, y0, args)

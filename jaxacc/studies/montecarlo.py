@@ -33,6 +33,8 @@ import numpy as np
 from ..errors import ConfigError
 from ..io import plots, report
 from ..io.outputs import Outputs
+from ..io.outputs import clear as clear_outputs
+from ..io.plausibility import member_warnings
 from ..io.schema import MAX_CASES, member_errors
 from ..solve import Status
 from ..solve import metrics as M
@@ -152,6 +154,8 @@ def run(
         job = Job(cfg.model, cfg.params, cfg.settings, keys, block, chunk, tracked(cfg.model))
         fingerprint = dict(command="montecarlo", raw=cfg.raw, n=n, seed=seed, block=block)
         ck = Checkpoint(out / "checkpoint", fingerprint, resume)
+        if not resume:
+            clear_outputs(out)  # starting over: the old results go with the old checkpoint
         state = _State(n, M.names(cfg.model), tracked(cfg.model))
         for lo, hi, path in ck.finished():
             state.replay(lo, hi, ck.read(path))
@@ -197,6 +201,10 @@ def _write(cfg, stage, keys, rows, bad, state, with_sensitivity, with_plots):
                 names=state.names,
             )
         ]
+    warned = member_warnings(cfg.model, cfg.params, keys, rows, state.metrics, ok, state.names, bad)
+    if warned[0] or warned[1]:
+        with stage.writing("warnings.json") as p:
+            written.append(report.write_member_warnings(p, *warned, "sample"))
     sk = state.sketch
     ts = np.asarray(cfg.settings.ts)
     q = sk.quantiles() if sk is not None and sk.n > 0 else None
@@ -227,4 +235,10 @@ def _write(cfg, stage, keys, rows, bad, state, with_sensitivity, with_plots):
             written.append(
                 plots.histograms(out / "metrics.png", state.metrics[ok], state.names, design)
             )
-    return dict(written=written, n_ok=int(ok.sum()), n_failed=int((~ok).sum()), complete=True)
+    return dict(
+        written=written,
+        n_ok=int(ok.sum()),
+        n_failed=int((~ok).sum()),
+        complete=True,
+        warnings=warned,
+    )

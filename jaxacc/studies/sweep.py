@@ -30,6 +30,8 @@ from ..errors import ConfigError
 from ..io import plots as P
 from ..io import report
 from ..io.outputs import Outputs
+from ..io.outputs import clear as clear_outputs
+from ..io.plausibility import member_warnings
 from ..io.schema import MAX_CASES, bound_errors, member_errors
 from ..solve import Status
 from ..solve import metrics as M
@@ -126,6 +128,8 @@ def run(
         )
         fingerprint = dict(command="sweep", raw=cfg.raw, values=values, block=block)
         ck = Checkpoint(out / "checkpoint", fingerprint, resume)
+        if not resume:
+            clear_outputs(out)  # starting over: the old results go with the old checkpoint
         names = M.names(cfg.model)
         mat = np.zeros((len(rows), len(names)))
         status = np.zeros(len(rows), np.int64)
@@ -161,11 +165,15 @@ def run(
                 ck.write(lo, hi, rec)
         ok = status == Status.OK
         reasons = [f"invalid: {r}" if r else "" for r in invalid]
+        warned = member_warnings(cfg.model, cfg.params, keys, rows, mat, ok, names, invalid)
         with Outputs(out) as stage:  # all files or none (an interrupted run leaves none)
             with stage.writing("sweep.csv") as p:
                 written = [
                     report.write_cases(p, keys, rows, mat, steps, status, reasons, names=names)
                 ]
+            if warned[0] or warned[1]:
+                with stage.writing("warnings.json") as p:
+                    written.append(report.write_member_warnings(p, *warned, "case"))
             if plots and ok.any():
                 with stage.writing("the plots"):
                     written += P.sweep(stage.dir, keys, rows, mat, ok, names, M.design(cfg.model))
@@ -175,4 +183,5 @@ def run(
         n_ok=int(ok.sum()),
         n_failed=int((~ok).sum()),
         result=dict(keys=keys, rows=rows, metrics=mat, status=status),
+        warnings=warned,
     )
