@@ -42,6 +42,14 @@ def main():
     ap.add_argument("--step", type=float, default=1e-3, help="communication step [s]")
     ap.add_argument("--duration", type=float, default=2.0, help="simulated time [s]")
     ap.add_argument("--repeat", type=int, default=2, help="instances, one after the other")
+    ap.add_argument(
+        "--solver",
+        nargs="+",
+        default=None,
+        help="fixed-step methods to compare (default: the FMU's, jaxacc.apps.fmu.FMU_SOLVER); "
+        "the FMU runs in this process, so setting the module's constant before instantiating "
+        "selects its method",
+    )
     args = ap.parse_args()
     machine = begin()
     import jax
@@ -54,6 +62,7 @@ def main():
     from fmpy.fmi2 import FMU2Slave
 
     import jaxacc
+    import jaxacc.apps.fmu as fmu_module
     from jaxacc.apps.fmu import export_fmu, port_name
 
     cfg = jaxacc.load_config(args.config)
@@ -71,13 +80,17 @@ def main():
         md = fmpy.read_model_description(str(fmu))
         vr = {v.name: v.valueReference for v in md.modelVariables}
         unzipped = fmpy.extract(str(fmu))
-        for rep in range(args.repeat):
+        runs = [
+            (s, rep) for s in args.solver or [fmu_module.FMU_SOLVER] for rep in range(args.repeat)
+        ]
+        for solver, rep in runs:
+            fmu_module.FMU_SOLVER = solver
             t0 = time.perf_counter()
             slave = FMU2Slave(
                 guid=md.guid,
                 unzipDirectory=unzipped,
                 modelIdentifier=md.coSimulation.modelIdentifier,
-                instanceName=f"acc{rep}",
+                instanceName=f"acc{solver}{rep}",
             )
             slave.instantiate()
             slave.setupExperiment(startTime=0.0)
@@ -102,6 +115,7 @@ def main():
             at = np.interp(ref_t, args.step * np.arange(n + 1), p)
             err = float(np.max(np.abs(at - ref_p)) / np.max(ref_p))
             inst = {
+                "solver": solver,
                 "instantiate_s": t_inst,
                 "steps": n,
                 "wall": _distribution(wall),
@@ -113,7 +127,7 @@ def main():
             figures["instances"].append(inst)
             w, c = inst["wall"], inst["thread_cpu"]
             print(
-                f"instance {rep}: instantiate+initialize {t_inst:.2f} s; {n} steps of "
+                f"{solver} instance {rep}: instantiate+initialize {t_inst:.2f} s; {n} steps of "
                 f"{args.step:g} s, per step (setReal + doStep + getReal) wall median "
                 f"{w['median_us']:.0f} us, p99 {w['p99_us']:.0f} us, max {w['max_us']:.0f} us; "
                 f"thread CPU median {c['median_us']:.0f} us, p99 {c['p99_us']:.0f} us, max "

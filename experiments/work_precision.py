@@ -74,12 +74,17 @@ def reference(cfg, model, ts):
     return ys
 
 
-def jaxacc_variant(cfg, solver, rtol, root_finder=None, rate=RATE, dense_output="projected"):
-    """A compiled `() -> Solution` for one jaxacc variant, and its compile time."""
+def jaxacc_variant(
+    cfg, solver, rtol, root_finder=None, rate=RATE, dense_output="projected", energy=True
+):
+    """A compiled `() -> Solution` for one jaxacc variant, and its compile time. `energy=False`:
+    without the energy bookkeeping (the baselines' 5 states)."""
+    import dataclasses
+
     import jax
 
     import jaxacc
-    import jaxacc.solve as S
+    import jaxacc.solve.solver as S
 
     s = cfg.settings
     st = jaxacc.Settings(
@@ -96,8 +101,9 @@ def jaxacc_variant(cfg, solver, rtol, root_finder=None, rate=RATE, dense_output=
     def patched(name, rtol, n_q, root_finder_=None):
         return orig(name, rtol, n_q, root_finder=root_finder)
 
-    fn = jax.jit(lambda p: jaxacc.simulate(cfg.model, p, st))
-    S.implicit_solver = patched
+    model = cfg.model if energy else dataclasses.replace(cfg.model, energy=False)
+    fn = jax.jit(lambda p: jaxacc.simulate(model, p, st))
+    S.implicit_solver = patched  # the name `simulate` calls (the root finder of the variant)
     try:
         t = time.perf_counter()
         exe = fn.lower(cfg.params).compile()
@@ -114,8 +120,10 @@ def grid(quick):
     """(label, kind, options, rtols) of every curve."""
     k5 = [1e-4, 1e-5, 1e-6, 1e-7]
 
-    def opt(solver="Kvaerno5", root_finder="newton", dense_output="projected"):
-        return dict(solver=solver, root_finder=root_finder, dense_output=dense_output)
+    def opt(solver="Kvaerno5", root_finder="newton", dense_output="projected", energy=True):
+        return dict(
+            solver=solver, root_finder=root_finder, dense_output=dense_output, energy=energy
+        )
 
     jx = [
         ("jaxacc Rodas4", "jaxacc", opt(solver="Rodas4"), [1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6]),
@@ -125,14 +133,20 @@ def grid(quick):
             opt(solver="Rodas4", dense_output="hermite"),
             [1e-4, 1e-5, 1e-6],
         ),
+        (
+            "jaxacc Rodas4, no energy bookkeeping",
+            "jaxacc",
+            opt(solver="Rodas4", energy=False),
+            [3e-4, 1e-4, 3e-5, 1e-5],
+        ),
         ("jaxacc Kvaerno5 (default)", "jaxacc", opt(), k5),
         ("jaxacc Kvaerno5 diffrax cubic", "jaxacc", opt(dense_output="hermite"), k5[:3]),
         ("jaxacc Kvaerno5 chord", "jaxacc", opt(root_finder="chord"), k5[:3]),
         ("jaxacc Kvaerno4", "jaxacc", opt(solver="Kvaerno4"), k5[1:3]),
         ("jaxacc Kvaerno3", "jaxacc", opt(solver="Kvaerno3"), k5[1:3]),
     ]
-    if quick:  # Rodas4 (both dense outputs) and the default curve only
-        jx = jx[:3]
+    if quick:  # Rodas4 (both dense outputs, without energies) and the default curve only
+        jx = jx[:4]
     base = [
         ("scipy Radau", "Radau", {}, [1e-4, 1e-5, 1e-6, 1e-7, 1e-8]),
         ("CVODE BDF order<=2", "CVODE2", {}, [1e-4, 1e-5, 1e-6, 1e-7]),
@@ -187,7 +201,9 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument(
-        "--quick", action="store_true", help="the default jaxacc curve; IDAS, Radau, CVODE order 2"
+        "--quick",
+        action="store_true",
+        help="Rodas4's curves and the default's; IDAS, Radau, CVODE order 2",
     )
     ap.add_argument("--csv", default=str(RESULTS / "work_precision.csv"))
     ap.add_argument("--png", default=str(ROOT / "docs" / "img" / "work_precision.png"))
@@ -204,7 +220,12 @@ def main():
     for label, _, opt, rtols in jx:
         for rtol in rtols:
             call, tc = jaxacc_variant(
-                cfg, opt["solver"], rtol, opt["root_finder"], dense_output=opt["dense_output"]
+                cfg,
+                opt["solver"],
+                rtol,
+                opt["root_finder"],
+                dense_output=opt["dense_output"],
+                energy=opt["energy"],
             )
             sol = call()
             extra = f"{int(sol.steps)}+{int(sol.rejected_steps)} steps, status {int(sol.status)}"
