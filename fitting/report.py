@@ -64,9 +64,6 @@ def report_dict(free, result, diag):
     return rep
 
 
-_UNIT = {"x": ("mm", 1e3), "p_gas": ("MPa", 1e-6), "p_hyd": ("MPa", 1e-6), "T_gas": ("K", 1.0)}
-
-
 def plot_fit(path, problem, u, history, diag=None):
     """fit.png: per experiment and channel, measured (dots) against fitted (line) and beneath
     it the scaled residuals (sim - meas) / sigma with the +-1 and +-3 sigma bands (red when that
@@ -74,7 +71,8 @@ def plot_fit(path, problem, u, history, diag=None):
     matrix of the free parameters and the loss history."""
     from matplotlib.ticker import NullFormatter
 
-    from jaxacc.io.plots import canvas, save
+    from jaxacc.io.plots import canvas, save, scaled
+    from jaxacc.io.units import label
 
     from .diagnostics import CHI2_LIMIT, split_residuals
 
@@ -86,12 +84,11 @@ def plot_fit(path, problem, u, history, diag=None):
     fig = canvas(figsize=(10, 3.1 * n + 3.8))
     outer = fig.add_gridspec(n + 1, 1, height_ratios=[3] * n + [3.2], hspace=0.45)
     for p, (i, e, c) in enumerate(panels):
-        name, f = _UNIT[c]
         inner = outer[p].subgridspec(2, 1, height_ratios=[2, 1], hspace=0.06)
         ax = fig.add_subplot(inner[0])
-        ax.plot(e.t, e.data[c] * f, ".", ms=1.5, color="grey", label="measured")
-        ax.plot(e.t, sims[i][c] * f, "-", lw=1.0, color="C0", label="fitted")
-        ax.set_ylabel(f"{c} [{name}]")
+        ax.plot(e.t, scaled(c, e.data[c])[0], ".", ms=1.5, color="grey", label="measured")
+        ax.plot(e.t, scaled(c, sims[i][c])[0], "-", lw=1.0, color="C0", label="fitted")
+        ax.set_ylabel(label(c), fontsize=8)
         ax.tick_params(labelbottom=False)
         ax.legend(fontsize=7, loc="best")
         res = blocks[i][c]
@@ -109,7 +106,7 @@ def plot_fit(path, problem, u, history, diag=None):
         for y in (-3, 3):
             ar.axhline(y, color="grey", lw=0.6, ls="--")
         ar.plot(e.t, res, ".", ms=1.2, color="C3" if bad else "C0")
-        ar.set_ylabel("(sim-meas)/sigma", fontsize=7)
+        ar.set_ylabel("(sim - meas) / sigma [-]", fontsize=7)
         lim = max(4.0, float(np.percentile(np.abs(res), 99.5)) * 1.1)
         ar.set_ylim(-lim, lim)
         ar.set_xlabel("t [s]", fontsize=7, labelpad=1)

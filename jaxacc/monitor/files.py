@@ -68,38 +68,47 @@ def _write_estimate_columns(path, cols):
 
 def plot_monitor(path, rows, alarms, threshold, not_estimable, title=""):
     """`monitor.png`: precharge equivalent, friction, time constant with +-3 std bands and the
-    alarms marked; estimates the data do not inform are labelled so. `rows`: the list of
-    estimates, or `{key: array}`."""
-    from ..io.plots import figure, save
+    alarms marked; estimates the data do not inform are labelled so. The bands of the positive
+    quantities are computed in log space (`plots.positive_band`: never below zero), the gas
+    mass rate's (either sign) linearly. `rows`: the list of estimates, or `{key: array}`."""
+    from ..io.plots import figure, positive_band, save, scaled
+    from ..io.units import label
 
     cols = rows if isinstance(rows, dict) else _columns(rows)
     t = cols["t"]
-    panels = [
-        ("precharge equivalent [MPa]", [("precharge_equivalent", 1e-6)]),
-        ("friction [N]", [("coulomb", 1.0), ("static", 1.0)]),
-        ("thermal time constant [s]", [("thermal_time_constant", 1.0)]),
-        ("gas mass rate [g/min]", [("gas_mass_rate", 6e4)]),
+    panels = [  # (axis label, series, positive)
+        (label("precharge_equivalent"), ["precharge_equivalent"], True),
+        ("friction force [N]", ["coulomb", "static"], True),
+        (label("thermal_time_constant"), ["thermal_time_constant"], True),
+        (label("gas_mass_rate"), ["gas_mass_rate"], False),
     ]
     fig, axes = figure(len(panels), 1, figsize=(9, 10), sharex=True)
-    for ax, (label, series) in zip(axes, panels, strict=True):
-        for key, scale in series:
-            v, s = cols[key] * scale, cols[key + "_std"] * scale
+    for ax, (ylabel, series, positive) in zip(axes, panels, strict=True):
+        for key in series:
+            v, s = cols[key], cols[key + "_std"]
+            lo, hi = positive_band(v, s) if positive else (v - 3 * s, v + 3 * s)
             name = {"coulomb": "Coulomb F_C", "static": "static F_S"}.get(key, key)
             if key in not_estimable:
                 name += " (NOT ESTIMABLE)"
-            (line,) = ax.plot(t, v, lw=1.0, label=name)
-            ax.fill_between(t, v - 3 * s, v + 3 * s, color=line.get_color(), alpha=0.25, lw=0)
-        ax.set_ylabel(label)
+            (line,) = ax.plot(t, scaled(key, v)[0], lw=1.0, label=name)
+            ax.fill_between(t, scaled(key, lo)[0], scaled(key, hi)[0], color=line.get_color(),
+                            alpha=0.25, lw=0)  # fmt: skip
+        ax.set_ylabel(ylabel)
         ax.legend(loc="best", fontsize=8)
         ax.grid(alpha=0.3)
-    axes[0].axhline(threshold * 1e-6, color="k", ls="--", lw=0.8, label="alarm threshold")
+    axes[0].axhline(
+        scaled("precharge_equivalent", threshold)[0], color="k", ls="--", lw=0.8,
+        label="alarm threshold",
+    )  # fmt: skip
     for a in alarms:
         for ax in axes:
             ax.axvline(a["t"], color="r", lw=1.0)
-        axes[0].annotate(a["kind"], (a["t"], threshold * 1e-6), color="r", fontsize=8)
+        axes[0].annotate(
+            a["kind"], (a["t"], scaled("precharge_equivalent", threshold)[0]), color="r", fontsize=8
+        )
     axes[0].legend(loc="best", fontsize=8)
-    axes[-1].set_xlabel("t [s]")
-    fig.suptitle(f"{title} (bands: +-3 std; red: alarms)")
+    axes[-1].set_xlabel(label("t"))
+    fig.suptitle(f"{title} (bands: +-3 std, in log space where positive; red: alarms)")
     save(fig, path, dpi=110)
     return path
 
