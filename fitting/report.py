@@ -211,6 +211,7 @@ def run_fit(
     progress=True,
     profile=(),
     starts=16,
+    announce=None,
 ):
     """The `jaxacc fit` command; returns the report dict and the paths written.
 
@@ -219,7 +220,8 @@ def run_fit(
     global search of `fitting.multistart.fit_global` with `starts` design points; 0, or a
     resume: the local fit alone), assesses (`fitting.diagnostics.assess`, profile intervals of
     the keys in `profile`, or all free keys for `profile == "all"`), prints the warnings on
-    stderr and writes fitted.toml, report.json and fit.png."""
+    stderr and writes fitted.toml, report.json and fit.png. `announce(message)`, if given, is
+    called once the inputs are checked, before the compile of the solves and their Jacobian."""
 
     from jaxacc.errors import ConfigError
     from jaxacc.io.config import load
@@ -249,6 +251,10 @@ def run_fit(
         check_resume(out, inputs)
     experiments = [experiment(cfg, m) for m in measurements]
     problem = Problem(experiments, keys)
+    if announce is not None:
+        from jaxacc.solve.compiled import compiling
+
+        announce(compiling(f"the solves of {len(experiments)} experiment(s) and their Jacobian"))
     with OutLock(out):  # one run per folder, as sweep and montecarlo
         return _fit_into(cfg, problem, out, inputs, resume, starts, iterations, adam_steps,
                          progress, profile)  # fmt: skip

@@ -24,6 +24,12 @@ from pathlib import Path
 from ..errors import ClusterError, JaxaccError
 
 
+def _announce(message):
+    """A progress line on stderr (`jaxacc: ...`), flushed at once: every command says so before
+    a compile that may take minutes, instead of leaving the terminal silent."""
+    print(f"jaxacc: {message}", file=sys.stderr, flush=True)
+
+
 def _simulate(args):
     from ..io.config import load
     from ..studies.checkpoint import OutLock
@@ -41,8 +47,7 @@ def _simulate_into(args, cfg, out):
     from ..solve.compiled import simulate_cached
 
     start = time.perf_counter()
-    announce = lambda m: print(f"jaxacc: {m}", file=sys.stderr, flush=True)  # noqa: E731
-    sol = simulate_cached(cfg.model, cfg.params, cfg.settings, announce=announce)
+    sol = simulate_cached(cfg.model, cfg.params, cfg.settings, announce=_announce)
     sol.ts.block_until_ready()
     wall = time.perf_counter() - start
     summary = report.summary(cfg.model, cfg.params, sol, wall_time=wall)
@@ -93,6 +98,7 @@ def _fit(args):
         adam_steps=args.adam,
         profile=profile,
         starts=args.starts,
+        announce=_announce,
     )
     for p in paths:
         print(f"wrote {p}")
@@ -139,6 +145,7 @@ def _sweep(args):
         resume=args.resume,
         workers=args.workers,
         scheduler=args.scheduler,
+        announce=_announce,
     )
     for p in res["written"]:
         print(f"wrote {p}")
@@ -162,6 +169,7 @@ def _montecarlo(args):
         resume=args.resume,
         workers=args.workers,
         scheduler=args.scheduler,
+        announce=_announce,
     )
     for p in res["written"]:
         print(f"wrote {p}")
@@ -173,8 +181,9 @@ def _monitor_fleet(args):
     from ..monitor.files import run_fleet_files
 
     summary, paths = run_fleet_files(
-        args.config, args.data, args.out, args.precharge_alarm, plot=not args.no_plot
-    )
+        args.config, args.data, args.out, args.precharge_alarm, plot=not args.no_plot,
+        announce=_announce,
+    )  # fmt: skip
     print(f"wrote {len(paths)} files under {paths[-1].parent}")
     failed = 0
     for name, s in summary["streams"].items():
@@ -205,7 +214,9 @@ def _monitor(args):
         return _monitor_fleet(args)
     args.data = args.data[0]
     try:
-        summary, paths = run_files(args.config, args.data, args.out, args.precharge_alarm)
+        summary, paths = run_files(
+            args.config, args.data, args.out, args.precharge_alarm, announce=_announce
+        )
     except FilterDivergence as e:
         print(f"jaxacc: {e}", file=sys.stderr)
         return 1
@@ -233,6 +244,7 @@ def _export_fmu(args):
 
 def _size(args):
     from ..io.config import load
+    from ..solve.compiled import compiling
     from ..studies import sizing
 
     cfg = load(args.config)
@@ -248,7 +260,8 @@ def _size(args):
         precharge=args.precharge,
     )
     out = Path(args.out or Path("runs") / f"size_{Path(args.config).stem}")
-    print(f"sizing {Path(args.config).name}: compiling the duty's batched solve (first run)...")
+    print(f"sizing {Path(args.config).name}")
+    _announce(compiling("the duty's batched solve"))
     try:
         sized = sizing.size(cfg, duty, rtol=args.rtol)
     except sizing.SizingError as e:

@@ -6,6 +6,7 @@ import numpy as np
 
 from ..errors import ConfigError, DataError
 from ..io.measurements import estimate_noise
+from ..solve.compiled import compiling
 from .filter import REPORTED, Monitor, Tuning
 from .fleet import Fleet
 
@@ -113,9 +114,11 @@ def plot_monitor(path, rows, alarms, threshold, not_estimable, title=""):
     return path
 
 
-def run_files(config, data, out=None, alarm=0.95):
+def run_files(config, data, out=None, alarm=0.95, announce=None):
     """The whole `jaxacc monitor` command: load, monitor the stream, write estimates.csv,
-    alarms.json, monitor.json and monitor.png. Returns `(summary, written paths)`."""
+    alarms.json, monitor.json and monitor.png. Returns `(summary, written paths)`.
+    `announce(message)`, if given, is called once the inputs are checked, before the compile
+    of the filter's update."""
     from pathlib import Path
 
     from ..io.config import load
@@ -129,6 +132,8 @@ def run_files(config, data, out=None, alarm=0.95):
     check_stream(meas, cfg)  # a stuck sensor, a stream in MPa
     out = Path(out or Path("runs") / f"monitor_{Path(data).stem}")
     with OutLock(out):
+        if announce is not None:
+            announce(compiling("the filter's update"))
         return _monitor_into(cfg, meas, Path(data), out, alarm)
 
 
@@ -272,12 +277,13 @@ def stream_names(paths):
     return names
 
 
-def run_fleet_files(config, data, out=None, alarm=0.95, plot=True):
+def run_fleet_files(config, data, out=None, alarm=0.95, plot=True, announce=None):
     """`jaxacc monitor CONFIG --data A.csv --data B.csv ...`: every readable stream through
     `run_fleet`, then DIR/<stream>/ estimates.csv, alarms.json, monitor.json (with
     `data_flags` and, for a stream that stopped, `stopped`), monitor.png (unless `plot` is
     False), and DIR/fleet.json. A stream that cannot be read (DataError) gets only a
-    monitor.json with its `error`; the others go on. Returns `(fleet summary, written paths)`."""
+    monitor.json with its `error`; the others go on. Returns `(fleet summary, written paths)`.
+    `announce(message)`: as `run_files`'."""
     import time
     from pathlib import Path
 
@@ -295,6 +301,8 @@ def run_fleet_files(config, data, out=None, alarm=0.95, plot=True):
             measurements[name] = read_measurement(path)
         except DataError as e:
             errors[name] = str(e)
+    if announce is not None and measurements:
+        announce(compiling(f"the fleet filter's update ({len(measurements)} streams)"))
     start = time.perf_counter()
     results = run_fleet(cfg, measurements, alarm) if measurements else {}
     wall = time.perf_counter() - start

@@ -32,6 +32,12 @@ from .solver import simulate
 _LIBRARIES = ("jax", "jaxlib", "diffrax", "equinox", "optimistix", "lineax")
 
 
+def compiling(what):
+    """The progress line every command shows before a compile that may take minutes (`what`
+    is being compiled), through the `announce` callback the commands pass down."""
+    return f"compiling {what} (a first run takes up to minutes; the compilation cache keeps it)..."
+
+
 def _folder():
     """`<compilation cache folder>/exported`, or None when the cache is switched off."""
     cache = jax.config.jax_compilation_cache_dir
@@ -185,7 +191,7 @@ def simulate_cached(model, params, settings, announce=None) -> Solution:
         leaves, treedef, is_array, arrays, key = _split(model, params, settings)
         path = folder / f"simulate-{key}.pkl"
     if announce is not None and (path is None or not path.exists()):
-        announce("compiling the solve for this model and settings (cached afterwards)...")
+        announce(compiling("the solve for this model and settings"))
     if folder is None:
         return eqx.filter_jit(simulate)(model, params, settings)
     try:

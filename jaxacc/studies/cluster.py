@@ -36,6 +36,7 @@ import time
 import numpy as np
 
 from ..errors import ClusterError, ConfigError
+from ..solve.compiled import compiling
 from .batch import Batch
 
 NO_WORKER_TIMEOUT = 120.0  # [s] without any worker before a Dask run gives up
@@ -105,9 +106,11 @@ def chunk_results(
     desc="simulations",
     unit="sim",
     no_worker_timeout=None,
+    announce=None,
 ):
     """Yield `(lo, hi, result)` for the chunks of `rows` from `start` on, in row order (see the
-    module docstring); the progress bar starts at `start` of `len(rows)`."""
+    module docstring); the progress bar starts at `start` of `len(rows)`. `announce(message)`,
+    if given, is called once before the first chunk, whose compile may take minutes."""
     from tqdm import tqdm
 
     if workers is not None and scheduler is not None:
@@ -119,6 +122,8 @@ def chunk_results(
     eng = job.batch()
     job = dataclasses.replace(job, chunk=eng.chunk)  # rounded up to whole blocks
     n = len(rows)
+    if announce is not None and start < n:
+        announce(compiling(f"the batched solve of the {desc}"))
     with tqdm(
         total=n, initial=start, unit=unit, desc=desc, disable=not progress, smoothing=0.1
     ) as bar:

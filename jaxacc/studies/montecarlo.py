@@ -126,6 +126,7 @@ def run(
     workers=None,
     scheduler=None,
     client=None,
+    announce=None,
 ):
     """Run the Monte Carlo study and write its files; returns `{written, n_ok, n_failed,
     complete}`. `max_chunks` stops after that many chunks with the checkpoint kept (for
@@ -162,6 +163,7 @@ def run(
             scheduler=scheduler,
             client=client,
             progress=progress,
+            announce=announce,
             desc="montecarlo",
             unit="sample",
         )

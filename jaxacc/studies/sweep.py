@@ -94,6 +94,7 @@ def run(
     workers=None,
     scheduler=None,
     client=None,
+    announce=None,
 ):
     """Simulate the cartesian product of `values` (`{key: [v, ...]}`), write the files; returns
     `{written, n_ok, n_failed, result}`. Each finished chunk is appended to `DIR/checkpoint/`;
@@ -144,6 +145,7 @@ def run(
             scheduler=scheduler,
             client=client,
             progress=progress,
+            announce=announce,
             desc="sweep",
             unit="case",
         )
