@@ -81,3 +81,21 @@ def rig_truth(truth_cfg):
     from jaxacc.studies import rig
 
     return {r: rig.truth(truth_cfg, r, d, frequency=0.5) for r, d in RUNS.items()}
+
+
+@pytest.fixture
+def solved(monkeypatch, cycle_100mm):
+    """`jaxacc simulate` with its solver replaced by the solution of `cycle_100mm`; returns a
+    list that a test may fill with a callable run before the solution is handed back."""
+    from jaxacc.solve import compiled
+
+    _, _, sol = cycle_100mm
+    before = []
+
+    def fake(model, params, settings, **kwargs):  # kwargs: the CLI's `announce`
+        for f in before:
+            f()
+        return sol
+
+    monkeypatch.setattr(compiled, "simulate_cached", fake)
+    return before

@@ -69,24 +69,6 @@ def _params_settings(path):
     return cfg.params, cfg.settings
 
 
-@pytest.fixture
-def solved(monkeypatch, cycle_100mm):
-    """`jaxacc simulate` with its solver replaced by the solution of `cycle_100mm`; returns a
-    list that a test may fill with a callable run before the solution is handed back."""
-    from jaxacc.solve import compiled
-
-    _, _, sol = cycle_100mm
-    before = []
-
-    def fake(model, params, settings, **kwargs):  # kwargs: the CLI's `announce`
-        for f in before:
-            f()
-        return sol
-
-    monkeypatch.setattr(compiled, "simulate_cached", fake)
-    return before
-
-
 def test_simulate_warns_on_stderr_and_in_summary(tmp_path, capsys, solved):
     path = tmp_path / "hot.toml"
     path.write_text(BASE_TEXT.replace("precharge_pressure = 5.0e6", "precharge_pressure = 1.0e9"))

@@ -112,4 +112,4 @@ def test_saved_axes_show_no_offset_or_multiplier(tmp_path):
     for axis in (ax.xaxis, ax.yaxis):
         fmt = axis.get_major_formatter()
         assert fmt.get_offset() == ""
-        assert not fmt._useOffset and not fmt._scientific  # noqa: SLF001
+        assert not fmt._useOffset and not fmt._scientific

@@ -30,10 +30,20 @@ def _announce(message):
     print(f"jaxacc: {message}", file=sys.stderr, flush=True)
 
 
+def _units(args):
+    """`(units of the CSV files, units of the printed figures)` from `--units` (SI files and
+    MPa on the terminal unless asked otherwise)."""
+    from ..io.units import PRINTED, Units
+
+    chosen = Units.parse(args.units)
+    return chosen, PRINTED.merged(chosen)
+
+
 def _simulate(args):
     from ..io.config import load
     from ..studies.checkpoint import OutLock
 
+    _units(args)  # a bad --units before anything runs
     cfg = load(args.config)
     out = Path(args.out or Path("runs") / Path(args.config).stem)
     with OutLock(out):
@@ -44,8 +54,10 @@ def _simulate_into(args, cfg, out):
     from ..io import plots, report
     from ..io.outputs import Outputs
     from ..io.plausibility import input_warnings, range_warnings
+    from ..io.units import si_unit
     from ..solve.compiled import simulate_cached
 
+    csv_units, shown = _units(args)
     start = time.perf_counter()
     sol = simulate_cached(cfg.model, cfg.params, cfg.settings, announce=_announce)
     sol.ts.block_until_ready()
@@ -57,7 +69,8 @@ def _simulate_into(args, cfg, out):
         print(f"jaxacc: warning: {w}", file=sys.stderr)
     with Outputs(out) as stage:
         with stage.writing("trajectory.csv") as p:
-            report.write_trajectory(p, report.columns(cfg.model, sol))
+            cols = report.columns(cfg.model, sol)
+            report.write_trajectory(p, csv_units.columns(cols, si_unit))
         with stage.writing("summary.json") as p:
             report.write_json(p, summary)
         with stage.writing("the plots"):
@@ -71,9 +84,12 @@ def _simulate_into(args, cfg, out):
             file=sys.stderr,
         )
         return 1
+    lo, unit = shown.to(summary["p_gas_min"], "Pa")
+    hi, _ = shown.to(summary["p_gas_max"], "Pa")
+    digits = 3 if unit == "MPa" else 2
     print(
         f"ok: {summary['steps']} steps ({summary['rejected_steps']} rejected), "
-        f"p_gas {summary['p_gas_min'] / 1e6:.3f}..{summary['p_gas_max'] / 1e6:.3f} MPa, "
+        f"p_gas {lo:.{digits}f}..{hi:.{digits}f} {unit}, "
         f"{wall:.2f} s"
         + (f"; {len(summary['warnings'])} warnings (above)" if summary["warnings"] else "")
     )
@@ -146,6 +162,7 @@ def _sweep(args):
         workers=args.workers,
         scheduler=args.scheduler,
         announce=_announce,
+        units=_units(args)[0],
     )
     for p in res["written"]:
         print(f"wrote {p}")
@@ -170,6 +187,7 @@ def _montecarlo(args):
         workers=args.workers,
         scheduler=args.scheduler,
         announce=_announce,
+        units=_units(args)[0],
     )
     for p in res["written"]:
         print(f"wrote {p}")
@@ -182,7 +200,7 @@ def _monitor_fleet(args):
 
     summary, paths = run_fleet_files(
         args.config, args.data, args.out, args.precharge_alarm, plot=not args.no_plot,
-        announce=_announce,
+        announce=_announce, units=_units(args)[0],
     )  # fmt: skip
     print(f"wrote {len(paths)} files under {paths[-1].parent}")
     failed = 0
@@ -209,14 +227,16 @@ def _monitor(args):
     from ..io.config import load
     from ..monitor import FilterDivergence, run_files
 
+    _units(args)  # a bad --units before anything runs
     _refuse_gas_spring(load(args.config), "monitor")
     if len(args.data) > 1:
         return _monitor_fleet(args)
     args.data = args.data[0]
     try:
         summary, paths = run_files(
-            args.config, args.data, args.out, args.precharge_alarm, announce=_announce
-        )
+            args.config, args.data, args.out, args.precharge_alarm, announce=_announce,
+            units=_units(args)[0],
+        )  # fmt: skip
     except FilterDivergence as e:
         print(f"jaxacc: {e}", file=sys.stderr)
         return 1
@@ -224,10 +244,12 @@ def _monitor(args):
         print(f"wrote {p}")
     for name, why in summary["not_estimable"].items():
         print(f"jaxacc: warning: cannot estimate {name}: {why}", file=sys.stderr)
-    f = summary["final"]
+    f, shown = summary["final"], _units(args)[1]
+    p, unit = shown.to(f["precharge_equivalent"], "Pa")
+    std = shown.to_difference(f["precharge_equivalent_std"], "Pa")
+    digits = 4 if unit == "MPa" else 3
     print(
-        f"precharge equivalent {f['precharge_equivalent'] / 1e6:.4f} +- "
-        f"{f['precharge_equivalent_std'] / 1e6:.4f} MPa at t = {f['t']:g} s; "
+        f"precharge equivalent {p:.{digits}f} +- {std:.{digits}f} {unit} at t = {f['t']:g} s; "
         f"{len(json.loads(paths[1].read_text()))} alarms; "
         f"{summary['sample_rate_sustained']:.0f} samples/s "
         f"({summary['real_time_factor']:.1f}x real time)"
@@ -318,6 +340,7 @@ def parser():
     s = sub.add_parser("simulate", help="simulate one config")
     s.add_argument("config")
     s.add_argument("--out", help="output folder (default runs/<config name>)")
+    _units_option(s)
     s.set_defaults(func=_simulate)
     f = sub.add_parser("fit", help="fit free parameters to measurement CSVs")
     f.add_argument("config")
@@ -351,6 +374,7 @@ def parser():
     w.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint/")
     w.add_argument("--out", help="output folder (default runs/sweep_<config name>)")
     _cluster_options(w)
+    _units_option(w)
     w.set_defaults(func=_sweep)
     m = sub.add_parser("montecarlo", help="sample [uncertainty]: metrics, bands, sensitivities")
     m.add_argument("config")
@@ -360,6 +384,7 @@ def parser():
     m.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint/")
     m.add_argument("--out", help="output folder (default runs/montecarlo_<config name>)")
     _cluster_options(m)
+    _units_option(m)
     m.set_defaults(func=_montecarlo)
     c = sub.add_parser("monitor", help="condition monitoring of a measurement stream")
     c.add_argument("config")
@@ -375,6 +400,7 @@ def parser():
         help="output folder (default runs/monitor_<data name>, runs/monitor_fleet_<config name>)",
     )
     c.add_argument("--no-plot", action="store_true", help="fleet: no monitor.png per stream")
+    _units_option(c)
     c.set_defaults(func=_monitor)
     z = sub.add_parser("size", help="smallest accumulator of the config's family for a duty")
     z.add_argument("config")
@@ -412,6 +438,11 @@ def parser():
     for p in sub.choices.values():
         p.formatter_class = _Defaults
     return ap
+
+
+def _units_option(p):
+    s = "printed figures and CSV columns in these units, e.g. eng (= bar,L,L/min,C) or bar,C"
+    p.add_argument("--units", default="si", metavar="UNITS", help=f"{s} (default: si)")
 
 
 def _cluster_options(p):

@@ -109,13 +109,24 @@ def cause(code, reason=""):
     return "ok" if int(code) == Status.OK else Status(int(code)).message
 
 
-def write_cases(path, keys, rows, metrics, steps, status, reasons=None, index=None):
+def write_cases(path, keys, rows, metrics, steps, status, reasons=None, index=None, units=None):
     """The cases table of `sweep.csv` and `samples.csv`: one row per case, `[index column]`, the
     varied `keys`, the metrics of `metrics.NAMES` (`metrics[n, len(NAMES)]`), `steps`, `status`
     and `cause`. A failed case's metric cells are empty, never NaN. `index`: name of a leading
     column numbering the cases (`"sample"`), or None. `reasons[i]`: a cause that overrides the
-    status message (an invalid draw)."""
+    status message (an invalid draw). `units` (`jaxacc.io.units.Units`): converts the key and
+    metric columns it has a unit for (the header names it); SI by default."""
     from ..solve import metrics as M
+    from .units import SI, si_unit
+
+    units = units or SI
+    names, nk = [*keys, *M.NAMES], len(keys)
+    sis = [si_unit(n) for n in names]
+    table = np.column_stack([np.asarray(rows, float).reshape(len(rows), nk), metrics])
+    table = np.column_stack(
+        [units.to(col, si)[0] if si else col for col, si in zip(table.T, sis, strict=True)]
+    )
+    header = [units.header(n, si) if si else n for n, si in zip(names, sis, strict=True)]
 
     def fmt(v):
         return f"{v:.10g}"
@@ -123,15 +134,15 @@ def write_cases(path, keys, rows, metrics, steps, status, reasons=None, index=No
     status = np.asarray(status)
     with Path(path).open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow([*([index] if index else []), *keys, *M.NAMES, "steps", "status", "cause"])
+        w.writerow([*([index] if index else []), *header, "steps", "status", "cause"])
         for i in range(len(rows)):
             ok = int(status[i]) == Status.OK
-            mvals = [fmt(v) for v in metrics[i]] if ok else [""] * len(M.NAMES)
+            mvals = [fmt(v) for v in table[i, nk:]] if ok else [""] * len(M.NAMES)
             reason = reasons[i] if reasons is not None else ""
             w.writerow(
                 [
                     *([i] if index else []),
-                    *(fmt(v) for v in rows[i]),
+                    *(fmt(v) for v in table[i, :nk]),
                     *mvals,
                     int(steps[i]),
                     int(status[i]),

@@ -135,6 +135,16 @@ class Units:
         factor, offset = CONVERSIONS.get(si, {si: (1.0, 0.0)})[unit]
         return np.asarray(values, float) * factor + offset, unit
 
+    def to_difference(self, values, si):
+        """A difference (a std, a range) of `si` in the display unit: the factor without the
+        offset (a std of 2 K is a std of 2 °C)."""
+        factor, _ = CONVERSIONS.get(si, {si: (1.0, 0.0)})[self.unit(si)]
+        return np.asarray(values, float) * factor
+
+    def merged(self, other):
+        """These units with `other`'s choices on top (a command's defaults, then `--units`)."""
+        return Units({**self.chosen, **other.chosen})
+
     def back(self, values, si):
         """SI values of `values` given in the display unit of `si` (the inverse of `to`)."""
         factor, offset = CONVERSIONS.get(si, {si: (1.0, 0.0)})[self.unit(si)]
@@ -147,12 +157,14 @@ class Units:
 
     def columns(self, cols, si_of):
         """`{header: converted values}` of `{name: SI values}`; `si_of(name)` is a column's SI
-        unit (None: left as it is)."""
+        unit (None: left as it is). A column `<name>_std` is a difference (no offset)."""
         out = {}
         for name, values in cols.items():
             si = si_of(name)
             if si is None:
                 out[name] = values
+            elif name.endswith("_std"):
+                out[self.header(name, si)] = self.to_difference(values, si)
             else:
                 out[self.header(name, si)] = self.to(values, si)[0]
         return out
@@ -164,13 +176,21 @@ class Units:
 
 
 SI = Units()
+PRINTED = Units({"Pa": "MPa"})  # the figures a command prints (pressures in MPa, as always)
 # the axes of the plots (not affected by --units)
 PLOT = Units({"Pa": "MPa", "m": "mm", "m/s": "mm/s", "m^3": "L", "kg/s": "g/min", "K": "°C"})
 
 
 def si_unit(name):
-    """The SI unit of a series / column `name` (`QUANTITIES`), or None."""
-    return QUANTITIES.get(name, (None, None))[1]
+    """The SI unit of a series, column or metric `name` (`QUANTITIES`; `<name>_std` as
+    `<name>`; a config key by the config reference's `GUIDE`), or None (left as it is)."""
+    base = name[: -len("_std")] if name.endswith("_std") else name
+    if base in QUANTITIES:
+        return QUANTITIES[base][1]
+    from .reference import GUIDE
+
+    unit = GUIDE.get(base, (None,))[0]
+    return unit if unit in CONVERSIONS else None
 
 
 def label(name, units=PLOT):

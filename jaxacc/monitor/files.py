@@ -40,9 +40,10 @@ def run_stream(cfg, measurement, alarm=0.95, noise=None, tuning=None, progress=N
     return rows, mon, noise
 
 
-def write_estimates(path, rows):
-    """`estimates.csv`: t, then each estimate and its std (docs/monitor.md), then `nis`."""
-    return _write_estimate_columns(path, _columns(rows))
+def write_estimates(path, rows, units=None):
+    """`estimates.csv`: t, then each estimate and its std (docs/monitor.md), then `nis`; SI
+    unless `units` (`jaxacc.io.units.Units`) converts some (the header then names the unit)."""
+    return _write_estimate_columns(path, _columns(rows), units)
 
 
 def _columns(rows):
@@ -59,11 +60,14 @@ def _fleet_columns(t, rows):
     return cols
 
 
-def _write_estimate_columns(path, cols):
+def _write_estimate_columns(path, cols, units=None):
+    from ..io.units import SI, si_unit
+
     names = ["t"] + [f"{c}{s}" for c, _ in COLUMNS for s in ("", "_std")] + ["nis"]
     keys = ["t"] + [f"{k}{s}" for _, k in COLUMNS for s in ("", "_std")] + ["nis"]
-    data = np.stack([cols[k] for k in keys], axis=1)
-    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+    table = (units or SI).columns(dict(zip(names, (cols[k] for k in keys), strict=True)), si_unit)
+    data = np.stack(list(table.values()), axis=1)
+    np.savetxt(path, data, delimiter=",", header=",".join(table), comments="", fmt="%.10g")
     return path
 
 
@@ -114,11 +118,11 @@ def plot_monitor(path, rows, alarms, threshold, not_estimable, title=""):
     return path
 
 
-def run_files(config, data, out=None, alarm=0.95, announce=None):
+def run_files(config, data, out=None, alarm=0.95, announce=None, units=None):
     """The whole `jaxacc monitor` command: load, monitor the stream, write estimates.csv,
     alarms.json, monitor.json and monitor.png. Returns `(summary, written paths)`.
     `announce(message)`, if given, is called once the inputs are checked, before the compile
-    of the filter's update."""
+    of the filter's update. `units`: of estimates.csv (`write_estimates`)."""
     from pathlib import Path
 
     from ..io.config import load
@@ -134,10 +138,10 @@ def run_files(config, data, out=None, alarm=0.95, announce=None):
     with OutLock(out):
         if announce is not None:
             announce(compiling("the filter's update"))
-        return _monitor_into(cfg, meas, Path(data), out, alarm)
+        return _monitor_into(cfg, meas, Path(data), out, alarm, units)
 
 
-def _monitor_into(cfg, meas, data, out, alarm):
+def _monitor_into(cfg, meas, data, out, alarm, units=None):
     """`run_files` once the inputs are checked and `out` is locked."""
     import time
 
@@ -166,7 +170,7 @@ def _monitor_into(cfg, meas, data, out, alarm):
         final={k: rows[-1][k] for k in rows[-1] if k not in ("unidentified",)},
     )
     paths = [
-        write_estimates(out / "estimates.csv", rows),
+        write_estimates(out / "estimates.csv", rows, units),
         out / "alarms.json",
         out / "monitor.json",
     ]
@@ -277,13 +281,13 @@ def stream_names(paths):
     return names
 
 
-def run_fleet_files(config, data, out=None, alarm=0.95, plot=True, announce=None):
+def run_fleet_files(config, data, out=None, alarm=0.95, plot=True, announce=None, units=None):
     """`jaxacc monitor CONFIG --data A.csv --data B.csv ...`: every readable stream through
     `run_fleet`, then DIR/<stream>/ estimates.csv, alarms.json, monitor.json (with
     `data_flags` and, for a stream that stopped, `stopped`), monitor.png (unless `plot` is
     False), and DIR/fleet.json. A stream that cannot be read (DataError) gets only a
     monitor.json with its `error`; the others go on. Returns `(fleet summary, written paths)`.
-    `announce(message)`: as `run_files`'."""
+    `announce(message)`, `units`: as `run_files`'."""
     import time
     from pathlib import Path
 
@@ -332,7 +336,7 @@ def run_fleet_files(config, data, out=None, alarm=0.95, plot=True, announce=None
             stopped=stopped,
         )
         written = [
-            _write_estimate_columns(folder / "estimates.csv", cols),
+            _write_estimate_columns(folder / "estimates.csv", cols, units),
             _json(folder / "alarms.json", fleet.alarms[i]),
             _json(folder / "monitor.json", summary),
         ]

@@ -127,11 +127,13 @@ def run(
     scheduler=None,
     client=None,
     announce=None,
+    units=None,
 ):
     """Run the Monte Carlo study and write its files; returns `{written, n_ok, n_failed,
     complete}`. `max_chunks` stops after that many chunks with the checkpoint kept (for
     wall-time-limited jobs; finish with `resume=True`). `workers`, `scheduler`, `client`: run
-    the chunks on Dask (`cluster.chunk_results`); the files are the same."""
+    the chunks on Dask (`cluster.chunk_results`); the files are the same. `announce`: called
+    before the first compile (`chunk_results`); `units`: of samples.csv (`report.write_cases`)."""
     if not cfg.uncertainty:
         raise ConfigError(f"{cfg.path or 'config'}: [uncertainty] is empty: nothing to sample")
     if not 1 <= n <= MAX_CASES:
@@ -174,11 +176,11 @@ def run(
                 if max_chunks is not None and ran >= max_chunks and hi < n:
                     return dict(written=[], n_ok=None, n_failed=None, complete=False)
         with Outputs(out) as stage:  # all files or none (an interrupted run leaves none)
-            res = _write(cfg, stage, keys, rows, bad, state, sensitivity, plots)
+            res = _write(cfg, stage, keys, rows, bad, state, sensitivity, plots, units)
         return res | dict(written=stage.final(res["written"]))
 
 
-def _write(cfg, stage, keys, rows, bad, state, with_sensitivity, with_plots):
+def _write(cfg, stage, keys, rows, bad, state, with_sensitivity, with_plots, units=None):
     """The files of the run, staged in `stage` (`io.outputs.Outputs`)."""
     ok = state.status == OK
     out = stage.dir
@@ -193,6 +195,7 @@ def _write(cfg, stage, keys, rows, bad, state, with_sensitivity, with_plots):
                 state.status,
                 reasons=bad,
                 index="sample",
+                units=units,
             )
         ]
     sk = state.sketch

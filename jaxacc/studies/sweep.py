@@ -95,11 +95,13 @@ def run(
     scheduler=None,
     client=None,
     announce=None,
+    units=None,
 ):
     """Simulate the cartesian product of `values` (`{key: [v, ...]}`), write the files; returns
     `{written, n_ok, n_failed, result}`. Each finished chunk is appended to `DIR/checkpoint/`;
     `resume=True` goes on from there. `workers`, `scheduler`, `client`: run the chunks on Dask
-    (`cluster.chunk_results`); the files are the same."""
+    (`cluster.chunk_results`); the files are the same. `announce`: called before the first
+    compile (`chunk_results`); `units`: of sweep.csv (`report.write_cases`)."""
     if chunk < 1:
         raise ConfigError(f"--chunk must be >= 1, got {chunk}")
     keys, rows = cartesian(values)
@@ -163,7 +165,9 @@ def run(
         reasons = [f"invalid: {r}" if r else "" for r in invalid]
         with Outputs(out) as stage:  # all files or none (an interrupted run leaves none)
             with stage.writing("sweep.csv") as p:
-                written = [report.write_cases(p, keys, rows, mat, steps, status, reasons)]
+                written = [
+                    report.write_cases(p, keys, rows, mat, steps, status, reasons, units=units)
+                ]
             if plots and ok.any():
                 with stage.writing("the plots"):
                     written += P.sweep(stage.dir, keys, rows, mat, ok)
