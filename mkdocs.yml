@@ -74,6 +74,7 @@ extra_javascript:
 nav:
   - Home: index.md
   - Getting started: getting-started.md
+  - Gallery: gallery.md
   - The model: model.md
   - Commands:
       - simulate: simulate.md

@@ -77,7 +77,7 @@ def plot_monitor(path, rows, alarms, threshold, not_estimable, title=""):
     quantities are computed in log space (`plots.positive_band`: never below zero), the gas
     mass rate's (either sign) linearly. `rows`: the list of estimates, or `{key: array}`."""
     from ..io.plots import figure, positive_band, save, scaled
-    from ..io.units import label
+    from ..io.units import QUANTITIES, label
 
     cols = rows if isinstance(rows, dict) else _columns(rows)
     t = cols["t"]
@@ -92,7 +92,7 @@ def plot_monitor(path, rows, alarms, threshold, not_estimable, title=""):
         for key in series:
             v, s = cols[key], cols[key + "_std"]
             lo, hi = positive_band(v, s) if positive else (v - 3 * s, v + 3 * s)
-            name = {"coulomb": "Coulomb F_C", "static": "static F_S"}.get(key, key)
+            name = QUANTITIES[key][0]
             if key in not_estimable:
                 name += " (NOT ESTIMABLE)"
             (line,) = ax.plot(t, scaled(key, v)[0], lw=1.0, label=name)
