@@ -19,6 +19,8 @@ def test_axis_label_is_a_physical_name_with_its_unit():
         assert key not in label, label  # never the raw dotted key
         if unit not in ("", "-") and " or " not in unit:
             assert label.endswith(f"[{units.PLOT.unit(unit)}]"), label
+    assert plots.key_value("gas.precharge_pressure", 4e6) == "precharge pressure = 4 MPa"
+    assert plots.key_value("geometry.piston_diameter", 0.08) == "piston diameter = 80 mm"
     # a swept pressure is drawn in the unit its label names
     _, (factor, offset) = plots.key_axis("gas.precharge_pressure")
     assert 5e6 * factor + offset == pytest.approx(5.0)

@@ -190,6 +190,13 @@ def key_axis(key):
     return (f"{key_name(key)} [{unit}]" if si and si != "-" else key_name(key)), conv
 
 
+def key_value(key, value):
+    """`"precharge pressure = 4 MPa"`: a config key's SI value in words, in display units."""
+    label, (factor, offset) = key_axis(key)
+    unit = label.rsplit(" [", 1)[1].rstrip("]") if label.endswith("]") else ""
+    return f"{key_name(key)} = {value * factor + offset:g} {unit}".rstrip()
+
+
 def axis_label(key):
     """`"Coulomb friction F_C [N]"`: a config key on an axis, in words with its unit."""
     return key_axis(key)[0]
@@ -216,9 +223,7 @@ def sweep(out, keys, rows, mat, ok):
             for g in sorted(groups):
                 sel = ok & np.all(rows[:, others] == np.array(g), axis=1) if others else ok
                 order = np.argsort(rows[sel, j])
-                legend = ", ".join(
-                    f"{key_name(keys[i])} = {v:g}" for i, v in zip(others, g, strict=True)
-                )
+                legend = ", ".join(key_value(keys[i], v) for i, v in zip(others, g, strict=True))
                 x = rows[sel, j][order] * factor + offset
                 ax.plot(x, to(mat[sel, m][order]), "o-", label=legend or None)
             ax.set_xlabel(xlabel)
