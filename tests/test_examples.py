@@ -16,6 +16,8 @@ EXAMPLES = ROOT / "examples"
         ("rig_sine.csv", ["t", "q", "p_gas", "p_hyd", "x"], 5001),
         ("rig_valve.csv", ["t", "p_line", "p_gas", "p_hyd", "x"], 4001),
         ("monitor_leak.csv", ["t", "q", "p_hyd", "x"], 4801),
+        ("fleet/unit_a.csv", ["t", "q", "p_hyd", "x"], 1801),  # docs/gallery.md
+        ("fleet/unit_b.csv", ["t", "q", "p_hyd", "x"], 1801),
     ],
 )
 def test_example_csv_is_a_valid_measurement(name, columns, rows):
@@ -27,3 +29,10 @@ def test_example_csv_is_a_valid_measurement(name, columns, rows):
     cfg = jaxacc.load_config(EXAMPLES / config if config else ROOT / "configs/piston_100mm.toml")
     check_fittable(m, cfg)
     experiment(cfg, m)  # becomes a simulation of the config
+
+
+@pytest.mark.parametrize("name", ["pressure_step", "vertical", "end_stop"])
+def test_gallery_configs_are_short_and_load(name):
+    """docs/gallery.md: each case loads and lasts a few seconds of simulated time."""
+    cfg = jaxacc.load_config(EXAMPLES / "gallery" / f"{name}.toml")
+    assert float(cfg.settings.ts[-1]) <= 10.0
