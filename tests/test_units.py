@@ -57,6 +57,7 @@ def test_si_is_unchanged_by_default(tmp_path):
     assert float(row["ambient.temperature[°C]"]) == pytest.approx(40.0)
     assert float(row["p_gas_max[bar]"]) == pytest.approx(mat[1, 0] * 1e-5)
     assert si_unit("T_gas_std") == "K" and si_unit("steps") is None
+    assert str(SI.to(-0.0, "Pa")[0]) == "-0.0"  # SI values pass through untouched
 
 
 def test_simulate_with_units(tmp_path, capsys, solved):

@@ -130,8 +130,11 @@ class Units:
         return self.chosen.get(si, si)
 
     def to(self, values, si):
-        """`(values in the display unit, display unit)` of `values` in `si`."""
+        """`(values in the display unit, display unit)` of `values` in `si` (SI values are
+        returned as they are: not even a -0.0 changes)."""
         unit = self.unit(si)
+        if unit == si:
+            return np.asarray(values, float), unit
         factor, offset = CONVERSIONS.get(si, {si: (1.0, 0.0)})[unit]
         return np.asarray(values, float) * factor + offset, unit
 
