@@ -27,7 +27,7 @@ def test_announced_once_before_the_first_chunk():
     announce = lambda m: job.log.append(m) or said.append(m)  # noqa: E731
     out = list(cluster.chunk_results(job, list(range(5)), announce=announce, desc="sweep"))
     assert [lo for lo, _, _ in out] == [0, 2, 4]
-    assert len(said) == 1 and said[0].startswith("compiling the batched solve of the sweep")
+    assert len(said) == 1 and said[0].startswith("compiling the batched solve (sweep)")
     assert "minutes" in said[0]
     assert job.log[0] == said[0] and job.log[1] == "chunk 0"
 

@@ -123,7 +123,7 @@ def chunk_results(
     job = dataclasses.replace(job, chunk=eng.chunk)  # rounded up to whole blocks
     n = len(rows)
     if announce is not None and start < n:
-        announce(compiling(f"the batched solve of the {desc}"))
+        announce(compiling(f"the batched solve ({desc})"))
     with tqdm(
         total=n, initial=start, unit=unit, desc=desc, disable=not progress, smoothing=0.1
     ) as bar:
