@@ -88,7 +88,7 @@ def plot_fit(path, problem, u, history, diag=None):
         ax = fig.add_subplot(inner[0])
         ax.plot(e.t, scaled(c, e.data[c])[0], ".", ms=1.5, color="grey", label="measured")
         ax.plot(e.t, scaled(c, sims[i][c])[0], "-", lw=1.0, color="C0", label="fitted")
-        ax.set_ylabel(label(c), fontsize=8)
+        ax.set_ylabel(label(c), fontsize=7)
         ax.tick_params(labelbottom=False)
         ax.legend(fontsize=7, loc="best")
         res = blocks[i][c]
@@ -106,10 +106,10 @@ def plot_fit(path, problem, u, history, diag=None):
         for y in (-3, 3):
             ar.axhline(y, color="grey", lw=0.6, ls="--")
         ar.plot(e.t, res, ".", ms=1.2, color="C3" if bad else "C0")
-        ar.set_ylabel("(sim - meas) / sigma [-]", fontsize=7)
+        ar.set_ylabel("residual [sigma]", fontsize=7)
         lim = max(4.0, float(np.percentile(np.abs(res), 99.5)) * 1.1)
         ar.set_ylim(-lim, lim)
-        ar.set_xlabel("t [s]", fontsize=7, labelpad=1)
+        ar.set_xlabel(label("t"), fontsize=7, labelpad=1)
         ar.tick_params(labelsize=7)
     bottom = outer[n].subgridspec(1, 2, wspace=0.35)
     keys = problem.free.keys
