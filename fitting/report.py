@@ -66,9 +66,6 @@ def report_dict(free, result, diag):
     return rep
 
 
-_UNIT = {"x": ("mm", 1e3), "p_gas": ("MPa", 1e-6), "p_hyd": ("MPa", 1e-6), "T_gas": ("K", 1.0)}
-
-
 def plot_fit(path, problem, u, history, diag=None):
     """fit.png: per experiment and channel, measured (dots) against fitted (line) and beneath
     it the scaled residuals (sim - meas) / sigma with the +-1 and +-3 sigma bands (red when that
@@ -76,7 +73,8 @@ def plot_fit(path, problem, u, history, diag=None):
     matrix of the free parameters and the loss history."""
     from matplotlib.ticker import NullFormatter
 
-    from jaxacc.io.plots import canvas, save
+    from jaxacc.io.plots import canvas, save, scaled
+    from jaxacc.io.units import label
 
     from .diagnostics import CHI2_LIMIT, split_residuals
 
@@ -88,12 +86,11 @@ def plot_fit(path, problem, u, history, diag=None):
     fig = canvas(figsize=(10, 3.1 * n + 3.8))
     outer = fig.add_gridspec(n + 1, 1, height_ratios=[3] * n + [3.2], hspace=0.45)
     for p, (i, e, c) in enumerate(panels):
-        name, f = _UNIT[c]
         inner = outer[p].subgridspec(2, 1, height_ratios=[2, 1], hspace=0.06)
         ax = fig.add_subplot(inner[0])
-        ax.plot(e.t, e.data[c] * f, ".", ms=1.5, color="grey", label="measured")
-        ax.plot(e.t, sims[i][c] * f, "-", lw=1.0, color="C0", label="fitted")
-        ax.set_ylabel(f"{c} [{name}]")
+        ax.plot(e.t, scaled(c, e.data[c])[0], ".", ms=1.5, color="grey", label="measured")
+        ax.plot(e.t, scaled(c, sims[i][c])[0], "-", lw=1.0, color="C0", label="fitted")
+        ax.set_ylabel(label(c), fontsize=7)
         ax.tick_params(labelbottom=False)
         ax.legend(fontsize=7, loc="best")
         res = blocks[i][c]
@@ -111,10 +108,10 @@ def plot_fit(path, problem, u, history, diag=None):
         for y in (-3, 3):
             ar.axhline(y, color="grey", lw=0.6, ls="--")
         ar.plot(e.t, res, ".", ms=1.2, color="C3" if bad else "C0")
-        ar.set_ylabel("(sim-meas)/sigma", fontsize=7)
+        ar.set_ylabel("residual [sigma]", fontsize=7)
         lim = max(4.0, float(np.percentile(np.abs(res), 99.5)) * 1.1)
         ar.set_ylim(-lim, lim)
-        ar.set_xlabel("t [s]", fontsize=7, labelpad=1)
+        ar.set_xlabel(label("t"), fontsize=7, labelpad=1)
         ar.tick_params(labelsize=7)
     bottom = outer[n].subgridspec(1, 2, wspace=0.35)
     keys = problem.free.keys
@@ -225,6 +222,7 @@ def run_fit(
     progress=True,
     profile=(),
     starts=16,
+    announce=None,
 ):
     """The `jaxacc fit` command; returns the report dict and the paths written.
 
@@ -233,7 +231,8 @@ def run_fit(
     global search of `fitting.multistart.fit_global` with `starts` design points; 0, or a
     resume: the local fit alone), assesses (`fitting.diagnostics.assess`, profile intervals of
     the keys in `profile`, or all free keys for `profile == "all"`), prints the warnings on
-    stderr and writes fitted.toml, report.json and fit.png."""
+    stderr and writes fitted.toml, report.json and fit.png. `announce(message)`, if given, is
+    called once the inputs are checked, before the compile of the solves and their Jacobian."""
 
     from jaxacc.errors import ConfigError
     from jaxacc.io.config import load
@@ -263,6 +262,10 @@ def run_fit(
         check_resume(out, inputs)
     experiments = [experiment(cfg, m) for m in measurements]
     problem = Problem(experiments, keys)
+    if announce is not None:
+        from jaxacc.solve.compiled import compiling
+
+        announce(compiling(f"the solves of {len(experiments)} experiment(s) and their Jacobian"))
     with OutLock(out):  # one run per folder, as sweep and montecarlo
         return _fit_into(cfg, problem, out, inputs, resume, starts, iterations, adam_steps,
                          progress, profile)  # fmt: skip

@@ -24,10 +24,26 @@ from pathlib import Path
 from ..errors import ClusterError, JaxaccError
 
 
+def _announce(message):
+    """A progress line on stderr (`jaxacc: ...`), flushed at once: every command says so before
+    a compile that may take minutes, instead of leaving the terminal silent."""
+    print(f"jaxacc: {message}", file=sys.stderr, flush=True)
+
+
+def _units(args):
+    """`(units of the CSV files, units of the printed figures)` from `--units` (SI files and
+    MPa on the terminal unless asked otherwise)."""
+    from ..io.units import PRINTED, Units
+
+    chosen = Units.parse(args.units)
+    return chosen, PRINTED.merged(chosen)
+
+
 def _simulate(args):
     from ..io.config import load
     from ..studies.checkpoint import OutLock
 
+    _units(args)  # a bad --units before anything runs
     cfg = load(args.config)
     out = Path(args.out or Path("runs") / Path(args.config).stem)
     with OutLock(out):
@@ -38,11 +54,12 @@ def _simulate_into(args, cfg, out):
     from ..io import plots, report
     from ..io.outputs import Outputs
     from ..io.plausibility import input_warnings, range_warnings
+    from ..io.units import si_unit
     from ..solve.compiled import simulate_cached
 
+    csv_units, shown = _units(args)
     start = time.perf_counter()
-    announce = lambda m: print(f"jaxacc: {m}", file=sys.stderr, flush=True)  # noqa: E731
-    sol = simulate_cached(cfg.model, cfg.params, cfg.settings, announce=announce)
+    sol = simulate_cached(cfg.model, cfg.params, cfg.settings, announce=_announce)
     sol.ts.block_until_ready()
     wall = time.perf_counter() - start
     summary = report.summary(cfg.model, cfg.params, sol, wall_time=wall)
@@ -52,7 +69,8 @@ def _simulate_into(args, cfg, out):
         print(f"jaxacc: warning: {w}", file=sys.stderr)
     with Outputs(out) as stage:
         with stage.writing("trajectory.csv") as p:
-            report.write_trajectory(p, report.columns(cfg.model, sol))
+            cols = report.columns(cfg.model, sol)
+            report.write_trajectory(p, csv_units.columns(cols, si_unit))
         with stage.writing("summary.json") as p:
             report.write_json(p, summary)
         with stage.writing("the plots"):
@@ -66,9 +84,12 @@ def _simulate_into(args, cfg, out):
             file=sys.stderr,
         )
         return 1
+    lo, unit = shown.to(summary["p_gas_min"], "Pa")
+    hi, _ = shown.to(summary["p_gas_max"], "Pa")
+    digits = 3 if unit == "MPa" else 2
     print(
         f"ok: {summary['steps']} steps ({summary['rejected_steps']} rejected), "
-        f"p_gas {summary['p_gas_min'] / 1e6:.3f}..{summary['p_gas_max'] / 1e6:.3f} MPa, "
+        f"p_gas {lo:.{digits}f}..{hi:.{digits}f} {unit}, "
         f"{wall:.2f} s"
         + (f"; {len(summary['warnings'])} warnings (above)" if summary["warnings"] else "")
     )
@@ -93,6 +114,7 @@ def _fit(args):
         adam_steps=args.adam,
         profile=profile,
         starts=args.starts,
+        announce=_announce,
     )
     for p in paths:
         print(f"wrote {p}")
@@ -125,6 +147,8 @@ def _sweep(args):
         resume=args.resume,
         workers=args.workers,
         scheduler=args.scheduler,
+        announce=_announce,
+        units=_units(args)[0],
     )
     for p in res["written"]:
         print(f"wrote {p}")
@@ -168,6 +192,8 @@ def _montecarlo(args):
         resume=args.resume,
         workers=args.workers,
         scheduler=args.scheduler,
+        announce=_announce,
+        units=_units(args)[0],
     )
     for p in res["written"]:
         print(f"wrote {p}")
@@ -181,8 +207,9 @@ def _monitor_fleet(args):
     from ..monitor.files import run_fleet_files
 
     summary, paths = run_fleet_files(
-        args.config, args.data, args.out, args.precharge_alarm, plot=not args.no_plot
-    )
+        args.config, args.data, args.out, args.precharge_alarm, plot=not args.no_plot,
+        announce=_announce, units=_units(args)[0],
+    )  # fmt: skip
     print(f"wrote {len(paths)} files under {paths[-1].parent}")
     failed = 0
     for name, s in summary["streams"].items():
@@ -213,11 +240,15 @@ def _monitor_fleet(args):
 def _monitor(args):
     from ..monitor import FilterDivergence, run_files
 
+    _units(args)  # a bad --units before anything runs
     if len(args.data) > 1:
         return _monitor_fleet(args)
     args.data = args.data[0]
     try:
-        summary, paths = run_files(args.config, args.data, args.out, args.precharge_alarm)
+        summary, paths = run_files(
+            args.config, args.data, args.out, args.precharge_alarm, announce=_announce,
+            units=_units(args)[0],
+        )  # fmt: skip
     except FilterDivergence as e:
         print(f"jaxacc: {e}", file=sys.stderr)
         return 1
@@ -227,10 +258,12 @@ def _monitor(args):
         print(f"jaxacc: warning: cannot estimate {name}: {why}", file=sys.stderr)
     for w in summary["warnings"]:
         print(f"jaxacc: warning: {w}", file=sys.stderr)
-    f = summary["final"]
+    f, shown = summary["final"], _units(args)[1]
+    p, unit = shown.to(f["precharge_equivalent"], "Pa")
+    std = shown.to_difference(f["precharge_equivalent_std"], "Pa")
+    digits = 4 if unit == "MPa" else 3
     print(
-        f"precharge equivalent {f['precharge_equivalent'] / 1e6:.4f} +- "
-        f"{f['precharge_equivalent_std'] / 1e6:.4f} MPa at t = {f['t']:g} s; "
+        f"precharge equivalent {p:.{digits}f} +- {std:.{digits}f} {unit} at t = {f['t']:g} s; "
         f"{len(json.loads(paths[1].read_text()))} alarms; "
         f"{summary['sample_rate_sustained']:.0f} samples/s "
         f"({summary['real_time_factor']:.1f}x real time)"
@@ -247,6 +280,7 @@ def _export_fmu(args):
 
 def _size(args):
     from ..io.config import load
+    from ..solve.compiled import compiling
     from ..studies import sizing
 
     cfg = load(args.config)
@@ -262,7 +296,8 @@ def _size(args):
         precharge=args.precharge,
     )
     out = Path(args.out or Path("runs") / f"size_{Path(args.config).stem}")
-    print(f"sizing {Path(args.config).name}: compiling the duty's batched solve (first run)...")
+    print(f"sizing {Path(args.config).name}")
+    _announce(compiling("the duty's batched solve"))
     try:
         sized = sizing.size(cfg, duty, rtol=args.rtol)
     except sizing.SizingError as e:
@@ -319,6 +354,7 @@ def parser():
     s = sub.add_parser("simulate", help="simulate one config")
     s.add_argument("config")
     s.add_argument("--out", help="output folder (default runs/<config name>)")
+    _units_option(s)
     s.set_defaults(func=_simulate)
     f = sub.add_parser("fit", help="fit free parameters to measurement CSVs")
     f.add_argument("config")
@@ -352,6 +388,7 @@ def parser():
     w.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint/")
     w.add_argument("--out", help="output folder (default runs/sweep_<config name>)")
     _cluster_options(w)
+    _units_option(w)
     w.set_defaults(func=_sweep)
     m = sub.add_parser("montecarlo", help="sample [uncertainty]: metrics, bands, sensitivities")
     m.add_argument("config")
@@ -361,6 +398,7 @@ def parser():
     m.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint/")
     m.add_argument("--out", help="output folder (default runs/montecarlo_<config name>)")
     _cluster_options(m)
+    _units_option(m)
     m.set_defaults(func=_montecarlo)
     c = sub.add_parser("monitor", help="condition monitoring of a measurement stream")
     c.add_argument("config")
@@ -376,6 +414,7 @@ def parser():
         help="output folder (default runs/monitor_<data name>, runs/monitor_fleet_<config name>)",
     )
     c.add_argument("--no-plot", action="store_true", help="fleet: no monitor.png per stream")
+    _units_option(c)
     c.set_defaults(func=_monitor)
     z = sub.add_parser("size", help="smallest accumulator of the config's family for a duty")
     z.add_argument("config")
@@ -413,6 +452,11 @@ def parser():
     for p in sub.choices.values():
         p.formatter_class = _Defaults
     return ap
+
+
+def _units_option(p):
+    s = "printed figures and CSV columns in these units, e.g. eng (= bar,L,L/min,C) or bar,C"
+    p.add_argument("--units", default="si", metavar="UNITS", help=f"{s} (default: si)")
 
 
 def _cluster_options(p):

@@ -7,6 +7,7 @@ import numpy as np
 from ..errors import ConfigError, DataError
 from ..io.measurements import estimate_noise
 from ..io.outputs import Outputs
+from ..solve.compiled import compiling
 from .filter import Monitor, Tuning
 from .fleet import Fleet
 
@@ -63,9 +64,10 @@ def run_stream(cfg, measurement, alarm=0.95, noise=None, tuning=None, progress=N
     return rows, mon, noise
 
 
-def write_estimates(path, rows):
-    """`estimates.csv`: t, then each estimate and its std (docs/monitor.md), then `nis`."""
-    return _write_estimate_columns(path, _columns(rows))
+def write_estimates(path, rows, units=None):
+    """`estimates.csv`: t, then each estimate and its std (docs/monitor.md), then `nis`; SI
+    unless `units` (`jaxacc.io.units.Units`) converts some (the header then names the unit)."""
+    return _write_estimate_columns(path, _columns(rows), units)
 
 
 def _columns(rows):
@@ -83,57 +85,71 @@ def _fleet_columns(t, rows, reported):
     return cols
 
 
-def _write_estimate_columns(path, cols):
-    have = [(c, k) for c, k in COLUMNS if k in cols]
+def _write_estimate_columns(path, cols, units=None):
+    from ..io.units import SI, si_unit
+
+    have = [(c, k) for c, k in COLUMNS if k in cols]  # a gas spring: no friction columns
     names = ["t"] + [f"{c}{s}" for c, _ in have for s in ("", "_std")] + ["nis"]
     keys = ["t"] + [f"{k}{s}" for _, k in have for s in ("", "_std")] + ["nis"]
-    data = np.stack([cols[k] for k in keys], axis=1)
-    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+    table = (units or SI).columns(dict(zip(names, (cols[k] for k in keys), strict=True)), si_unit)
+    data = np.stack(list(table.values()), axis=1)
+    np.savetxt(path, data, delimiter=",", header=",".join(table), comments="", fmt="%.10g")
     return path
 
 
 def plot_monitor(path, rows, alarms, threshold, not_estimable, title=""):
     """`monitor.png`: precharge equivalent, friction, time constant with +-3 std bands and the
-    alarms marked; estimates the data do not inform are labelled so. `rows`: the list of
-    estimates, or `{key: array}`."""
-    from ..io.plots import figure, save
+    alarms marked; estimates the data do not inform are labelled so. The bands of the positive
+    quantities are computed in log space (`plots.positive_band`: never below zero), the gas
+    mass rate's (either sign) linearly. `rows`: the list of estimates, or `{key: array}`."""
+    from ..io.plots import figure, positive_band, save, scaled
+    from ..io.units import QUANTITIES, label
 
     cols = rows if isinstance(rows, dict) else _columns(rows)
     t = cols["t"]
-    panels = [
-        ("precharge equivalent [MPa]", [("precharge_equivalent", 1e-6)]),
-        ("friction [N]", [("coulomb", 1.0), ("static", 1.0)]),
-        ("thermal time constant [s]", [("thermal_time_constant", 1.0)]),
-        ("gas mass rate [g/min]", [("gas_mass_rate", 6e4)]),
+    panels = [  # (axis label, series, positive)
+        (label("precharge_equivalent"), ["precharge_equivalent"], True),
+        ("friction force [N]", ["coulomb", "static"], True),
+        (label("thermal_time_constant"), ["thermal_time_constant"], True),
+        (label("gas_mass_rate"), ["gas_mass_rate"], False),
     ]
-    panels = [(label, s) for label, s in panels if all(k in cols for k, _ in s)]
+    panels = [p for p in panels if all(k in cols for k in p[1])]  # a gas spring: no friction
     fig, axes = figure(len(panels), 1, figsize=(9, 2.5 * len(panels)), sharex=True)
-    for ax, (label, series) in zip(axes, panels, strict=True):
-        for key, scale in series:
-            v, s = cols[key] * scale, cols[key + "_std"] * scale
-            name = {"coulomb": "Coulomb F_C", "static": "static F_S"}.get(key, key)
+    for ax, (ylabel, series, positive) in zip(axes, panels, strict=True):
+        for key in series:
+            v, s = cols[key], cols[key + "_std"]
+            lo, hi = positive_band(v, s) if positive else (v - 3 * s, v + 3 * s)
+            name = QUANTITIES[key][0]
             if key in not_estimable:
                 name += " (NOT ESTIMABLE)"
-            (line,) = ax.plot(t, v, lw=1.0, label=name)
-            ax.fill_between(t, v - 3 * s, v + 3 * s, color=line.get_color(), alpha=0.25, lw=0)
-        ax.set_ylabel(label)
+            (line,) = ax.plot(t, scaled(key, v)[0], lw=1.0, label=name)
+            ax.fill_between(t, scaled(key, lo)[0], scaled(key, hi)[0], color=line.get_color(),
+                            alpha=0.25, lw=0)  # fmt: skip
+        ax.set_ylabel(ylabel)
         ax.legend(loc="best", fontsize=8)
         ax.grid(alpha=0.3)
-    axes[0].axhline(threshold * 1e-6, color="k", ls="--", lw=0.8, label="alarm threshold")
+    axes[0].axhline(
+        scaled("precharge_equivalent", threshold)[0], color="k", ls="--", lw=0.8,
+        label="alarm threshold",
+    )  # fmt: skip
     for a in alarms:
         for ax in axes:
             ax.axvline(a["t"], color="r", lw=1.0)
-        axes[0].annotate(a["kind"], (a["t"], threshold * 1e-6), color="r", fontsize=8)
+        axes[0].annotate(
+            a["kind"], (a["t"], scaled("precharge_equivalent", threshold)[0]), color="r", fontsize=8
+        )
     axes[0].legend(loc="best", fontsize=8)
-    axes[-1].set_xlabel("t [s]")
-    fig.suptitle(f"{title} (bands: +-3 std; red: alarms)")
+    axes[-1].set_xlabel(label("t"))
+    fig.suptitle(f"{title} (bands: +-3 std, in log space where positive; red: alarms)")
     save(fig, path, dpi=110)
     return path
 
 
-def run_files(config, data, out=None, alarm=0.95):
+def run_files(config, data, out=None, alarm=0.95, announce=None, units=None):
     """The whole `jaxacc monitor` command: load, monitor the stream, write estimates.csv,
-    alarms.json, monitor.json and monitor.png. Returns `(summary, written paths)`."""
+    alarms.json, monitor.json and monitor.png. Returns `(summary, written paths)`.
+    `announce(message)`, if given, is called once the inputs are checked, before the compile
+    of the filter's update. `units`: of estimates.csv (`write_estimates`)."""
     from pathlib import Path
 
     from ..io.config import load
@@ -147,10 +163,12 @@ def run_files(config, data, out=None, alarm=0.95):
     check_stream(meas, cfg)  # a stuck sensor, a stream in MPa
     out = Path(out or Path("runs") / f"monitor_{Path(data).stem}")
     with OutLock(out):
-        return _monitor_into(cfg, meas, Path(data), out, alarm)
+        if announce is not None:
+            announce(compiling("the filter's update"))
+        return _monitor_into(cfg, meas, Path(data), out, alarm, units)
 
 
-def _monitor_into(cfg, meas, data, out, alarm):
+def _monitor_into(cfg, meas, data, out, alarm, units=None):
     """`run_files` once the inputs are checked and `out` is locked; the files are staged
     (`io.outputs.Outputs`)."""
     import time
@@ -184,7 +202,7 @@ def _monitor_into(cfg, meas, data, out, alarm):
     )
     with Outputs(out) as stage:  # all files or none (an interrupted run leaves none)
         with stage.writing("estimates.csv") as p:
-            write_estimates(p, rows)
+            write_estimates(p, rows, units)
         with stage.writing("alarms.json") as p:
             write_json(p, mon.alarms)
         with stage.writing("monitor.json") as p:
@@ -295,14 +313,14 @@ def stream_names(paths):
     return names
 
 
-def run_fleet_files(config, data, out=None, alarm=0.95, plot=True):
+def run_fleet_files(config, data, out=None, alarm=0.95, plot=True, announce=None, units=None):
     """`jaxacc monitor CONFIG --data A.csv --data B.csv ...`: every readable stream through
     `run_fleet`, then DIR/<stream>/ estimates.csv, alarms.json, monitor.json (with
     `data_flags` and, for a stream that stopped, `stopped`), monitor.png (unless `plot` is
     False), and DIR/fleet.json. A stream that cannot be read (DataError) gets only a
     monitor.json with its `error`; the others go on. The `--out` folder is locked and the
     files are staged (`io.outputs.Outputs`): all of them or none. Returns `(fleet summary,
-    written paths)`."""
+    written paths)`. `announce(message)`, `units`: as `run_files`'."""
     from pathlib import Path
 
     from ..io.config import load
@@ -314,11 +332,11 @@ def run_fleet_files(config, data, out=None, alarm=0.95, plot=True):
     names = stream_names(data)
     out = Path(out or Path("runs") / f"monitor_fleet_{Path(config).stem}")
     with OutLock(out), Outputs(out) as stage:
-        summary, paths = _fleet_into(cfg, names, data, stage.dir, alarm, plot)
+        summary, paths = _fleet_into(cfg, names, data, stage.dir, alarm, plot, announce, units)
     return summary, stage.final(paths)
 
 
-def _fleet_into(cfg, names, data, out, alarm, plot):
+def _fleet_into(cfg, names, data, out, alarm, plot, announce=None, units=None):
     """`run_fleet_files` with `out` locked: its files written into `out` (the staging folder)."""
     import time
     from pathlib import Path
@@ -331,6 +349,8 @@ def _fleet_into(cfg, names, data, out, alarm, plot):
             measurements[name] = read_measurement(path)
         except DataError as e:
             errors[name] = str(e)
+    if announce is not None and measurements:
+        announce(compiling(f"the fleet filter's update ({len(measurements)} streams)"))
     start = time.perf_counter()
     results = run_fleet(cfg, measurements, alarm) if measurements else {}
     wall = time.perf_counter() - start
@@ -363,7 +383,7 @@ def _fleet_into(cfg, names, data, out, alarm, plot):
             stopped=stopped,
         )
         written = [
-            _write_estimate_columns(folder / "estimates.csv", cols),
+            _write_estimate_columns(folder / "estimates.csv", cols, units),
             _json(folder / "alarms.json", fleet.alarms[i]),
             _json(folder / "monitor.json", summary),
         ]

@@ -97,11 +97,14 @@ def run(
     workers=None,
     scheduler=None,
     client=None,
+    announce=None,
+    units=None,
 ):
     """Simulate the cartesian product of `values` (`{key: [v, ...]}`), write the files; returns
     `{written, n_ok, n_failed, result}`. Each finished chunk is appended to `DIR/checkpoint/`;
     `resume=True` goes on from there. `workers`, `scheduler`, `client`: run the chunks on Dask
-    (`cluster.chunk_results`); the files are the same."""
+    (`cluster.chunk_results`); the files are the same. `announce`: called before the first
+    compile (`chunk_results`); `units`: of sweep.csv (`report.write_cases`)."""
     if chunk < 1:
         raise ConfigError(f"--chunk must be >= 1, got {chunk}")
     keys, rows = cartesian(values)
@@ -150,6 +153,7 @@ def run(
             scheduler=scheduler,
             client=client,
             progress=progress,
+            announce=announce,
             desc="sweep",
             unit="case",
         )
@@ -169,7 +173,9 @@ def run(
         with Outputs(out) as stage:  # all files or none (an interrupted run leaves none)
             with stage.writing("sweep.csv") as p:
                 written = [
-                    report.write_cases(p, keys, rows, mat, steps, status, reasons, names=names)
+                    report.write_cases(
+                        p, keys, rows, mat, steps, status, reasons, names=names, units=units
+                    )
                 ]
             if warned[0] or warned[1]:
                 with stage.writing("warnings.json") as p:
