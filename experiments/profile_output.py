@@ -13,7 +13,7 @@ alike:
 
     PYTHONPATH=. python experiments/profile_output.py [--solver Rodas4] [--rtol 1e-5] [--reps 9]
 
-Writes experiments/results/profile_output.json.
+Writes experiments/results/profile_output_<solver>.json.
 """
 
 import argparse
@@ -79,7 +79,7 @@ def main():
             f"{name:40s} min {lo:7.2f} ms  median {med:7.2f} ms  {r['steps']}+{r['rejected']} steps"
         )
         figures[name] = dict(min_ms=lo, median_ms=med, steps=r["steps"], rejected=r["rejected"])
-    write_results("profile_output", args, machine, figures)
+    write_results(f"profile_output_{args.solver}", args, machine, figures)
 
 
 if __name__ == "__main__":
