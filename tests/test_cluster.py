@@ -31,6 +31,14 @@ SETS = ["geometry.piston_diameter=0.09,0.1", "friction.coulomb=150,170"]
 
 
 @pytest.fixture(scope="module")
+def _said(capsys):
+    """The CLI's stderr lines, its compile line (progress, not an error) left out."""
+    lines = capsys.readouterr().err.splitlines()
+    return [
+        ln for ln in lines if ln.startswith("jaxacc") and not ln.startswith("jaxacc: compiling")
+    ]
+
+
 def short_toml(tmp_path_factory):
     """configs/piston_100mm.toml over 3 s at 20 Hz (the settings of tests/test_montecarlo.py)."""
     text = (CONFIGS / "piston_100mm.toml").read_text()
@@ -272,7 +280,7 @@ def test_no_worker_left_is_one_line_and_resumable(short_toml, tmp_path, capsys, 
                 lc.scheduler_address,
             ]
         )
-    said = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("jaxacc")]
+    said = _said(capsys)
     assert rc == 1 and len(said) == 1 and "no Dask worker" in said[0]
     assert (tmp_path / "checkpoint" / "run.json").exists()
     assert not (tmp_path / ".jaxacc.lock").exists()
@@ -342,7 +350,7 @@ def test_scheduler_gone_is_one_line_and_resumable(short_toml, tmp_path, capsys, 
     finally:
         stop.cancel()
         lc.close()
-    said = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("jaxacc")]
+    said = _said(capsys)
     assert rc == 1 and len(said) == 1 and "lost the Dask scheduler" in said[0], said
     assert (tmp_path / "checkpoint" / "run.json").exists()
     assert not (tmp_path / ".jaxacc.lock").exists()

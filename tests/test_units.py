@@ -83,7 +83,8 @@ def test_simulate_with_units(tmp_path, capsys, solved):
 
 
 def test_monitor_estimates_with_units(tmp_path):
-    from jaxacc.monitor.files import COLUMNS, REPORTED, _write_estimate_columns
+    from jaxacc.monitor.files import COLUMNS, _write_estimate_columns
+    from jaxacc.monitor.filter import REPORTED
 
     cols = {"t": np.array([0.0, 1.0]), "nis": np.ones(2)}
     for k in REPORTED:

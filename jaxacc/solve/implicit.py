@@ -159,42 +159,33 @@ def _failed(out):
     return (result != diffrax.RESULTS.successful) | ~jnp.all(jnp.isfinite(y1))
 
 
-@eqx.filter_custom_jvp
 def reverse_safe_step(solver, terms, t0, t1, y0, args, state, made_jump):
-    """`solver.step(...)`, whose derivative is zero where the step failed (`ReverseSafe`)."""
-    return solver.step(terms, t0, t1, y0, args, state, made_jump)
-
-
-@reverse_safe_step.def_jvp
-def _step_jvp(primals, tangents):
-    """The step's JVP with its input tangents set to 0 in a failed step (`_failed`).
+    """`solver.step(...)`, whose derivative is zero where the step failed (`_failed`).
 
     A failed step is rejected and its output discarded (diffrax's `jnp.where(keep_step, y1,
     y0)`), so it contributes no derivative; but a Newton iteration that diverged leaves inf/NaN
-    in the step's linearisation, and reverse mode, which transposes this JVP, multiplies the
-    zero cotangent the select hands back by them: 0 * NaN = NaN in the gradient (the "NaN in the
-    untaken branch of `where`" problem). Masking the tangents at the step's input puts the
-    select after the transposed step, where it discards the NaN (the double-`where` trick).
-    The step is evaluated once for `keep` and once inside `jax.jvp` (`jax.linearize`, which
-    would share it, leaks tracers here under `vmap`); only differentiated programs pay that."""
-    spec = jax.tree.map(lambda t: t is not None, tangents, is_leaf=lambda t: t is None)
-    diff, static = eqx.partition(primals, spec)
-
-    def step(d):
-        solver, *inputs = eqx.combine(d, static)
-        return solver.step(*inputs)
-
-    keep = ~_failed(step(diff))
-    tangents = eqx.filter(tangents, spec)
-    masked = jax.tree.map(lambda p, t: jnp.where(keep, t, jnp.zeros_like(p)), diff, tangents)
-    return eqx.filter_jvp(step, (diff,), (masked,))
+    in the step's linearisation, and reverse mode multiplies the zero cotangent the select
+    hands back by them: 0 * NaN = NaN in the gradient (the "NaN in the untaken branch of
+    `where`" problem). The double-`where` trick: the step is taken once to know whether it
+    fails, then again from inputs that are themselves where they pass (`where(keep, x,
+    stop_gradient(x))`), so that in a failed step the select at the inputs, not the step's
+    linearisation, decides the derivative: zero. Both evaluations have the same inputs, so a
+    forward pass computes the step once (XLA merges them); under `vmap` `keep` is per member.
+    (A custom JVP that masked the tangents did the same but leaked a batch tracer of
+    `made_jump` inside diffrax's checkpointed loop under `vmap`: the fit's reverse mode.)"""
+    inputs = (solver, terms, t0, t1, y0, args, state)
+    keep = jax.lax.stop_gradient(~_failed(solver.step(*inputs[1:], made_jump)))
+    dynamic, static = eqx.partition(inputs, eqx.is_inexact_array)
+    dynamic = jax.tree.map(lambda x: jnp.where(keep, x, jax.lax.stop_gradient(x)), dynamic)
+    solver, *inputs = eqx.combine(dynamic, static)
+    return solver.step(*inputs, made_jump)
 
 
 class ReverseSafe(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):
-    """The wrapped implicit solver's steps, with a failed step's derivative zero (`_step_jvp`),
-    for an adaptive solve (a step-size controller that rejects a failed step, as diffrax's
-    `PIDController` does): reverse-mode gradients stay finite when a rejected step's Newton
-    iteration diverged. Same steps and values as the wrapped solver; forward mode unchanged.
+    """The wrapped implicit solver's steps, with a failed step's derivative zero
+    (`reverse_safe_step`), for an adaptive solve (a step-size controller that rejects a failed
+    step, as diffrax's `PIDController` does): reverse-mode gradients stay finite when a
+    rejected step's Newton iteration diverged. Same steps and values as the wrapped solver; forward mode unchanged.
 
     Not for fixed steps (`ConstantStepSize`, `fixed_steps`), which keep a failed step: there
     its derivative is the NaN that says so. Do not wrap it in another wrapped solver (or wrap
