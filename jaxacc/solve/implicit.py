@@ -185,7 +185,8 @@ class ReverseSafe(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver)
     """The wrapped implicit solver's steps, with a failed step's derivative zero
     (`reverse_safe_step`), for an adaptive solve (a step-size controller that rejects a failed
     step, as diffrax's `PIDController` does): reverse-mode gradients stay finite when a
-    rejected step's Newton iteration diverged. Same steps and values as the wrapped solver; forward mode unchanged.
+    rejected step's Newton iteration diverged. Same steps and values as the wrapped solver;
+    forward mode unchanged.
 
     Not for fixed steps (`ConstantStepSize`, `fixed_steps`), which keep a failed step: there
     its derivative is the NaN that says so. Do not wrap it in another wrapped solver (or wrap
