@@ -30,7 +30,6 @@ SWEEP_FILES = ("sweep.csv", "sweep_p_gas_max.png", "sweep_cycle_efficiency.png")
 SETS = ["geometry.piston_diameter=0.09,0.1", "friction.coulomb=150,170"]
 
 
-@pytest.fixture(scope="module")
 def _said(capsys):
     """The CLI's stderr lines, its compile line (progress, not an error) left out."""
     lines = capsys.readouterr().err.splitlines()
@@ -39,6 +38,7 @@ def _said(capsys):
     ]
 
 
+@pytest.fixture(scope="module")
 def short_toml(tmp_path_factory):
     """configs/piston_100mm.toml over 3 s at 20 Hz (the settings of tests/test_montecarlo.py)."""
     text = (CONFIGS / "piston_100mm.toml").read_text()
