@@ -138,8 +138,8 @@ GUIDE = {
         "-",
         "Kvaerno5, Rodas4",
         "an implicit diffrax solver (Kvaerno3/4/5), or Rodas4, the linearly implicit one: "
-        "~2.6x faster at equal sample error on the flow sine, and ~100x more accurate than "
-        "its rtol (docs/performance.md)",
+        "2.8-5.6x faster than Kvaerno5 at equal sample error on the flow sine, and ~100x "
+        "more accurate than its rtol (docs/performance.md)",
     ),
     "simulation.rtol": ("-", "1e-8-1e-4", "relative tolerance of the solver"),
     "simulation.atol": ("-", "1e-12-1e-6", "absolute tolerance on the scaled states"),
