@@ -163,8 +163,8 @@ class Rodas4(diffrax.AbstractAdaptiveSolver):
         y1 = jnp.where(finite, y1, y0)
         error = jnp.where(finite, error, jnp.inf)
         f1 = rate(t0 + h, y1)
-        k1 = sum(c * ui for c, ui in zip(H1, u, strict=False))
-        k2 = sum(c * ui for c, ui in zip(H2, u, strict=False))
+        k1 = sum(c * ui for c, ui in zip(H1, u[:5], strict=True))  # u6 does not enter
+        k2 = sum(c * ui for c, ui in zip(H2, u[:5], strict=True))
         dense_info = dict(y0=y0, y1=y1, k=jnp.stack([h * f0, k1, k2, h * f1]))
         # a non-finite step says so (`fixed_steps` then reports a failed step, and
         # `implicit.ReverseSafe` gives it a zero derivative); diffrax rejects it whatever the code
