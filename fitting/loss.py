@@ -22,7 +22,6 @@ Levenberg-Marquardt step and the covariance is always forward mode.
 
 import dataclasses
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -30,7 +29,7 @@ import numpy as np
 
 from jaxacc.io.measurements import estimate_noise
 from jaxacc.physics import parameters as P
-from jaxacc.solve import simulate
+from jaxacc.solve import PRIMAL, simulate
 
 from .transforms import FreeParameters, natural
 
@@ -98,26 +97,27 @@ class _Structure(eqx.Module):
         return jnp.sum(r**2), status
 
 
-# The compiled pieces. Reverse mode and plain solves use simulate's default adjoint
-# (`jaxacc.solve.default_adjoint`); forward-mode derivatives `diffrax.ForwardMode()`.
+# The compiled pieces. Reverse mode uses simulate's default adjoint
+# (`jaxacc.solve.default_adjoint`); plain solves and forward-mode derivatives
+# `jaxacc.solve.PRIMAL` (`diffrax.ForwardMode()`: cheaper to compile, same values).
 @eqx.filter_jit
 def _residuals(s, u, b):
-    return s.residuals(u, b, None)
+    return s.residuals(u, b, PRIMAL)
 
 
 @eqx.filter_jit
 def _simulated(s, u, b):
-    return s.simulated(u, b, None)
+    return s.simulated(u, b, PRIMAL)
 
 
 @eqx.filter_jit
 def _loss(s, u, b):
-    return s.loss(u, b, None)
+    return s.loss(u, b, PRIMAL)
 
 
 @eqx.filter_jit
 def _loss_batch(s, U, b):
-    return jax.vmap(lambda u: s.loss(u, b, None))(U)
+    return jax.vmap(lambda u: s.loss(u, b, PRIMAL))(U)
 
 
 @eqx.filter_jit
@@ -127,12 +127,12 @@ def _grad_reverse(s, u, b):
 
 @eqx.filter_jit
 def _grad_forward(s, u, b):
-    return _value_and_jacfwd(lambda u: s.loss(u, b, diffrax.ForwardMode()), u)
+    return _value_and_jacfwd(lambda u: s.loss(u, b, PRIMAL), u)
 
 
 @eqx.filter_jit
 def _jacobian(s, u, b):
-    return _value_and_jacfwd(lambda u: s.residuals(u, b, diffrax.ForwardMode()), u)
+    return _value_and_jacfwd(lambda u: s.residuals(u, b, PRIMAL), u)
 
 
 class Problem:

@@ -11,5 +11,6 @@ from .solution import STATUS as STATUS
 from .solution import Settings as Settings
 from .solution import Solution as Solution
 from .solution import Status as Status
+from .solver import PRIMAL as PRIMAL
 from .solver import default_adjoint as default_adjoint
 from .solver import simulate as simulate

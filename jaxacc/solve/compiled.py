@@ -1,20 +1,23 @@
-"""`simulate` for a fresh process: the traced program kept on disk, so start-up skips tracing.
+"""Programs for a fresh process: the traced program kept on disk, so start-up skips tracing.
 
 JAX's persistent compilation cache (`jaxacc.enable_compilation_cache`, which the `jaxacc`
 command switches on) saves the XLA compile, but a new process must still trace and lower
-diffrax's solve to compute the cache key, about 2 s on a 2-core machine -- most of a warm
-`jaxacc simulate`. `jax.export` serialises the lowered
-program; `simulate_cached` writes it next to the compilation cache on first use and loads it
+diffrax's solve to compute the cache key: 3-4 s for one simulation, 10-25 s for a batched solve
+or its forward-mode sensitivities on a 2-core machine (measured), most of a warm command.
+`jax.export` serialises the lowered program; `filter_cached` (one simulation, `simulate_cached`;
+a sweep or Monte Carlo block, `jaxacc.studies.batch`; the sensitivities) and `compile_cached`
+(the FMU's programs) write it next to the compilation cache on first use and load it
 afterwards, and compiling the loaded program then hits the persistent cache (no tracing, no
 XLA compile). The file name hashes everything the program depends on: the static structure of
-model, parameters and settings, the shapes of the parameter arrays, the jaxacc sources and the
-versions of JAX and its libraries. Without a cache folder, without `flatbuffers` (needed by
-`jax.export` serialisation) or when exporting fails, it is plain `eqx.filter_jit(simulate)`.
-Exporting fails when the program holds host callbacks, i.e. with `EQX_ON_ERROR=raise`, which
-is equinox's default unless the process sets `EQX_ON_ERROR=nan` before importing it (the
-`jaxacc` command does; see `jaxacc/setup.py`).
+its arguments, the shapes of their arrays, the jaxacc sources and the versions of JAX and its
+libraries. Without a cache folder, without `flatbuffers` (needed by `jax.export`
+serialisation) or when exporting fails, it is plain `eqx.filter_jit`. Exporting fails when the
+program holds host callbacks, i.e. with `EQX_ON_ERROR=raise`, which is equinox's default unless
+the process sets `EQX_ON_ERROR=nan` before importing it (the `jaxacc` command does; see
+`jaxacc/setup.py`).
 """
 
+import functools
 import hashlib
 import logging
 import os
@@ -27,7 +30,7 @@ import jax
 import numpy as np
 
 from .solution import Solution
-from .solver import simulate
+from .solver import PRIMAL, simulate
 
 _LIBRARIES = ("jax", "jaxlib", "diffrax", "equinox", "optimistix", "lineax")
 
@@ -44,6 +47,7 @@ def _folder():
     return Path(cache) / "exported" if cache else None
 
 
+@functools.cache
 def _source_hash():
     """Hash of every module of the jaxacc package (its subpackages included), so that an exported
     program never outlives a change of the code that traced it."""
@@ -55,6 +59,7 @@ def _source_hash():
     return h.hexdigest()
 
 
+@functools.cache
 def _versions():
     out = []
     for name in _LIBRARIES:
@@ -63,19 +68,6 @@ def _versions():
         except metadata.PackageNotFoundError:
             out.append(f"{name}=?")
     return out
-
-
-def _split(model, params, settings):
-    """Flat leaves of `(model, params, settings)`: the arrays (inputs of the program) and the
-    key of everything else (tree structure, non-array leaves, array shapes and dtypes)."""
-    leaves, treedef = jax.tree.flatten((model, params, settings))
-    is_array = [isinstance(leaf, (jax.Array, np.ndarray)) for leaf in leaves]
-    arrays = [leaf for leaf, a in zip(leaves, is_array, strict=True) if a]
-    desc = [
-        f"{leaf.shape}{leaf.dtype}" if a else repr(leaf)
-        for leaf, a in zip(leaves, is_array, strict=True)
-    ]
-    return leaves, treedef, is_array, arrays, _key([repr(treedef), *desc])
 
 
 def _key(parts):
@@ -146,75 +138,92 @@ def _compiled_now(jitted, args):
     return jitted
 
 
-def _flatten(sol: Solution):
-    """A `Solution` as a flat list of arrays and its (state names, output names)."""
-    names = (tuple(sol.states), tuple(sol.outputs))
-    arrays = [
-        sol.ts,
-        *sol.states.values(),
-        *sol.outputs.values(),
-        sol.status,
-        sol.steps,
-        sol.rejected_steps,
-    ]
-    return arrays, names
+_LOADED = {}  # program key -> (jitted call, output skeleton) or None: each loaded once per process
 
 
-def _unflatten(arrays, names) -> Solution:
-    states, outputs = names
-    ts, rest = arrays[0], arrays[1:]
-    s, rest = rest[: len(states)], rest[len(states) :]
-    o, (status, steps, rejected) = rest[: len(outputs)], rest[len(outputs) :]
-    return Solution(
-        ts=ts,
-        states=dict(zip(states, s, strict=True)),
-        outputs=dict(zip(outputs, o, strict=True)),
-        status=status,
-        steps=steps,
-        rejected_steps=rejected,
-    )
-
-
-def _export(leaves, treedef, is_array, arrays):
-    """Trace and serialise `simulate` with the arrays as inputs; returns (bytes, output names)."""
-    from jax import export
-
-    out_names = []
-
-    def flat(*arrs):
-        it = iter(arrs)
-        full = [next(it) if a else leaf for leaf, a in zip(leaves, is_array, strict=True)]
-        model, params, settings = jax.tree.unflatten(treedef, full)
-        out, names = _flatten(simulate(model, params, settings))
-        out_names.append(names)
-        return out
-
-    exported = export.export(jax.jit(flat))(*arrays)
-    return exported.serialize(), out_names[0]
-
-
-def simulate_cached(model, params, settings, announce=None) -> Solution:
-    """`simulate(model, params, settings)`, compiled, with the traced program cached on disk.
-    `announce(message)`, if given, is called before a compile from scratch (no traced program
-    on disk), so that a command can say why the next minute is silent."""
+def filter_cached(name, fn, *args, announce=None, what=None):
+    """`eqx.filter_jit(fn)(*args)` with the traced program kept on disk: the arrays among the
+    leaves of `args` are the program's inputs, every other leaf is static (as for
+    `eqx.filter_jit`) and, with the tree structure, the arrays' shapes and dtypes, `name`, the
+    jaxacc sources and the library versions, names the file (`_key`). The first process that
+    meets a program traces and exports it; a later one loads it, so it skips the tracing (10-25 s
+    for a batched solve with its sensitivities, measured) and its XLA compile hits the
+    persistent compilation cache. A process loads each program once (`_LOADED`).
+    `announce(message)`, if given, is called before a compile from scratch (`what` is being
+    compiled). Without a cache folder, or when exporting fails (a host callback), it is plain
+    `eqx.filter_jit(fn)`."""
     folder = _folder()
-    path = None
+    leaves, treedef = jax.tree.flatten(args)
+    is_array = [isinstance(leaf, (jax.Array, np.ndarray)) for leaf in leaves]
+    arrays = [leaf for leaf, a in zip(leaves, is_array, strict=True) if a]
+    key = path = None
     if folder is not None:
-        leaves, treedef, is_array, arrays, key = _split(model, params, settings)
-        path = folder / f"simulate-{key}.pkl"
-    if announce is not None and (path is None or not path.exists()):
-        announce(compiling("the solve for this model and settings"))
-    if folder is None:
-        return eqx.filter_jit(simulate)(model, params, settings)
+        desc = [
+            f"{leaf.shape}{leaf.dtype}" if a else repr(leaf)
+            for leaf, a in zip(leaves, is_array, strict=True)
+        ]
+        key = _key([name, repr(treedef), *desc])
+        path = folder / f"{name}-{key}.pkl"
+    if key not in _LOADED and announce is not None and (path is None or not path.exists()):
+        announce(compiling(what or name))
+    if key is None:
+        return eqx.filter_jit(fn)(*args)
+    if key not in _LOADED:
+        _LOADED[key] = _load(name, path, fn, leaves, treedef, is_array, arrays)
+    if _LOADED[key] is None:
+        return eqx.filter_jit(fn)(*args)
+    call, skeleton = _LOADED[key]
+    out = call(*arrays)
+    return jax.tree.map(lambda i: out[i], skeleton)
+
+
+def _load(name, path, fn, leaves, treedef, is_array, arrays):
+    """(jitted call of the program at `path`, its output skeleton), exported there first when it
+    is not; None when exporting or loading fails (logged). The skeleton is the output with each
+    array replaced by its index among the program's outputs: a plain object that pickles (a
+    tree definition holding equinox modules does not survive pickling)."""
     try:
         from jax import export
 
-        blob, names = _load_or_export(path, lambda: _export(leaves, treedef, is_array, arrays))
-        program = export.deserialize(bytearray(blob))
-        out = jax.jit(program.call)(*arrays)
+        def export_fn():
+            skeletons = []
+
+            def flat(*arrs):
+                it = iter(arrs)
+                full = [next(it) if a else leaf for leaf, a in zip(leaves, is_array, strict=True)]
+                out, out_tree = jax.tree.flatten(fn(*jax.tree.unflatten(treedef, full)))
+                skeletons.append(jax.tree.unflatten(out_tree, range(len(out))))
+                return out
+
+            return export.export(jax.jit(flat))(*arrays).serialize(), skeletons[0]
+
+        blob, skeleton = _load_or_export(path, export_fn)
+        return jax.jit(export.deserialize(bytearray(blob)).call), skeleton
     except Exception as e:  # noqa: BLE001 - any failure of the cache falls back to the plain path
         logging.getLogger(__name__).info(
-            "exported-program cache not used (%s: %s); compiling directly", type(e).__name__, e
+            "exported-program cache not used for %s (%s: %s); compiling directly",
+            name,
+            type(e).__name__,
+            e,
         )
-        return eqx.filter_jit(simulate)(model, params, settings)
-    return _unflatten(out, names)
+        return None
+
+
+def _primal_simulate(model, params, settings):
+    return simulate(model, params, settings, PRIMAL)
+
+
+def simulate_cached(model, params, settings, announce=None) -> Solution:
+    """`simulate(model, params, settings)`, compiled, not differentiated (`solver.PRIMAL`), with
+    the traced program cached on disk (`filter_cached`). `announce(message)`, if given, is
+    called before a compile from scratch, so that a command can say why the next minute is
+    silent."""
+    return filter_cached(
+        "simulate",
+        _primal_simulate,
+        model,
+        params,
+        settings,
+        announce=announce,
+        what="the solve for this model and settings",
+    )

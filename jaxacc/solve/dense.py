@@ -201,12 +201,14 @@ def project(vector_field, fast, ts, ys, ys_shifted, args, jumps=None):
             r = residual(y_fast)
             return r, r  # the residual as jacfwd's aux: one pass gives both
 
-        y_fast = y[fast]
-        r0 = None
-        for _ in range(PROJECTION_ITERATIONS):
+        def newton(k, carry):  # a loop, not unrolled: the model's Jacobian compiled once
+            y_fast, r0 = carry
             jac, r = jax.jacfwd(jacobian_and_residual, has_aux=True)(y_fast)
-            r0 = r if r0 is None else r0
-            y_fast = y_fast - linalg.solve(jac, r)
+            return y_fast - linalg.solve(jac, r), jnp.where(k == 0, r, r0)
+
+        y_fast, r0 = jax.lax.fori_loop(
+            0, PROJECTION_ITERATIONS, newton, (y[fast], jnp.zeros(len(fast), y.dtype))
+        )
         r1 = residual(y_fast)
         ok = jnp.all(jnp.isfinite(y_fast)) & (jnp.max(jnp.abs(r1)) <= jnp.max(jnp.abs(r0)))
         return y.at[fast].set(jnp.where(ok, y_fast, y[fast]))

@@ -63,6 +63,19 @@ CC = (
 )
 
 
+def _square(rows, extra=False):
+    """Lower-triangular `rows` (row i: the coefficients of u_1 .. u_i) as a 6 x 6 table; `extra`
+    adds 1 at (5, 4): stage 6 starts from stage 5's point plus u_5."""
+    table = [list(r) + [0.0] * (6 - len(r)) for r in rows]
+    if extra:
+        table[5][4] += 1.0
+    return tuple(tuple(r) for r in table)
+
+
+# stage i is evaluated at y0 + sum_j STAGE_A[i][j] u_j (A's row 5 repeated for stage 6, plus u_5)
+STAGE_A = _square((*A, A[4]), extra=True)
+STAGE_C = _square(CC)
+
 # the continuous extension (Hairer & Wanner's code RODAS, method 1): y(theta) = (1 - theta) y0
 # + theta (y1 + (1 - theta) (K1 + theta K2)), K1 = sum_j H1_j u_j, K2 = sum_j H2_j u_j
 H1 = (
@@ -142,19 +155,20 @@ class Rodas4(diffrax.AbstractAdaptiveSolver):
             u_e = scale * (r[n:] + jnp.sum(j_eb * u_b, axis=1))
             return jnp.concatenate([u_b, u_e])
 
-        u = []
-        y_stage = y0
-        for i in range(6):
-            if i == 5:
-                y_stage = y_stage + u[4]
-            elif i > 0:
-                y_stage = y0 + sum(a * ui for a, ui in zip(A[i], u, strict=True))
-            f = f0 if i == 0 else rate(t0 + C[i] * h, y_stage)
-            r = f + sum(c * ui for c, ui in zip(CC[i], u, strict=True)) / h
-            if D[i] != 0.0:
-                r = r + D[i] * h * f_t
-            u.append(solve(r))
-        y1, error = y_stage + u[5], u[5]
+        # Stage 1 from f0; stages 2-6 in a loop, so that the model is compiled once for all of
+        # them (unrolled, XLA compiled it five times more: tracing and compile time).
+        A_, CC_, C_, D_ = (jnp.asarray(c, dtype=y0.dtype) for c in (STAGE_A, STAGE_C, C, D))
+        rows = jnp.arange(6)[:, None]
+        u0 = solve(f0 + D_[0] * h * f_t)
+        u = jnp.where(rows == 0, u0[None], jnp.zeros((6, n_all), y0.dtype))
+
+        def stage(i, u):
+            f = rate(t0 + C_[i] * h, y0 + jnp.sum(A_[i][:, None] * u, axis=0))
+            r = f + jnp.sum(CC_[i][:, None] * u, axis=0) / h + D_[i] * h * f_t
+            return jnp.where(rows == i, solve(r)[None], u)
+
+        u = jax.lax.fori_loop(1, 6, stage, u)
+        y1, error = y0 + jnp.sum(A_[5][:, None] * u, axis=0) + u[5], u[5]
         # A step too long for the linearisation (e.g. just after an input jump) can overflow:
         # keep y0 and report an infinite error, so that the controller shrinks the step. (With a
         # non-finite y1 the controller's error scale, atol + rtol |y1|, would be non-finite too
@@ -163,8 +177,8 @@ class Rodas4(diffrax.AbstractAdaptiveSolver):
         y1 = jnp.where(finite, y1, y0)
         error = jnp.where(finite, error, jnp.inf)
         f1 = rate(t0 + h, y1)
-        k1 = sum(c * ui for c, ui in zip(H1, u[:5], strict=True))  # u6 does not enter
-        k2 = sum(c * ui for c, ui in zip(H2, u[:5], strict=True))
+        H_ = jnp.asarray((H1, H2), dtype=y0.dtype)  # u6 does not enter
+        k1, k2 = (jnp.sum(H_[m][:, None] * u[:5], axis=0) for m in range(2))
         dense_info = dict(y0=y0, y1=y1, k=jnp.stack([h * f0, k1, k2, h * f1]))
         # a non-finite step says so (`fixed_steps` then reports a failed step, and
         # `implicit.ReverseSafe` gives it a zero derivative); diffrax rejects it whatever the code

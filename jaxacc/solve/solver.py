@@ -99,6 +99,17 @@ def default_adjoint(settings: Settings) -> diffrax.AbstractAdjoint:
     return diffrax.RecursiveCheckpointAdjoint(checkpoints=settings.max_steps)
 
 
+# The adjoint of a solve that is never differentiated in reverse mode: a simulation, a sweep or
+# Monte Carlo member, a fit's loss evaluation or forward-mode Jacobian. `diffrax.ForwardMode` is
+# a plain while loop whose steps are traced once; `simulate`'s default (`default_adjoint`) keeps
+# reverse mode possible and pays for it at every compile: a checkpointed loop, and each step
+# traced twice for the reverse-safe masking (`implicit.reverse_safe_step`). Measured on
+# configs/piston_100mm.toml (Kvaerno5, projected dense output, quiet 2-core machine): tracing
+# 6.6 -> 3.6 s, XLA compile 8.0 -> 6.1 s, StableHLO 13 322 -> 10 681 lines, the same samples to
+# the last bit and the same run time. Every forward-only program of jaxacc passes it.
+PRIMAL = diffrax.ForwardMode()
+
+
 def simulate(
     model: Accumulator | GasSpring,
     params: Parameters,
@@ -106,6 +117,10 @@ def simulate(
     adjoint: diffrax.AbstractAdjoint | None = None,
 ) -> Solution:
     """Solve the accumulator ODE over `settings.duration` and save at `settings.ts`.
+
+    `adjoint`: how diffrax differentiates the solve; None is `default_adjoint(settings)`
+    (reverse mode possible), `PRIMAL` for a program that is not differentiated in reverse mode
+    (cheaper to compile, same values).
 
     Needs float64 (`jaxacc.enable_float64()`); raises a RuntimeError naming the fix otherwise.
     """

@@ -58,8 +58,9 @@ import numpy as np
 from ..errors import ConfigError
 from ..io.schema import member_errors
 from ..physics import parameters
-from ..solve import Status, simulate
+from ..solve import PRIMAL, Status, simulate
 from ..solve import metrics as M
+from ..solve.compiled import filter_cached
 from .sketch import TRACKED as TRACKED  # the trajectories the Monte Carlo bands follow
 
 
@@ -78,7 +79,7 @@ def member(model, settings, keys, trajectories=()):
 
     def f(params, row):
         p = parameters.set_many(params, {k: row[i] for i, k in enumerate(keys)})
-        sol = simulate(model, p, settings)
+        sol = simulate(model, p, settings, PRIMAL)
         metrics = M.design_metrics(model, p, sol)
         out = dict(steps=sol.steps, metrics=metrics)
         finite = jnp.all(jnp.stack([jnp.isfinite(v) for v in metrics.values()]))
@@ -95,21 +96,24 @@ def member(model, settings, keys, trajectories=()):
 VECTORIZE = ("map", "vmap")
 
 
-@eqx.filter_jit
 def _block(model, settings, keys, trajectories, vectorize, params, rows, go):
     """One block `rows[block, K]` for one (model, settings, keys, trajectories, vectorize),
-    all static: `eqx.filter_jit` keys its compile cache on them (the arrays inside `model` and
-    `params` are traced), so a process compiles each shape once, for every `Batch` of an equal
-    model (the rows always carry every key of `parameters.keys`, whichever keys are swept).
+    all static: compiled by `filter_cached` (like `eqx.filter_jit`, the arrays inside `model`
+    and `params` are traced), so a process compiles each shape once, for every `Batch` of an
+    equal model (the rows always carry every key of `parameters.keys`, whichever keys are
+    swept), and a later process loads the traced program from disk.
     With "map", a row whose `go` is False (padding, an invalid row) is not simulated: its
     results are NaN (zero for the integer status and steps, which `Batch.run_chunk` sets)."""
     f = member(model, settings, keys, trajectories)
     if vectorize == "map":
+        # traced once: its jaxpr serves the output shapes and the cond (tracing the solve
+        # again for `jax.eval_shape` would double the compile's tracing time)
+        f = eqx.filter_closure_convert(f, params, rows[0])
         skipped = jax.tree.map(
             lambda a: jnp.full(
                 a.shape, jnp.nan if jnp.issubdtype(a.dtype, jnp.floating) else 0, a.dtype
             ),
-            jax.eval_shape(f, params, rows[0]),
+            f.out_struct,
         )
 
         def one(row_go):
@@ -210,7 +214,9 @@ class Batch:
         n_dev = len(self.devices)
 
         def run(i):
-            out = _block(
+            out = filter_cached(
+                "batch",
+                _block,
                 self.model,
                 self.settings,
                 self._all,

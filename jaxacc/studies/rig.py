@@ -36,10 +36,15 @@ import equinox as eqx
 import numpy as np
 
 from ..io.measurements import with_input
-from ..solve import Status, simulate
+from ..solve import PRIMAL, Status, simulate
 
 RUNS = ("sine", "rise", "step")
-_simulate = eqx.filter_jit(simulate)
+
+
+@eqx.filter_jit
+def _simulate(model, params, settings):
+    """`simulate`, compiled, not differentiated (`jaxacc.solve.PRIMAL`)."""
+    return simulate(model, params, settings, PRIMAL)
 
 
 @dataclass(frozen=True)

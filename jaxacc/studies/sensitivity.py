@@ -11,22 +11,20 @@ computed stays empty with its cause in the last column (never NaN, never a made-
 import csv
 from pathlib import Path
 
-import diffrax
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ..physics import parameters
-from ..solve import Status, simulate
+from ..solve import PRIMAL, Status, simulate
 from ..solve import metrics as M
+from ..solve.compiled import filter_cached
 
 
 def fmt(v):
     return f"{v:.10g}"
 
 
-@eqx.filter_jit
 def _value_and_jacobian(model, settings, keys, params, x):
     """(d metrics / d x, (metrics, status)) at the values `x` of `keys`, forward mode."""
 
@@ -34,7 +32,7 @@ def _value_and_jacobian(model, settings, keys, params, x):
 
     def f(x):  # metrics, and (metrics, status) as aux: value and Jacobian in one pass
         p = parameters.set_many(params, dict(zip(keys, x, strict=True)))
-        sol = simulate(model, p, settings, adjoint=diffrax.ForwardMode())
+        sol = simulate(model, p, settings, PRIMAL)
         metrics = M.design_metrics(model, p, sol)
         return metrics, (metrics, sol.status)
 
@@ -46,7 +44,9 @@ def local_sensitivities(cfg, keys):
     `{metric: [d metric / d key for key in keys]}` by forward-mode autodiff through the solver
     (`jax.jacfwd`, `diffrax.ForwardMode`), and the nominal solve's status code."""
     x0 = jnp.array([parameters.get(cfg.params, k) for k in keys])
-    jac, (val, status) = _value_and_jacobian(cfg.model, cfg.settings, tuple(keys), cfg.params, x0)
+    jac, (val, status) = filter_cached(
+        "sensitivities", _value_and_jacobian, cfg.model, cfg.settings, tuple(keys), cfg.params, x0
+    )
     return (
         np.asarray(x0),
         {k: np.asarray(v) for k, v in val.items()},

@@ -1,0 +1,92 @@
+"""Exported programs (`jaxacc.solve.compiled.filter_cached`): a later process loads the traced
+program instead of tracing, with the same results; static leaves and array shapes name the file;
+a program that cannot be exported runs as plain `eqx.filter_jit`."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxacc.solve import compiled
+
+
+class _Out(eqx.Module):
+    y: jax.Array
+    parts: dict
+
+
+traced = []
+
+
+def _fn(scale, x, power):
+    """`power` is a static (non-array) leaf, `x` an array, `scale` a tuple of both kinds."""
+    traced.append(power)
+    a, b = scale
+    return _Out(y=a * x**power + b, parts={"sum": jnp.sum(x), "n": jnp.asarray(x.shape[0])})
+
+
+@pytest.fixture
+def folder(tmp_path, monkeypatch):
+    monkeypatch.setattr(compiled, "_folder", lambda: tmp_path)
+    monkeypatch.setattr(compiled, "_LOADED", {})
+    traced.clear()
+    return tmp_path
+
+
+def _files(folder, name):
+    return sorted(p.name for p in folder.glob(f"{name}-*.pkl"))
+
+
+def test_a_fresh_process_loads_the_program_without_tracing(folder, monkeypatch):
+    x = jnp.linspace(0.0, 1.0, 5)
+    scale = (jnp.asarray(2.0), 0.5)
+    first = compiled.filter_cached("t", _fn, scale, x, 3)
+    assert traced == [3] and len(_files(folder, "t")) == 1
+    expected = eqx.filter_jit(_fn)(scale, x, 3)
+    np.testing.assert_array_equal(first.y, expected.y)
+    np.testing.assert_array_equal(first.parts["sum"], expected.parts["sum"])
+    assert int(first.parts["n"]) == 5
+
+    monkeypatch.setattr(compiled, "_LOADED", {})  # what a new process starts with
+    traced.clear()
+    again = compiled.filter_cached("t", _fn, (jnp.asarray(4.0), 0.5), x, 3)  # new array value
+    assert traced == [], "the program was traced again instead of loaded"
+    np.testing.assert_array_equal(again.y, 4.0 * x**3 + 0.5)
+    assert isinstance(again, _Out) and set(again.parts) == {"sum", "n"}
+
+
+def test_static_leaves_and_shapes_name_the_program(folder):
+    x = jnp.linspace(0.0, 1.0, 5)
+    a = compiled.filter_cached("t", _fn, (jnp.asarray(2.0), 0.5), x, 2)
+    b = compiled.filter_cached("t", _fn, (jnp.asarray(2.0), 0.5), x, 3)  # another static value
+    c = compiled.filter_cached("t", _fn, (jnp.asarray(2.0), 1.5), x, 3)  # static float
+    d = compiled.filter_cached("t", _fn, (jnp.asarray(2.0), 1.5), jnp.ones(7), 3)  # shape
+    assert len(_files(folder, "t")) == 4
+    np.testing.assert_allclose(a.y, 2 * x**2 + 0.5, rtol=1e-15)
+    np.testing.assert_allclose(b.y, 2 * x**3 + 0.5, rtol=1e-15)
+    np.testing.assert_allclose(c.y, 2 * x**3 + 1.5, rtol=1e-15)
+    assert int(d.parts["n"]) == 7
+
+
+def _with_callback(x):
+    jax.debug.callback(lambda v: None, x)  # a host callback: jax.export refuses it
+    return 2.0 * x
+
+
+def test_a_program_that_cannot_be_exported_still_runs(folder):
+    x = jnp.arange(3.0)
+    out = compiled.filter_cached("cb", _with_callback, x)
+    np.testing.assert_array_equal(out, 2.0 * x)
+    assert _files(folder, "cb") == [] and list(compiled._LOADED.values()) == [None]
+
+
+def test_without_a_cache_folder_nothing_is_written(tmp_path, monkeypatch):
+    monkeypatch.setattr(compiled, "_folder", lambda: None)
+    monkeypatch.setattr(compiled, "_LOADED", {})
+    seen = []
+    out = compiled.filter_cached(
+        "t", _fn, (jnp.asarray(1.0), 0.0), jnp.ones(2), 1, announce=seen.append, what="it"
+    )
+    np.testing.assert_array_equal(out.y, np.ones(2))
+    assert seen == [compiled.compiling("it")] and not list(tmp_path.iterdir())
