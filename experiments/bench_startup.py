@@ -13,9 +13,15 @@ XLA printed its "Very slow compile?" banner. Commands:
 - `montecarlo` (with `--montecarlo`): `jaxacc montecarlo configs/piston_100mm.toml --samples N
   --chunk N` (cold <= 20 s).
 
+`--baseline PATH`: the same commands of another checkout (e.g. `git worktree add /tmp/base
+REV`), each with its own cache folder, interleaved with this one's (cold of both, then each warm
+round of both), so that load from other jobs hits both alike; the records are per checkout
+("this", "baseline").
+
 Writes `experiments/results/bench_startup.json`.
 
-    PYTHONPATH=. python experiments/bench_startup.py [--warm-runs 2] [--montecarlo 4]
+    PYTHONPATH=. python experiments/bench_startup.py [--warm-runs 2] [--montecarlo 4] \
+        [--baseline PATH]
 """
 
 import argparse
@@ -41,10 +47,11 @@ def children_cpu():
     return r.ru_utime + r.ru_stime
 
 
-def run(cache, argv):
-    """One `jaxacc` command with `cache` as its cache folder: dict of wall, cpu, solve (the time
-    `simulate` prints, NaN for other commands) and banner (XLA's slow-compile warning seen)."""
-    env = dict(os.environ, JAXACC_CACHE_DIR=str(cache))
+def run(cache, argv, tree=ROOT):
+    """One `jaxacc` command of the checkout `tree` with `cache` as its cache folder: dict of
+    wall, cpu, solve (the time `simulate` prints, NaN for other commands) and banner (XLA's
+    slow-compile warning seen)."""
+    env = dict(os.environ, JAXACC_CACHE_DIR=str(cache), PYTHONPATH=str(tree))
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
     t, c = time.perf_counter(), children_cpu()
     p = subprocess.run([str(JAXACC), *argv], env=env, capture_output=True, text=True)
@@ -56,27 +63,32 @@ def run(cache, argv):
     return dict(wall=wall, cpu=cpu, solve=solve, banner=BANNER in p.stderr + p.stdout)
 
 
-def measure(name, argv_of, warm_runs):
-    """Cold then `warm_runs` warm runs of one command, printed; returns the records."""
+def _line(name, kind, r):
+    return (
+        f"{name} {kind}: {r['wall']:.1f} s wall, {r['cpu']:.1f} s CPU (solve call "
+        f"{r['solve']:.2f} s); slow-compile banner: {r['banner']}"
+    )
+
+
+def measure(name, argv_of, warm_runs, trees):
+    """Cold then `warm_runs` warm runs of one command for each checkout of `trees` ({label:
+    path}), interleaved (cold of each, then each warm round of each), printed; returns
+    {label: record}."""
+    out = {}
     with tempfile.TemporaryDirectory() as tmp:
-        cache = Path(tmp) / "cache"
-        cold = run(cache, argv_of(Path(tmp) / "cold"))
-        files = sorted(p.name for p in cache.rglob("*") if p.is_file())
-        exported = [f for f in files if f.endswith(".pkl")]
-        print(
-            f"{name} cold: {cold['wall']:.1f} s wall, {cold['cpu']:.1f} s CPU (solve call "
-            f"{cold['solve']:.2f} s); slow-compile banner: {cold['banner']}; cache holds "
-            f"{len(files)} files, exported programs {exported}",
-            flush=True,
-        )
-        warm = [run(cache, argv_of(Path(tmp) / f"warm{i}")) for i in range(warm_runs)]
-        for i, w in enumerate(warm):
-            print(
-                f"{name} warm {i + 1}: {w['wall']:.1f} s wall, {w['cpu']:.1f} s CPU (solve call "
-                f"{w['solve']:.2f} s); banner: {w['banner']}",
-                flush=True,
-            )
-    return dict(command=argv_of(Path("OUT")), cold=cold, warm=warm, exported=exported)
+        caches = {label: Path(tmp) / label / "cache" for label in trees}
+        for label, tree in trees.items():
+            cold = run(caches[label], argv_of(Path(tmp) / label / "cold"), tree)
+            files = sorted(p.name for p in caches[label].rglob("*") if p.is_file())
+            exported = [f for f in files if f.endswith(".pkl")]
+            print(f"{_line(name, f'cold ({label})', cold)}; exported {exported}", flush=True)
+            out[label] = dict(command=argv_of(Path("OUT")), cold=cold, warm=[], exported=exported)
+        for i in range(warm_runs):
+            for label, tree in trees.items():
+                w = run(caches[label], argv_of(Path(tmp) / label / f"warm{i}"), tree)
+                print(_line(name, f"warm {i + 1} ({label})", w), flush=True)
+                out[label]["warm"].append(w)
+    return out
 
 
 def main():
@@ -84,13 +96,19 @@ def main():
     ap.add_argument("--warm-runs", type=int, default=2)
     ap.add_argument("--montecarlo", type=int, default=0, help="samples (0: not measured)")
     ap.add_argument("--skip-simulate", action="store_true")
+    ap.add_argument(
+        "--baseline",
+        default=None,
+        help="another checkout (e.g. a worktree of the previous revision) run interleaved",
+    )
     args = ap.parse_args()
     machine = begin()
+    trees = {"this": ROOT} if args.baseline is None else {"this": ROOT, "baseline": args.baseline}
     config = str(CONFIG.relative_to(ROOT))
     figures = {}
     if not args.skip_simulate:
         figures["simulate"] = measure(
-            "simulate", lambda out: ["simulate", config, "--out", str(out)], args.warm_runs
+            "simulate", lambda out: ["simulate", config, "--out", str(out)], args.warm_runs, trees
         )
     if args.montecarlo:
         n = str(args.montecarlo)
@@ -98,6 +116,7 @@ def main():
             "montecarlo",
             lambda out: ["montecarlo", config, "--samples", n, "--chunk", n, "--out", str(out)],
             args.warm_runs,
+            trees,
         )
     write_results("bench_startup", args, machine, figures)
 

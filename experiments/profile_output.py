@@ -42,6 +42,7 @@ def main():
     import jax
 
     import jaxacc
+    from jaxacc.solve import PRIMAL
 
     cfg = jaxacc.load_config(ROOT / "configs" / "piston_100mm.toml")
     s = cfg.settings
@@ -57,7 +58,7 @@ def main():
             dense_output=dense,
         )
         model = cfg.model if energy else dataclasses.replace(cfg.model, energy=False)
-        exe = jax.jit(lambda p: jaxacc.simulate(model, p, st)).lower(cfg.params).compile()
+        exe = jax.jit(lambda p: jaxacc.simulate(model, p, st, PRIMAL)).lower(cfg.params).compile()
         return lambda: exe(cfg.params)
 
     runs = {}

@@ -102,7 +102,7 @@ def jaxacc_variant(
         return orig(name, rtol, n_q, root_finder=root_finder)
 
     model = cfg.model if energy else dataclasses.replace(cfg.model, energy=False)
-    fn = jax.jit(lambda p: jaxacc.simulate(model, p, st))
+    fn = jax.jit(lambda p: jaxacc.simulate(model, p, st, S.PRIMAL))  # what the CLI compiles
     S.implicit_solver = patched  # the name `simulate` calls (the root finder of the variant)
     try:
         t = time.perf_counter()

@@ -30,6 +30,7 @@ import numpy as np
 from jaxacc.io.measurements import estimate_noise
 from jaxacc.physics import parameters as P
 from jaxacc.solve import PRIMAL, simulate
+from jaxacc.solve.compiled import filter_cached
 
 from .transforms import FreeParameters, natural
 
@@ -194,7 +195,9 @@ class Problem:
         self.n_residuals = sum(e.n_residuals for e in self.experiments)
 
     def _call(self, fn, u):
-        return fn(self._structure, jnp.asarray(u, float), self._batches)
+        """`fn(structure, u, batches)`, its traced program kept on disk for a later process
+        (`jaxacc.solve.compiled.filter_cached`)."""
+        return filter_cached("fit", fn, self._structure, jnp.asarray(u, float), self._batches)
 
     # --- public -----------------------------------------------------------------------------
     @property

@@ -73,16 +73,24 @@ def test_noise_estimate_matches_sensor(fits):
 
 
 def test_compiled_functions_are_shared_and_hold_no_problem(fits, truth_cfg, rig_truth):
-    """A new noise draw reuses the compiled Jacobian of the first (same structure: one entry in
-    the compile cache), and that cache keeps no `Problem` (nor its data) alive."""
+    """A new noise draw reuses the compiled Jacobian of the first (same structure: no new
+    program, loaded or compiled), and no cache keeps a `Problem` (nor its data) alive."""
     import gc
     import weakref
 
-    size = loss._jacobian._cached._cache_size()
+    from jaxacc.solve import compiled
+
+    def programs():  # exported programs when the cache folder is on, else filter_jit's cache
+        if compiled._folder() is None:
+            return loss._jacobian._cached._cache_size()
+        return len(compiled._LOADED)
+
+    size = programs()
+    assert size > 0  # the fits compiled the Jacobian of this structure
     pr = _problem(truth_cfg, rig_truth, 3)
     (r, status), J = pr.jacobian(pr.u0())
     assert int(status) == 0 and np.all(np.isfinite(np.asarray(J)))
-    assert loss._jacobian._cached._cache_size() == size
+    assert programs() == size
     ref = weakref.ref(pr)
     del pr
     gc.collect()

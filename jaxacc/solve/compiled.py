@@ -145,7 +145,8 @@ def filter_cached(name, fn, *args, announce=None, what=None):
     """`eqx.filter_jit(fn)(*args)` with the traced program kept on disk: the arrays among the
     leaves of `args` are the program's inputs, every other leaf is static (as for
     `eqx.filter_jit`) and, with the tree structure, the arrays' shapes and dtypes, `name`, the
-    jaxacc sources and the library versions, names the file (`_key`). The first process that
+    function's qualified name, the jaxacc sources and the library versions, names the file
+    (`_key`). The first process that
     meets a program traces and exports it; a later one loads it, so it skips the tracing (10-25 s
     for a batched solve with its sensitivities, measured) and its XLA compile hits the
     persistent compilation cache. A process loads each program once (`_LOADED`).
@@ -162,7 +163,8 @@ def filter_cached(name, fn, *args, announce=None, what=None):
             f"{leaf.shape}{leaf.dtype}" if a else repr(leaf)
             for leaf, a in zip(leaves, is_array, strict=True)
         ]
-        key = _key([name, repr(treedef), *desc])
+        where = f"{getattr(fn, '__module__', '')}.{getattr(fn, '__qualname__', repr(fn))}"
+        key = _key([name, where, repr(treedef), *desc])
         path = folder / f"{name}-{key}.pkl"
     if key not in _LOADED and announce is not None and (path is None or not path.exists()):
         announce(compiling(what or name))
