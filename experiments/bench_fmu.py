@@ -1,22 +1,35 @@
 """Speed of the jaxacc FMU in a real FMI master (fmpy): the cost of each communication step.
 
 Exports the FMU of a config (default tests/data/fmu_pressure_sine_100mm.toml: the 100 mm
-accumulator on a 6 +- 1 MPa, 0.5 Hz line pressure), instantiates it with fmpy's FMU2Slave (the
-compile, or the load from the cache, happens there, timed apart), then drives it at a fixed
-communication step with the config's own input signal (tabulated before the loop: the master's
-work is not the FMU's) and times every step: setReal of the port input, doStep, getReal of
-p_hyd. Compares p_hyd with `jaxacc simulate` of the config at its sample times.
+accumulator on a 6 +- 1 MPa, 0.5 Hz line pressure) and runs it in fresh Python processes that
+import nothing but fmpy and NumPy, as a master that does not use JAX itself would: each
+instantiates the FMU with fmpy's FMU2Slave (the FMU's import of jaxacc and JAX, and the load of
+its compiled step from the persistent cache, happen there and are timed as instantiation), then
+drives it at a fixed communication step with the config's own input signal (tabulated before the
+loop: the master's work is not the FMU's) and times every step: setReal of the port input,
+doStep, getReal of p_hyd, as thread CPU, process CPU and wall time, and doStep alone (thread
+CPU). Each process runs `--repeat` instances one after the other (the first: a fresh process,
+warm disk cache; the next: the same process). Compares p_hyd with `jaxacc simulate` of the
+config at its sample times.
 
     python experiments/bench_fmu.py [--config C] [--step 1e-3] [--duration 2] [--repeat 2]
+        [--processes 2] [--async-dispatch]
 
-Prints one line per instance: instantiation, the median, p99 and max of the per-step wall time
-and of the per-step CPU time of this thread (the FMU runs its compiled step in the calling
-thread), the process CPU per step, and the error in p_hyd; writes
+`--async-dispatch` alternates the processes with ones whose master used JAX (with JAX's default
+async CPU dispatch, and the FMU's single-kernel loops) before instantiating the FMU, which then
+cannot switch async dispatch off (`jaxacc.apps.fmu.cpu_dispatch_is_synchronous`): the
+comparison, interleaved.
+
+Prints one line per instance (the load average next to it); writes
 experiments/results/bench_fmu.json.
 """
 
 import argparse
+import json
+import os
 import shutil
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -24,10 +37,10 @@ from pathlib import Path
 from common import ROOT, begin, write_results
 
 
-def _distribution(seconds):
+def _distribution(ns):
     import numpy as np
 
-    us = 1e6 * np.asarray(seconds)
+    us = np.asarray(ns) / 1e3
     return {
         "median_us": float(np.median(us)),
         "p99_us": float(np.percentile(us, 99)),
@@ -36,39 +49,101 @@ def _distribution(seconds):
     }
 
 
+def child(fmu, signal_file, out_file, step, repeat, jax_first):
+    """One master process: `repeat` instances of the FMU at `fmu` driven by the signal in
+    `signal_file`; per-step times and p_hyd to `out_file` (JSON). `jax_first`: the master uses
+    JAX (default settings) before instantiating the FMU."""
+    import fmpy
+    import numpy as np
+    from fmpy.fmi2 import FMU2Slave
+
+    if jax_first:  # as the FMU would, but for the dispatch: single-kernel loops, then JAX
+        from jaxacc.setup import enable_small_loop_kernels
+
+        enable_small_loop_kernels()
+        import jax.numpy as jnp
+
+        jnp.zeros(3).block_until_ready()  # JAX's CPU client starts here, with async dispatch
+    signal = np.load(signal_file).tolist()
+    n = len(signal)
+    md = fmpy.read_model_description(fmu)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    port = [vr["q"] if "p_line" not in vr else vr["p_line"]]
+    p_hyd = [vr["p_hyd"]]
+    unzipped = fmpy.extract(fmu)
+    runs = []
+    for rep in range(repeat):
+        load = os.getloadavg()[0]
+        t0 = time.perf_counter()
+        slave = FMU2Slave(
+            guid=md.guid,
+            unzipDirectory=unzipped,
+            modelIdentifier=md.coSimulation.modelIdentifier,
+            instanceName=f"acc{rep}",
+        )
+        slave.instantiate()
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+        t_inst = time.perf_counter() - t0
+        p = [slave.getReal(p_hyd)[0]]
+        wall, thread, process, do_step = (np.empty(n, dtype=np.int64) for _ in range(4))
+        for k in range(n):
+            w, c, pc = time.perf_counter_ns(), time.thread_time_ns(), time.process_time_ns()
+            slave.setReal(port, [signal[k]])
+            d = time.thread_time_ns()
+            slave.doStep(currentCommunicationPoint=k * step, communicationStepSize=step)
+            do_step[k] = time.thread_time_ns() - d
+            p.append(slave.getReal(p_hyd)[0])
+            process[k] = time.process_time_ns() - pc
+            thread[k] = time.thread_time_ns() - c
+            wall[k] = time.perf_counter_ns() - w
+        slave.terminate()
+        slave.freeInstance()
+        from jaxacc.apps.fmu import cpu_dispatch_is_synchronous  # the FMU imported it
+
+        runs.append(
+            {
+                "instance": rep,
+                "load_before": load,
+                "load_after": os.getloadavg()[0],
+                "instantiate_s": t_inst,
+                "synchronous_dispatch": cpu_dispatch_is_synchronous(),
+                "wall_ns": wall.tolist(),
+                "thread_ns": thread.tolist(),
+                "process_ns": process.tolist(),
+                "do_step_thread_ns": do_step.tolist(),
+                "p_hyd": p,
+            }
+        )
+    Path(out_file).write_text(json.dumps(runs))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default=str(ROOT / "tests/data/fmu_pressure_sine_100mm.toml"))
     ap.add_argument("--step", type=float, default=1e-3, help="communication step [s]")
     ap.add_argument("--duration", type=float, default=2.0, help="simulated time [s]")
-    ap.add_argument("--repeat", type=int, default=2, help="instances, one after the other")
+    ap.add_argument("--repeat", type=int, default=2, help="instances per process")
+    ap.add_argument("--processes", type=int, default=2, help="fresh master processes")
     ap.add_argument(
-        "--solver",
-        nargs="+",
-        default=None,
-        help="fixed-step methods to compare (default: the FMU's, jaxacc.apps.fmu.FMU_SOLVER); "
-        "the FMU runs in this process, so setting the module's constant before instantiating "
-        "selects its method",
+        "--async-dispatch",
+        action="store_true",
+        help="interleave processes whose master used JAX before the FMU (async dispatch)",
     )
+    ap.add_argument("--child", nargs=6, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.child:
+        fmu, signal, out, step, repeat, jax_first = args.child
+        return child(fmu, signal, out, float(step), int(repeat), jax_first == "1")
     machine = begin()
-    import jax
-
-    # as the FMU does (jaxacc/apps/fmu_slave.py), but before this script's own JAX use creates
-    # the CPU client, which reads the setting once
-    jax.config.update("jax_cpu_enable_async_dispatch", False)
-    import fmpy
     import numpy as np
-    from fmpy.fmi2 import FMU2Slave
 
     import jaxacc
-    import jaxacc.apps.fmu as fmu_module
-    from jaxacc.apps.fmu import export_fmu, port_name
+    from jaxacc.apps.fmu import export_fmu
 
     cfg = jaxacc.load_config(args.config)
-    port = port_name(cfg.params.input.quantity)
     n = int(round(args.duration / args.step))
-    signal = [float(cfg.params.input(k * args.step)) for k in range(n)]
     sol = jaxacc.simulate(cfg.model, cfg.params, cfg.settings)
     ref_t, ref_p = np.asarray(sol.ts), np.asarray(sol.states["p_hyd"])
     tmp = Path(tempfile.mkdtemp(prefix="bench_fmu_"))
@@ -77,68 +152,52 @@ def main():
         t0 = time.perf_counter()
         fmu = export_fmu(args.config, tmp / "acc.fmu")
         figures["export_s"] = time.perf_counter() - t0
-        md = fmpy.read_model_description(str(fmu))
-        vr = {v.name: v.valueReference for v in md.modelVariables}
-        unzipped = fmpy.extract(str(fmu))
-        runs = [
-            (s, rep) for s in args.solver or [fmu_module.FMU_SOLVER] for rep in range(args.repeat)
-        ]
-        for solver, rep in runs:
-            fmu_module.FMU_SOLVER = solver
-            t0 = time.perf_counter()
-            slave = FMU2Slave(
-                guid=md.guid,
-                unzipDirectory=unzipped,
-                modelIdentifier=md.coSimulation.modelIdentifier,
-                instanceName=f"acc{solver}{rep}",
-            )
-            slave.instantiate()
-            slave.setupExperiment(startTime=0.0)
-            slave.enterInitializationMode()
-            slave.exitInitializationMode()
-            t_inst = time.perf_counter() - t0
-            p = np.empty(n + 1)
-            p[0] = slave.getReal([vr["p_hyd"]])[0]
-            wall, cpu = np.empty(n), np.empty(n)
-            c0 = time.process_time()
-            for k in range(n):
-                w, c = time.perf_counter(), time.thread_time()
-                slave.setReal([vr[port]], [signal[k]])
-                slave.doStep(
-                    currentCommunicationPoint=k * args.step, communicationStepSize=args.step
-                )
-                p[k + 1] = slave.getReal([vr["p_hyd"]])[0]
-                wall[k], cpu[k] = time.perf_counter() - w, time.thread_time() - c
-            process_cpu = time.process_time() - c0
-            slave.terminate()
-            slave.freeInstance()
-            at = np.interp(ref_t, args.step * np.arange(n + 1), p)
-            err = float(np.max(np.abs(at - ref_p)) / np.max(ref_p))
-            inst = {
-                "solver": solver,
-                "instantiate_s": t_inst,
-                "steps": n,
-                "wall": _distribution(wall),
-                "thread_cpu": _distribution(cpu),
-                "process_cpu_per_step_us": 1e6 * process_cpu / n,
-                "wall_per_simulated_s": float(wall.sum()) / args.duration,
-                "p_hyd_error_of_max": err,
-            }
-            figures["instances"].append(inst)
-            w, c = inst["wall"], inst["thread_cpu"]
-            print(
-                f"{solver} instance {rep}: instantiate+initialize {t_inst:.2f} s; {n} steps of "
-                f"{args.step:g} s, per step (setReal + doStep + getReal) wall median "
-                f"{w['median_us']:.0f} us, p99 {w['p99_us']:.0f} us, max {w['max_us']:.0f} us; "
-                f"thread CPU median {c['median_us']:.0f} us, p99 {c['p99_us']:.0f} us, max "
-                f"{c['max_us']:.0f} us; process CPU {inst['process_cpu_per_step_us']:.0f} us "
-                f"per step; {inst['wall_per_simulated_s']:.3f} s wall per simulated s; p_hyd "
-                f"within {err:.2e} of the maximum pressure of simulate",
-                flush=True,
-            )
+        np.save(tmp / "signal.npy", [float(cfg.params.input(k * args.step)) for k in range(n)])
+        masters = ["fmpy only", "JAX first"] if args.async_dispatch else ["fmpy only"]
+        for proc in range(args.processes):
+            for master in masters:
+                out = tmp / f"run{proc}{master[0]}.json"
+                cmd = [sys.executable, __file__, "--child", str(fmu), str(tmp / "signal.npy")]
+                cmd += [str(out), str(args.step), str(args.repeat), str(int(master != masters[0]))]
+                subprocess.run(cmd, check=True)
+                for run in json.loads(out.read_text()):
+                    at = np.interp(ref_t, args.step * np.arange(n + 1), run.pop("p_hyd"))
+                    inst = {
+                        "process": proc,
+                        "master": master,
+                        **{k: run.pop(k) for k in list(run) if not k.endswith("_ns")},
+                        "steps": n,
+                        "wall": _distribution(run["wall_ns"]),
+                        "thread_cpu": _distribution(run["thread_ns"]),
+                        "process_cpu": _distribution(run["process_ns"]),
+                        "do_step_thread_cpu": _distribution(run["do_step_thread_ns"]),
+                        "wall_per_simulated_s": sum(run["wall_ns"]) / 1e9 / args.duration,
+                        "p_hyd_error_of_max": float(np.max(np.abs(at - ref_p)) / np.max(ref_p)),
+                    }
+                    figures["instances"].append(inst)
+                    _print(inst, args.step)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     write_results("bench_fmu", args, machine, figures)
+
+
+def _print(inst, step):
+    def dist(name):
+        d = inst[name]
+        return f"{d['median_us']:.0f} / {d['p99_us']:.0f} / {d['max_us']:.0f}"
+
+    print(
+        f"process {inst['process']} ({inst['master']}, synchronous dispatch: "
+        f"{inst['synchronous_dispatch']}) instance {inst['instance']}, load "
+        f"{inst['load_before']:.1f}-{inst['load_after']:.1f}: instantiate+initialize "
+        f"{inst['instantiate_s']:.2f} s; {inst['steps']} steps of {step:g} s, per step "
+        f"(setReal + doStep + getReal) median / p99 / max: thread CPU {dist('thread_cpu')} us, "
+        f"process CPU {dist('process_cpu')} us, wall {dist('wall')} us; doStep alone thread CPU "
+        f"{dist('do_step_thread_cpu')} us; {inst['wall_per_simulated_s']:.3f} s wall per "
+        f"simulated s; p_hyd within {inst['p_hyd_error_of_max']:.2e} of the maximum pressure "
+        "of simulate",
+        flush=True,
+    )
 
 
 if __name__ == "__main__":

@@ -1,6 +1,8 @@
 """`jaxacc export-fmu`: an FMI 2.0 co-simulation FMU, run in fmpy (a real FMI master) and
 compared with `jaxacc.simulate` on the same input."""
 
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -9,6 +11,7 @@ from helpers import CONFIGS, DATA
 
 import jaxacc
 from jaxacc.apps.cli import main
+from jaxacc.apps.fmu import cpu_dispatch_is_synchronous
 
 fmpy = pytest.importorskip("fmpy")
 pytest.importorskip("pythonfmu")
@@ -78,6 +81,58 @@ def test_fmu_in_fmpy_matches_simulate(fmu, simulate_jit):
     np.testing.assert_allclose(fmu_at["T_gas"], sol.states["T_gas"], atol=0.05)
     # The run is not trivial: the pressure swings by over 1 MPa and flow goes both ways.
     assert np.ptp(res["p_hyd"]) > 1e6 and res["q"].max() > 0 > res["q"].min()
+
+
+# A master that does not use JAX itself: a fresh Python with fmpy, 200 steps of 1 ms with the
+# line pressure changing every step; prints the median process CPU per step [s] and whether
+# JAX runs the FMU's programs in the calling thread.
+FRESH_MASTER = """
+import math, sys, time
+import fmpy
+from fmpy.fmi2 import FMU2Slave
+fmu = sys.argv[1]
+md = fmpy.read_model_description(fmu)
+vr = {v.name: v.valueReference for v in md.modelVariables}
+slave = FMU2Slave(guid=md.guid, unzipDirectory=fmpy.extract(fmu),
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="fresh")
+slave.instantiate()
+slave.setupExperiment(startTime=0.0)
+slave.enterInitializationMode()
+slave.exitInitializationMode()
+cpu = []
+for k in range(200):
+    c = time.process_time()
+    slave.setReal([vr["p_line"]], [6e6 + 1e6 * math.sin(math.pi * k * 1e-3)])
+    slave.doStep(currentCommunicationPoint=k * 1e-3, communicationStepSize=1e-3)
+    p = slave.getReal([vr["p_hyd"]])[0]
+    cpu.append(time.process_time() - c)
+from jaxacc.apps.fmu import cpu_dispatch_is_synchronous
+print(sorted(cpu)[100], cpu_dispatch_is_synchronous(work=2000), p)
+"""
+
+
+def test_fmu_in_a_fresh_master_runs_in_the_callers_thread(fmu):
+    """In a master whose first use of JAX is the FMU, the FMU's slave switches JAX's async CPU
+    dispatch off before JAX's CPU client starts (`fmu_slave.configure_process`): the probe finds
+    programs finished when their call returns, and the median process CPU per step (setReal +
+    doStep + getReal) stays under 0.5 ms (measured about 0.1 ms, docs/system.md; async
+    dispatch doubles it, the previous FMU's adaptive solve per step took 2.7 ms)."""
+    res = subprocess.run(
+        [sys.executable, "-c", FRESH_MASTER, str(fmu)], capture_output=True, text=True
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    median, synchronous, p_hyd = res.stdout.split()[-3:]
+    print(f"fresh master: {1e6 * float(median):.0f} us of process CPU per step (median)")
+    assert synchronous == "True"
+    assert float(median) < 5e-4
+    assert 4e6 < float(p_hyd) < 8e6  # it simulated: p_hyd near the line pressure
+
+
+def test_dispatch_probe_finds_async_dispatch(fmu):
+    """This process started JAX's CPU client with JAX's default async dispatch (exporting the
+    FMU, the fixture, computes with JAX; nothing before switched it off): a program of a few
+    tens of ms is not done when its call returns."""
+    assert not cpu_dispatch_is_synchronous(work=2000)
 
 
 def test_flow_input_fmu_takes_q(tmp_path):

@@ -20,6 +20,7 @@ JAX's persistent compilation cache (`jaxacc.setup`, which the FMU switches on) a
 instantiation of the same config skips it.
 """
 
+import functools
 import json
 import math
 import sys
@@ -28,6 +29,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import diffrax
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -46,6 +48,35 @@ INTERNAL_STEP = 1e-3  # [s] longest internal step of the FMU's fixed-step solver
 # dominates, so Kvaerno3 (p_hyd 1.9e-4 of the maximum pressure off simulate, Rodas4 2.5e-4) stays.
 FMU_SOLVER = FIXED_STEP_SOLVER
 NEWTON_RTOL = 1e-8  # the rtol that sets the stage equations' Newton tolerance (as the monitor)
+
+
+def cpu_dispatch_is_synchronous(work=100):
+    """Whether this process's JAX CPU client runs a program in the calling thread and returns
+    when it is done (`jax_cpu_enable_async_dispatch` off when the client was created), rather
+    than handing it to a worker thread and returning at once. Found by running `work` passes
+    of a loop over 2048 numbers (a few ms) and asking whether the result is ready when the call
+    returns: always so when synchronous; with async dispatch only if the calling thread was
+    descheduled for longer than the loop runs, so a False is certain and a True almost so.
+
+    Why it matters (docs/system.md, "The FMU"): a `Stepper.step` is one call of a ~30 us
+    program; handing it to a worker thread and waiting for it doubles the CPU per step
+    (`experiments/bench_fmu.py --async-dispatch`). Even with async dispatch the client runs a
+    program inline when XLA's cost analysis counts fewer than 1000 flops in it (a trivial
+    program; the FMU's step counts more), hence the probe's 2048-wide loop body. The setting
+    is process-wide and read once, when the client starts: the FMU's slave (`fmu_slave.py`)
+    sets it and logs a warning when the client had started with async dispatch."""
+    spin = _spin()
+    spin(1).block_until_ready()  # compiled (and the CPU client started) before the probe
+    return spin(work).is_ready()
+
+
+@functools.cache
+def _spin():
+    def passes(n):
+        body = lambda k, x: jnp.sin(x) * 0.5 + 1.0  # noqa: E731
+        return jax.lax.fori_loop(0, n, body, jnp.zeros(2048))
+
+    return jax.jit(passes)
 
 
 def port_name(quantity):
@@ -132,7 +163,8 @@ class Stepper:
         initial = lambda u, t_amb: acc.initial_state(u, t_amb) / acc.scales  # noqa: E731
         self._initial = compile_("initial", initial, f(self.u), f(self.t_amb))
         self._packed = packed
-        self._out = None
+        self._out = None  # (u, T_amb, output values) at the current state, once known
+        self._dt = self._substeps = None  # the last step size and its internal steps
         self.reset()
 
     def reset(self, time=0.0):
@@ -144,6 +176,7 @@ class Stepper:
         self._out = None
 
     def _call(self, t, dt, substeps):
+        """One call of the compiled step: the packed vector in, one NumPy array out."""
         q = self._packed
         q[self._n :] = (t, dt, self.u, self.t_amb, substeps)
         return np.asarray(self._advance(q))
@@ -151,22 +184,31 @@ class Stepper:
     def step(self, t, dt):
         """Advance from t to t + dt; False (and the state kept at t) when the solve fails
         (Newton divergence, non-finite state or cavitation: p_hyd < 0)."""
-        out = self._call(t, dt, max(1, math.ceil(dt / self.internal_step - 1e-9)))
+        if dt != self._dt:  # the internal steps of this step size, worked out once
+            self._dt, self._substeps = dt, max(1, math.ceil(dt / self.internal_step - 1e-9))
+        out = self._call(t, dt, self._substeps)
+        n = self._n
         if not out[-1]:
             self.failed = t
             self._out = None
             return False
-        self._packed[: self._n] = out[: self._n]
-        self._out = (self.u, self.t_amb, out)
+        self._packed[:n] = out[:n]
+        self._out = (self.u, self.t_amb, out[n:-1].tolist())
         self.time = t + dt
         return True
 
+    def output_values(self):
+        """`OUTPUTS` at the current state and inputs as a list of floats (SI), in that order:
+        those of the last step while the inputs are the step's, else one call (`dt = 0`)."""
+        out = self._out
+        if out is None or out[0] != self.u or out[1] != self.t_amb:
+            values = self._call(self.time, 0.0, 1)[self._n : -1].tolist()
+            self._out = out = (self.u, self.t_amb, values)
+        return out[2]
+
     def outputs(self):
         """`{name: value}` of `OUTPUTS` at the current state and inputs (SI)."""
-        if self._out is None or self._out[:2] != (self.u, self.t_amb):
-            self._out = (self.u, self.t_amb, self._call(self.time, 0.0, 1))
-        values = self._out[2][self._n : self._n + len(OUTPUTS)]
-        return dict(zip(OUTPUTS, values.tolist(), strict=True))
+        return dict(zip(OUTPUTS, self.output_values(), strict=True))
 
 
 def fmu_config(cfg):

@@ -6,20 +6,10 @@ Not imported by jaxacc itself (it needs pythonfmu at import).
 """
 
 import json
-import os
 from pathlib import Path
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
-
-# The FMU is an application: it chooses the process-wide JAX settings jaxacc needs, as the CLI
-# does (`jaxacc.setup.configure_process`: failed checks in compiled code as NaN, so that a failed
-# step is a status and the compiled step can enter JAX's persistent cache; single-kernel solver
-# loops; float64; the compilation cache), and runs CPU programs synchronously: a step is ~50 us
-# of work, and handing it to JAX's dispatch thread and waiting for it costs more than that on a
-# loaded machine (measured: ~170 us instead of ~60 us of CPU per step). JAX reads that setting
-# when it creates its CPU client: a Python master that has used JAX before instantiating the FMU
-# sets it itself (experiments/bench_fmu.py does).
-os.environ.setdefault("EQX_ON_ERROR", "nan")
+from pythonfmu.enums import Fmi2Status
 
 DESCRIPTIONS = {
     "p_line": "line pressure before the orifice [Pa]",
@@ -33,6 +23,32 @@ DESCRIPTIONS = {
     "F_friction": "seal friction force (LuGre) [N]",
 }
 
+ASYNC_WARNING = (
+    "JAX's CPU client in this process was started with async dispatch (before the FMU was "
+    "instantiated): each doStep costs about twice the CPU. Call "
+    "jax.config.update('jax_cpu_enable_async_dispatch', False) before the master's first use "
+    "of JAX"
+)
+
+
+def configure_process():
+    """The process-wide settings of an instantiated FMU, which is an application inside its
+    host's process: those of the `jaxacc` command (`jaxacc.setup.configure_process`: failed
+    checks in compiled code as NaN, so that a failed step is a status and the compiled step can
+    enter JAX's persistent cache; single-kernel solver loops; float64; the compilation cache),
+    and JAX's CPU programs run in the calling thread (`jax_cpu_enable_async_dispatch` off): a
+    step is ~30 us of compiled work, and handing it to a worker thread and waiting for it
+    doubles the CPU per step (docs/system.md, "The FMU"). JAX reads that setting, and XLA its
+    flags, once, when its CPU client starts: in a host that used JAX before (a Python master)
+    they are the host's own. Not done by pythonfmu's build-time instance (`export_fmu`), which
+    runs in the exporting process."""
+    import jax
+
+    from jaxacc.setup import configure_process as jaxacc_process
+
+    jaxacc_process()
+    jax.config.update("jax_cpu_enable_async_dispatch", False)
+
 
 class JaxaccAccumulator(Fmi2Slave):
     author = "jaxacc"
@@ -40,13 +56,19 @@ class JaxaccAccumulator(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        import jax
-
-        from jaxacc.setup import configure_process
-
-        configure_process()
-        jax.config.update("jax_cpu_enable_async_dispatch", False)
-        from jaxacc.apps.fmu import CONFIG_RESOURCE, OUTPUTS, Stepper, port_name
+        # pythonfmu instantiates the class once while building the FMU, to write
+        # modelDescription.xml; only a real instance sets up the process, compiles (once, here)
+        # and simulates.
+        real = self.instance_name != "dummyInstance"
+        if real:
+            configure_process()
+        from jaxacc.apps.fmu import (
+            CONFIG_RESOURCE,
+            OUTPUTS,
+            Stepper,
+            cpu_dispatch_is_synchronous,
+            port_name,
+        )
         from jaxacc.io.config import from_dict
 
         resources = Path(self.resources)
@@ -58,10 +80,10 @@ class JaxaccAccumulator(Fmi2Slave):
             self._port: float(p.input(0.0)),
             "T_amb": float(p.input.ambient_temperature(0.0, p.ambient)),
         }
-        # pythonfmu instantiates the class once while building the FMU, to write
-        # modelDescription.xml; only a real instance compiles (once, here) and simulates.
-        self._stepper = None if self.instance_name == "dummyInstance" else Stepper(cfg, key=text)
-        self._values = None
+        self._stepper = Stepper(cfg, key=text) if real else None
+        self.synchronous = cpu_dispatch_is_synchronous() if real else None
+        if self.synchronous is False:
+            self.log(ASYNC_WARNING, Fmi2Status.warning)
         for name in (self._port, "T_amb"):
             self.register_variable(
                 Real(
@@ -73,7 +95,7 @@ class JaxaccAccumulator(Fmi2Slave):
                     setter=lambda value, n=name: self._set_input(n, value),
                 )
             )
-        for name in OUTPUTS:
+        for i, name in enumerate(OUTPUTS):
             if name == self._port:
                 continue  # a flow-input FMU takes q as its input
             self.register_variable(
@@ -82,9 +104,15 @@ class JaxaccAccumulator(Fmi2Slave):
                     causality=Fmi2Causality.output,
                     variability=Fmi2Variability.continuous,
                     description=DESCRIPTIONS[name],
-                    getter=lambda n=name: self._get_output(n),
+                    getter=lambda i=i: self._get_output(i),
                 )
             )
+        # value reference -> index into `Stepper.output_values()`, for get_real
+        self._slot = {
+            vr: OUTPUTS.index(v.name)
+            for vr, v in self.vars.items()
+            if v.causality == Fmi2Causality.output
+        }
 
     def _get_input(self, name):
         if self._stepper is None:
@@ -94,30 +122,39 @@ class JaxaccAccumulator(Fmi2Slave):
     def _set_input(self, name, value):
         if self._stepper is None:
             self._start[name] = float(value)
-            return
-        if name == self._port:
+        elif name == self._port:
             self._stepper.u = float(value)
         else:
             self._stepper.t_amb = float(value)
-        self._values = None  # q and the friction force feed through from the inputs
 
-    def _get_output(self, name):
+    def _get_output(self, i):
+        return 0.0 if self._stepper is None else self._stepper.output_values()[i]
+
+    def get_real(self, vrs):
+        """pythonfmu's `get_real` without a Python getter per output: the outputs come from the
+        one list of the last step (`Stepper.output_values`; q and the friction force feed
+        through from the inputs, so new inputs give one call at `dt = 0`)."""
         if self._stepper is None:
-            return 0.0
-        if self._values is None:
-            self._values = self._stepper.outputs()
-        return self._values[name]
+            return super().get_real(vrs)
+        values = None
+        refs = []
+        for vr in vrs:
+            i = self._slot.get(vr)
+            if i is None:
+                refs.append(float(self.vars[vr].getter()))  # an input
+            else:
+                if values is None:
+                    values = self._stepper.output_values()
+                refs.append(values[i])
+        return refs
 
     def exit_initialization_mode(self):
         # The initial state follows from the inputs the master has set by now (docs/model.md).
         self._stepper.reset(self._stepper.time)
-        self._values = None
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         if self._stepper is not None:
             self._stepper.time = float(start_time)
 
     def do_step(self, current_time, step_size):
-        ok = self._stepper.step(current_time, step_size)
-        self._values = None
-        return ok
+        return self._stepper.step(current_time, step_size)
