@@ -147,7 +147,7 @@ def main():
     sol = jaxacc.simulate(cfg.model, cfg.params, cfg.settings)
     ref_t, ref_p = np.asarray(sol.ts), np.asarray(sol.states["p_hyd"])
     tmp = Path(tempfile.mkdtemp(prefix="bench_fmu_"))
-    figures = {"instances": []}
+    figures: dict = {"instances": []}
     try:
         t0 = time.perf_counter()
         fmu = export_fmu(args.config, tmp / "acc.fmu")

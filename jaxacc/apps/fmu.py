@@ -140,8 +140,7 @@ class Stepper:
     def __init__(self, cfg, internal_step=None, key=None):
         self.quantity = cfg.params.input.quantity
         model = replace(cfg.model, energy=False)  # the FMU's outputs need no energy integrals
-        acc = Component(model, cfg.params, self.quantity)
-        self.component = acc
+        self._component_args = (model, cfg.params, self.quantity)
         self.internal_step = INTERNAL_STEP if internal_step is None else float(internal_step)
         solver = implicit_solver(FMU_SOLVER, NEWTON_RTOL)
         p = cfg.params
@@ -159,13 +158,25 @@ class Stepper:
         def compile_(name, fn, *args):
             return compile_cached(f"fmu-{name}", fn, args, key)
 
-        self._advance = compile_("advance", lambda q: _advance(acc, solver, q), packed)
-        initial = lambda u, t_amb: acc.initial_state(u, t_amb) / acc.scales  # noqa: E731
+        def initial(u, t_amb):
+            acc = self.component
+            return acc.initial_state(u, t_amb) / acc.scales
+
+        advance = lambda q: _advance(self.component, solver, q)  # noqa: E731
+        self._advance = compile_("advance", advance, packed)
         self._initial = compile_("initial", initial, f(self.u), f(self.t_amb))
         self._packed = packed
         self._out = None  # (u, T_amb, output values) at the current state, once known
         self._dt = self._substeps = None  # the last step size and its internal steps
         self.reset()
+
+    @functools.cached_property
+    def component(self):
+        """The accumulator's `Component` (its derived parameters computed now, also while a
+        program is being traced): built only when a program is traced, so that an instance
+        whose programs come from the cache skips it (about 1 s, mostly the gas mass)."""
+        with jax.ensure_compile_time_eval():
+            return Component(*self._component_args)
 
     def reset(self, time=0.0):
         """Initial state for the current inputs, at `time` [s]."""
