@@ -99,7 +99,6 @@ def child(fmu, signal_file, out_file, step, repeat, jax_first):
             thread[k] = time.thread_time_ns() - c
             wall[k] = time.perf_counter_ns() - w
         slave.terminate()
-        slave.freeInstance()
         from jaxacc.apps.fmu import cpu_dispatch_is_synchronous  # the FMU imported it
 
         runs.append(
@@ -116,7 +115,10 @@ def child(fmu, signal_file, out_file, step, repeat, jax_first):
                 "p_hyd": p,
             }
         )
-    Path(out_file).write_text(json.dumps(runs))
+        # written before freeInstance: pythonfmu 0.6's wrapper has been seen to corrupt the
+        # heap at freeInstance or exit (NTNU-IHB/PythonFMU#228; once here, SIGABRT)
+        Path(out_file).write_text(json.dumps(runs))
+        slave.freeInstance()
 
 
 def main():
@@ -152,15 +154,31 @@ def main():
         t0 = time.perf_counter()
         fmu = export_fmu(args.config, tmp / "acc.fmu")
         figures["export_s"] = time.perf_counter() - t0
-        np.save(tmp / "signal.npy", [float(cfg.params.input(k * args.step)) for k in range(n)])
+        signal = cfg.params.input
+        np.save(tmp / "signal.npy", np.array([signal(k * args.step) for k in range(n)], float))
         masters = ["fmpy only", "JAX first"] if args.async_dispatch else ["fmpy only"]
         for proc in range(args.processes):
             for master in masters:
                 out = tmp / f"run{proc}{master[0]}.json"
                 cmd = [sys.executable, __file__, "--child", str(fmu), str(tmp / "signal.npy")]
                 cmd += [str(out), str(args.step), str(args.repeat), str(int(master != masters[0]))]
-                subprocess.run(cmd, check=True)
-                for run in json.loads(out.read_text()):
+                code = subprocess.run(cmd).returncode
+                runs = json.loads(out.read_text()) if out.exists() else []
+                if code != 0:
+                    print(
+                        f"process {proc} ({master}) exited with {code} after {len(runs)} of "
+                        f"{args.repeat} instances",
+                        flush=True,
+                    )
+                    figures.setdefault("failed_processes", []).append(
+                        {
+                            "process": proc,
+                            "master": master,
+                            "returncode": code,
+                            "instances_done": len(runs),
+                        }
+                    )
+                for run in runs:
                     at = np.interp(ref_t, args.step * np.arange(n + 1), run.pop("p_hyd"))
                     inst = {
                         "process": proc,
