@@ -107,7 +107,7 @@ for k in range(200):
     p = slave.getReal([vr["p_hyd"]])[0]
     cpu.append(time.process_time() - c)
 from jaxacc.apps.fmu import cpu_dispatch_is_synchronous
-print(sorted(cpu)[100], cpu_dispatch_is_synchronous(work=2000), p)
+print(sorted(cpu)[100], cpu_dispatch_is_synchronous(), p)
 """
 
 
@@ -130,9 +130,9 @@ def test_fmu_in_a_fresh_master_runs_in_the_callers_thread(fmu):
 
 def test_dispatch_probe_finds_async_dispatch(fmu):
     """This process started JAX's CPU client with JAX's default async dispatch (exporting the
-    FMU, the fixture, computes with JAX; nothing before switched it off): a program of a few
-    tens of ms is not done when its call returns."""
-    assert not cpu_dispatch_is_synchronous(work=2000)
+    FMU, the fixture, computes with JAX; nothing before switched it off): the calling thread
+    spends almost no CPU in the call of a program of several ms."""
+    assert not cpu_dispatch_is_synchronous()
 
 
 def test_flow_input_fmu_takes_q(tmp_path):

@@ -25,6 +25,7 @@ import json
 import math
 import sys
 import tempfile
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -50,24 +51,30 @@ FMU_SOLVER = FIXED_STEP_SOLVER
 NEWTON_RTOL = 1e-8  # the rtol that sets the stage equations' Newton tolerance (as the monitor)
 
 
-def cpu_dispatch_is_synchronous(work=100):
+def cpu_dispatch_is_synchronous(work=50):
     """Whether this process's JAX CPU client runs a program in the calling thread and returns
     when it is done (`jax_cpu_enable_async_dispatch` off when the client was created), rather
     than handing it to a worker thread and returning at once. Found by running `work` passes
-    of a loop over 2048 numbers (a few ms) and asking whether the result is ready when the call
-    returns: always so when synchronous; with async dispatch only if the calling thread was
-    descheduled for longer than the loop runs, so a False is certain and a True almost so.
+    of a loop over 2048 numbers (a few ms of CPU) and measuring
+    the calling thread's CPU time during the call: the whole program's when synchronous, tens
+    of microseconds when handed off. Thread CPU time does not count time the thread waits for
+    a core, so the answer holds on a loaded machine (whether the result is ready when the call
+    returns does not: a thread descheduled for longer than the program runs finds it done).
 
-    Why it matters (docs/system.md, "The FMU"): a `Stepper.step` is one call of a ~30 us
-    program; handing it to a worker thread and waiting for it doubles the CPU per step
-    (`experiments/bench_fmu.py --async-dispatch`). Even with async dispatch the client runs a
-    program inline when XLA's cost analysis counts fewer than 1000 flops in it (a trivial
-    program; the FMU's step counts more), hence the probe's 2048-wide loop body. The setting
-    is process-wide and read once, when the client starts: the FMU's slave (`fmu_slave.py`)
-    sets it and logs a warning when the client had started with async dispatch."""
+    Why it matters (docs/system.md, "The FMU"): a `Stepper.step` is one call of a ~30-40 us
+    program; handing it to a worker thread and waiting for it about doubles the process CPU
+    per step (`experiments/bench_fmu.py --async-dispatch`). Even with async dispatch the client
+    runs a program inline when XLA's cost analysis counts fewer than 1000 flops in it (a
+    trivial program; the FMU's step counts more), hence the probe's 2048-wide loop body. The
+    setting is process-wide and read once, when the client starts: the FMU's slave
+    (`fmu_slave.py`) sets it and logs a warning when the client had started without it."""
     spin = _spin()
     spin(1).block_until_ready()  # compiled (and the CPU client started) before the probe
-    return spin(work).is_ready()
+    start = time.thread_time()
+    out = spin(work)
+    in_call = time.thread_time() - start
+    out.block_until_ready()
+    return in_call > 5e-4  # [s] handing a program off costs ~20-50 us of the caller's CPU
 
 
 @functools.cache
