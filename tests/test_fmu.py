@@ -114,9 +114,10 @@ print(sorted(cpu)[100], cpu_dispatch_is_synchronous(), p)
 def test_fmu_in_a_fresh_master_runs_in_the_callers_thread(fmu):
     """In a master whose first use of JAX is the FMU, the FMU's slave switches JAX's async CPU
     dispatch off before JAX's CPU client starts (`fmu_slave.configure_process`): the probe finds
-    programs finished when their call returns, and the median process CPU per step (setReal +
-    doStep + getReal) stays under 0.5 ms (measured about 0.1 ms, docs/system.md; async
-    dispatch doubles it, the previous FMU's adaptive solve per step took 2.7 ms)."""
+    the calling thread doing the programs' work (async dispatch would about double the process
+    CPU per step), and the median process CPU per step (setReal + doStep + getReal) stays under
+    0.5 ms (measured about 0.1 ms, docs/system.md; a loose bound for a loaded machine, which the
+    previous FMU's adaptive solve per step, 2.7 ms, exceeds)."""
     res = subprocess.run(
         [sys.executable, "-c", FRESH_MASTER, str(fmu)], capture_output=True, text=True
     )
