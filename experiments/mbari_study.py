@@ -28,6 +28,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import mbari_delay
 import mbari_import as mi
 from common import ROOT, begin, write_results
 
@@ -110,8 +111,19 @@ def fit_jaxacc(folder, chamber, data, model, rtol, iterations, fit_t0=False):
     return result["values"], problem, result, diag
 
 
-def simulate_jaxacc(folder, chamber, data, model, values, rtol):
-    """p_gas of `model` with `values` on `data`, charged with its first measured pressure."""
+def gas_mass(cfg, values):
+    """The charge [kg] of a loaded case with `values` set (the model's own EOS: the first
+    pressure at V_gas(0) and the initial temperature)."""
+    from jaxacc.physics import parameters as P
+
+    return float(cfg.model.derived(P.set_many(cfg.params, values)).gas_mass)
+
+
+def simulate_jaxacc(folder, chamber, data, model, values, rtol, fit_mass=None):
+    """p_gas of `model` with `values` on `data`, charged with its first measured pressure.
+    With `fit_mass` (the fitting log's charge [kg]) the thermal time constant is scaled by the
+    charge ratio m / fit_mass: the gas-wall conductance m c_v / tau carries over, not tau.
+    Returns (p_gas, V_gas, status, the factor on tau)."""
     import equinox as eqx
     import numpy as np
 
@@ -124,9 +136,13 @@ def simulate_jaxacc(folder, chamber, data, model, values, rtol):
     # the charge is the log's first pressure at the ambient temperature: a fitted initial
     # temperature belongs to the fitting log only
     values = {k: v for k, v in values.items() if k != "initial.gas_temperature"}
+    scale = 1.0
+    if fit_mass is not None and "gas.thermal_time_constant" in values:
+        scale = gas_mass(cfg, values) / fit_mass
+        values["gas.thermal_time_constant"] *= scale
     params = P.set_many(cfg.params, values)
     sol = eqx.filter_jit(jaxacc.simulate)(cfg.model, params, cfg.settings)
-    return np.asarray(sol.series("p_gas")), np.asarray(sol.series("V_gas")), int(sol.status)
+    return np.asarray(sol.series("p_gas")), np.asarray(sol.series("V_gas")), int(sol.status), scale
 
 
 def polytropic(t, V, p0, n_c, n_e, r, t_amb=AMBIENT, t0=None, deadzone=DEADZONE, area=1.0):
@@ -179,24 +195,105 @@ def fit_polytropic(chamber, data, fit_t0=False):
     return sol.x, pred
 
 
-def load_log(path, every, skip=0.0, align=False):
-    """Both chambers of a log from `skip` [s] on (time from 0), every `every`-th sample; with
-    `align`, the pressure shifted back by its lag behind the position (`pressure_lag`, at the
-    log's own rate). Returns ({chamber: data}, {chamber: lag [s]})."""
+def load_log(path, every, skip=0.0, align=None, fit_t0=False):
+    """Both chambers of a log from `skip` [s] on (time from 0), every `every`-th sample, and the
+    delay of its pressure behind the position that was removed. `align`: None (no shift),
+    "correlation" (per chamber, the increment correlation `mbari_import.pressure_lag`) or "fit"
+    (one delay for both pressure channels, `mbari_delay.log_delay`, the closed-form fits with
+    the initial temperature free when `fit_t0`); the shift is taken at the log's own rate.
+    Returns ({chamber: data}, {chamber: delay [s]})."""
     import numpy as np
 
     log = mi.read_exp(path)
-    out, lags = {}, {}
+    full = {}
     for c in mi.CHAMBERS:
         d = mi.chamber(log, c)
         keep = d["t"] >= skip - 1e-9
-        d = {k: v[keep] for k, v in d.items()}
-        k = mi.pressure_lag(d) if align else 0
+        full[c] = {k: v[keep] for k, v in d.items()}
+    if align == "fit":
+        k_log = mbari_delay.log_delay(full, every, fit_t0)[0]
+    out, lags = {}, {}
+    for c, d in full.items():
+        if align == "fit":
+            k = k_log
+        elif align == "correlation":
+            k = mi.pressure_lag(d)
+        else:
+            k = 0
         lags[c] = k * float(np.mean(np.diff(d["t"])))
         d = {n: v[::every] for n, v in mi.shift_pressure(d, k).items()}
         d["t"] = d["t"] - d["t"][0]
         out[c] = d
     return out, lags
+
+
+def run_model(
+    folder,
+    chamber,
+    fit_d,
+    pred_d,
+    model,
+    rtol=1e-7,
+    iterations=30,
+    fit_t0=False,
+    tau_scaling="none",
+):
+    """Identify `model` on one chamber's fitting log `fit_d` and predict `pred_d` from its first
+    pressure sample (with `tau_scaling = "mass"`, tau or the polytropic 1/r times the ratio of
+    the charges, predicted / fitted). Returns (the table row, (p_pred, V_pred), the fit's
+    diagnostics or None for the polytropic model)."""
+    import numpy as np
+
+    from jaxacc.io.config import load
+
+    start = time.perf_counter()
+    diagnostics = None
+    if model == "polytropic":
+        q, pred = fit_polytropic(chamber, fit_d, fit_t0)
+        names = ("geometry.gas_volume", "n_c", "n_e", "r", "initial.gas_temperature")
+        values = dict(zip(names, map(float, q), strict=False))
+        t_fit = values.get("initial.gas_temperature", AMBIENT)
+        p_fit = pred(q, fit_d, t_fit)
+        area = mi.CHAMBERS[chamber][1]
+        v_pred = q[0] - area * pred_d["x"]
+        scale = 1.0
+        if tau_scaling == "mass":  # m R = p0 V0 / T0, the model's ideal gas
+            mr_fit = fit_d["p_gas"][0] * (q[0] - area * fit_d["x"][0]) / t_fit
+            scale = float(pred_d["p_gas"][0] * v_pred[0] / AMBIENT / mr_fit)
+        p_pred = pred(np.array([*q[:3], q[3] / scale, *q[4:]]), pred_d)
+        status = 0
+    else:
+        values, problem, result, diag = fit_jaxacc(
+            folder / "fit", chamber, fit_d, model, rtol, iterations, fit_t0
+        )
+        values = {k: float(v) for k, v in values.items()}
+        p_fit = np.asarray(problem.simulated(result["u"])[0]["p_gas"])
+        fit_mass = None
+        if tau_scaling == "mass":
+            fit_mass = gas_mass(load(folder / "fit" / f"{chamber}.toml"), values)
+        p_pred, v_pred, status, scale = simulate_jaxacc(
+            folder / "predict", chamber, pred_d, model, values, rtol, fit_mass
+        )
+        diagnostics = dict(
+            std=dict(zip(problem.free.keys, map(float, diag["std"]), strict=True)),
+            sigma_estimated=float(problem.experiments[0].sigma["p_gas"]),
+            reduced_chi_square=float(diag["reduced_chi_square"]),
+            whiteness=diag["whiteness"],
+            std_inflation=float(diag["std_inflation"]),
+            weak_directions=diag["weak_directions"],
+            warnings=diag["warnings"],
+            iterations=int(result["iterations"]),
+        )
+    row = dict(
+        values=values,
+        dead_volume=mi.dead_volume(chamber, values["geometry.gas_volume"]),
+        fit=errors(p_fit, fit_d["p_gas"]),
+        predict=errors(p_pred, pred_d["p_gas"]),
+        tau_scale=scale,
+        status=status,
+        seconds=time.perf_counter() - start,
+    )
+    return row, (p_pred, v_pred), diagnostics
 
 
 def main(argv=None):
@@ -220,17 +317,31 @@ def main(argv=None):
     )
     ap.add_argument(
         "--align-fit",
-        action="store_true",
-        help="shift the fitting log's pressure back by its lag behind the position",
+        nargs="?",
+        const="correlation",
+        choices=["correlation", "fit"],
+        default=None,
+        help="shift the fitting log's pressure back by its delay behind the position, found "
+        "per chamber by the increment correlation (`correlation`, the default of the bare "
+        "flag) or as one delay of the log by closed-form fits (`fit`, experiments/mbari_delay.py)",
+    )
+    ap.add_argument(
+        "--tau-scaling",
+        choices=["none", "mass"],
+        default="none",
+        help="`mass`: the predicted log's thermal time constant (the polytropic model's 1/r) "
+        "is the fitted one times the ratio of the charges, predicted / fitted (the gas-wall "
+        "conductance m c_v / tau carries over; default `none`: tau itself)",
     )
     ap.add_argument("--name", default="mbari_gas_spring")
     ap.add_argument("--figure", default=None, help="PNG path (default docs/img/<name>.png)")
     args = ap.parse_args(argv)
     machine = begin()
-    import numpy as np
 
     models = [m.strip() for m in args.models.split(",") if m.strip()]
-    fit_log, lags = load_log(args.fit_log, args.every, args.skip_fit, args.align_fit)
+    fit_log, lags = load_log(
+        args.fit_log, args.every, args.skip_fit, args.align_fit, args.fit_initial_temperature
+    )
     logs = {"fit": fit_log, "predict": load_log(args.predict_log, args.every)[0]}
     print(f"pressure lag removed from the fitting log [s]: {lags}")
     table, traces, diagnostics = {}, {}, {}
@@ -238,49 +349,22 @@ def main(argv=None):
     for chamber in mi.CHAMBERS:
         fit_d, pred_d = logs["fit"][chamber], logs["predict"][chamber]
         for model in models:
-            start = time.perf_counter()
-            if model == "polytropic":
-                q, pred = fit_polytropic(chamber, fit_d, args.fit_initial_temperature)
-                names = ("geometry.gas_volume", "n_c", "n_e", "r", "initial.gas_temperature")
-                values = dict(zip(names, map(float, q), strict=False))
-                p_fit = pred(q, fit_d, values.get("initial.gas_temperature"))
-                p_pred = pred(q, pred_d)
-                v_pred = q[0] - mi.CHAMBERS[chamber][1] * pred_d["x"]
-                status = 0
-            else:
-                values, problem, result, diag = fit_jaxacc(
-                    work / model / "fit",
-                    chamber,
-                    fit_d,
-                    model,
-                    args.rtol,
-                    args.iterations,
-                    args.fit_initial_temperature,
-                )
-                values = {k: float(v) for k, v in values.items()}
-                p_fit = np.asarray(problem.simulated(result["u"])[0]["p_gas"])
-                p_pred, v_pred, status = simulate_jaxacc(
-                    work / model / "predict", chamber, pred_d, model, values, args.rtol
-                )
-                diagnostics[f"{chamber}/{model}"] = dict(
-                    std=dict(zip(problem.free.keys, map(float, diag["std"]), strict=True)),
-                    sigma_estimated=float(problem.experiments[0].sigma["p_gas"]),
-                    reduced_chi_square=float(diag["reduced_chi_square"]),
-                    whiteness=diag["whiteness"],
-                    weak_directions=diag["weak_directions"],
-                    warnings=diag["warnings"],
-                    iterations=int(result["iterations"]),
-                )
-            row = dict(
-                values=values,
-                dead_volume=mi.dead_volume(chamber, values["geometry.gas_volume"]),
-                fit=errors(p_fit, fit_d["p_gas"]),
-                predict=errors(p_pred, pred_d["p_gas"]),
-                status=status,
-                seconds=time.perf_counter() - start,
+            row, trace, diag = run_model(
+                work / model,
+                chamber,
+                fit_d,
+                pred_d,
+                model,
+                rtol=args.rtol,
+                iterations=args.iterations,
+                fit_t0=args.fit_initial_temperature,
+                tau_scaling=args.tau_scaling,
             )
+            if diag is not None:
+                diagnostics[f"{chamber}/{model}"] = diag
+            values = row["values"]
             table[f"{chamber}/{model}"] = row
-            traces[(chamber, model)] = (p_pred, v_pred)
+            traces[(chamber, model)] = trace
             print(
                 f"{chamber:5s} {model:13s} fit RMS {row['fit']['rms']:.3f} % max "
                 f"{row['fit']['max']:.2f} %; predict RMS {row['predict']['rms']:.3f} % max "
@@ -304,6 +388,7 @@ def main(argv=None):
             table=table,
             polytropic_over_bwr_tau_predict_rms=ratio,
             fit_log_pressure_lag_removed=lags,
+            fit_log_delay_by=args.align_fit,
             diagnostics=diagnostics,
             figure=str(figure.relative_to(ROOT) if figure.is_relative_to(ROOT) else figure),
         ),

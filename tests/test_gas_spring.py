@@ -4,9 +4,10 @@ its physics against closed forms, its config checks, and the model against real 
 
 The measurement tests run on the first SHORT seconds of each log: identified on the 2021 log
 (it starts during a stroke: its first second is dropped and its initial gas temperature is
-free; its pressure lags the position and is shifted back, `mbari_import.pressure_lag`),
-predicted on the 2022 log from its first pressure sample (gas at rest: T_gas(0) = ambient),
-against the source's polytropic model fitted the same way. The full logs:
+free; its pressure channels lag the position and are shifted back, experiments/mbari_delay.py),
+predicted on the 2022 log from its first pressure sample (gas at rest: T_gas(0) = ambient; the
+thermal time constant scaled with the charge), against the source's polytropic model fitted
+the same way. The full logs:
 experiments/mbari_study.py (docs/validation.md, "Against measurements").
 """
 
@@ -166,60 +167,78 @@ def test_importer_reproduces_the_source_volumes(tmp_path, mi, capsys):
     assert "Traceback" not in capsys.readouterr().err
 
 
-def _short(log, every=2):
-    """The lower chamber over the first SHORT seconds, every `every`-th sample (5 Hz)."""
-    d = log["lower"]
+def _short(log, chamber, every=2):
+    """One chamber over the first SHORT seconds, every `every`-th sample (5 Hz)."""
+    d = log[chamber]
     keep = d["t"] <= SHORT
     return {k: v[keep][::every] for k, v in d.items()}
 
 
 @pytest.fixture(scope="module")
 def identified(tmp_path_factory, study):
-    """The lower chamber: BWR + tau (+ the initial temperature) identified on the short fit
-    log, its prediction of the short other log, and the polytropic model's of the same.
-
-    The upper chamber is left out: it misses the targets (fit 1.3 % RMS with BWR + tau on the
-    full 2021 log, prediction 4.8 %; experiments/results/mbari_gas_spring.json), see
-    docs/validation.md for why."""
+    """Both chambers: BWR + tau (+ the initial temperature) identified on the short fit log,
+    its prediction of the short other log (tau scaled with the charge: the conductance
+    m c_v / tau carries over), and the polytropic model's of the same, as
+    experiments/mbari_study.py runs them (`--align-fit fit --tau-scaling mass`). The fit log's
+    pressure is shifted back by the delay that closed-form fits of both chambers find."""
     work = tmp_path_factory.mktemp("mbari")
-    fit_log = _short(study.load_log(FIT_LOG, 1, skip=1.0, align=True)[0])
-    pred_log = _short(study.load_log(PREDICT_LOG, 1)[0])
-    values, problem, result, diag = study.fit_jaxacc(
-        work / "fit", "lower", fit_log, "bwr_tau", 1e-6, 8, fit_t0=True
-    )
-    p_fit = np.asarray(problem.simulated(result["u"])[0]["p_gas"])
-    values = {k: float(v) for k, v in values.items()}
-    p_pred = study.simulate_jaxacc(work / "pred", "lower", pred_log, "bwr_tau", values, 1e-6)[0]
-    q, poly = study.fit_polytropic("lower", fit_log, fit_t0=True)
-    return dict(
-        values=values,
-        diag=diag,
-        fit=study.errors(p_fit, fit_log["p_gas"]),
-        predict=study.errors(p_pred, pred_log["p_gas"]),
-        poly_predict=study.errors(poly(q, pred_log), pred_log["p_gas"]),
-    )
+    fit_log, delays = study.load_log(FIT_LOG, 1, skip=1.0, align="fit", fit_t0=True)
+    pred_log, none = study.load_log(PREDICT_LOG, 1, align="fit")
+    out = dict(delays=delays, predict_log_delays=none)
+    for chamber in ("upper", "lower"):
+        fit_d, pred_d = _short(fit_log, chamber), _short(pred_log, chamber)
+        runs = {
+            model: study.run_model(
+                work / chamber / model,
+                chamber,
+                fit_d,
+                pred_d,
+                model,
+                rtol=1e-6,
+                iterations=8,
+                fit_t0=True,
+                tau_scaling="mass",
+            )
+            for model in ("bwr_tau", "polytropic")
+        }
+        row, _, diag = runs["bwr_tau"]
+        out[chamber] = dict(row, diag=diag, poly=runs["polytropic"][0])
+    return out
 
 
-def test_fit_on_measured_log(identified):
+def test_pressure_delay_of_the_logs(identified, mi):
+    """The 2021 log's pressure lags its position, the 2022 log's does not: the fits' delay
+    (one for both channels) agrees within a sample (0.1 s) with the increment correlation of
+    the lower chamber, whose pressure follows the piston at once (0.3 s, `pressure_lag`)."""
+    assert identified["delays"]["upper"] == identified["delays"]["lower"]
+    assert identified["delays"]["lower"] == pytest.approx(0.3, abs=0.1 + 1e-9)
+    assert identified["predict_log_delays"] == dict(upper=0.0, lower=0.0)
+    lower = mi.chamber(mi.read_exp(FIT_LOG), "lower")
+    assert mi.pressure_lag(lower) * 0.1 == pytest.approx(0.3, abs=0.1 + 1e-9)
+
+
+@pytest.mark.parametrize("chamber", ["upper", "lower"])
+def test_fit_on_measured_log(identified, chamber):
     """The fitted pressure within 0.75 % (RMS) of the log's pressure range; a dead volume
     within the source's quoted range widened by 1.5; honest diagnostics: the residuals of a
     real log are not white, the fit says so and inflates its stds."""
-    r = identified
+    r = identified[chamber]
     assert r["fit"]["rms"] <= 0.75, r["fit"]
-    dead = r["values"]["geometry.gas_volume"] - 0.0115 * 2.03
-    assert 0.0363 / 1.5 <= dead <= 0.0546 * 1.5, dead
+    lo, hi = dict(upper=(0.0172, 0.0266), lower=(0.0363, 0.0546))[chamber]
+    assert lo / 1.5 <= r["dead_volume"] <= hi * 1.5, r["dead_volume"]
     assert any("not white" in w for w in r["diag"]["warnings"])
     # correlated residuals: the stds are inflated (fitting.diagnostics.correlation_inflation)
     assert r["diag"]["std_inflation"] > 3.0
     assert any("inflated" in w for w in r["diag"]["warnings"])
 
 
-def test_prediction_beats_the_polytropic_model(identified):
+@pytest.mark.parametrize("chamber", ["upper", "lower"])
+def test_prediction_beats_the_polytropic_model(identified, chamber):
     """The other log, from its first pressure sample: RMS within 1.5 % of its range and at
     least 3x below the source's polytropic two-exponent model identified the same way."""
-    r = identified
+    r = identified[chamber]
     assert r["predict"]["rms"] <= 1.5, r["predict"]
-    assert r["predict"]["rms"] * 3.0 <= r["poly_predict"]["rms"], (r["predict"], r["poly_predict"])
+    assert r["predict"]["rms"] * 3.0 <= r["poly"]["predict"]["rms"], (r["predict"], r["poly"])
 
 
 def test_position_measurement_checks(tmp_path, mi):
