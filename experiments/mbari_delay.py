@@ -15,11 +15,14 @@ with pv = RT, c_v = 5/2 R): with theta = T V^(gamma - 1),
 
     dtheta/dt = (T_amb V^(gamma - 1) - theta) / tau,
 
-integrated exactly over each sample interval with V^(gamma - 1) at the interval's midpoint, and
+integrated exactly over each sample interval with V^(gamma - 1) at the interval's midpoint (a
+first-order recursive filter when the samples are evenly spaced), and
 p = m R T / V with m R = p0 V0 / T0. Its free parameters are the volume at x = 0, tau and (when
 `fit_t0`) the initial temperature. It is a nuisance model for the delay only; the study's
 models are then fitted to the one shifted log.
 """
+
+import math
 
 import mbari_import as mi
 import numpy as np
@@ -29,13 +32,22 @@ GAMMA = 1.4  # c_p / c_v of nitrogen as an ideal diatomic gas
 
 def ideal_tau(t, V, p0, tau, T0, t_amb=mi.AMBIENT):
     """p [Pa] at every sample of the ideal gas + tau spring charged with p0 at V[0], T0."""
+    from scipy.signal import lfilter
+
     e = GAMMA - 1.0
     forcing = t_amb * (0.5 * (V[1:] + V[:-1])) ** e
-    decay = np.exp(-np.diff(t) / tau)
-    theta = np.empty_like(V)
-    theta[0] = T0 * V[0] ** e
-    for k in range(1, len(V)):
-        theta[k] = forcing[k - 1] + (theta[k - 1] - forcing[k - 1]) * decay[k - 1]
+    dt = np.diff(t)
+    theta0 = T0 * V[0] ** e
+    if np.allclose(dt, dt[0], rtol=1e-6, atol=0.0):  # theta[k] = a theta[k-1] + (1 - a) f
+        a = math.exp(-dt[0] / tau)
+        rest = lfilter([1.0 - a], [1.0, -a], forcing, zi=[a * theta0])[0]
+        theta = np.concatenate([[theta0], rest])
+    else:
+        decay = np.exp(-dt / tau)
+        theta = np.empty_like(V)
+        theta[0] = theta0
+        for k in range(1, len(V)):
+            theta[k] = forcing[k - 1] + (theta[k - 1] - forcing[k - 1]) * decay[k - 1]
     return p0 * V[0] / T0 * (theta / V**e) / V
 
 

@@ -16,6 +16,14 @@ Models (free parameters in brackets; the dead volume is always free, `geometry.g
   dT/dt = -r (T - T_amb); ideal gas p = m R T / V (fitted by least squares, `polytropic`).
 
     python experiments/mbari_study.py --fit-log A.exp --predict-log B.exp [--every K] [--name N]
+        [--skip-fit S] [--fit-initial-temperature] [--align-fit [correlation|fit]]
+        [--tau-scaling mass]
+
+`--align-fit fit` removes one delay of the fitting log's pressure channels behind its position
+(experiments/mbari_delay.py); `--tau-scaling mass` carries the gas-wall conductance m c_v / tau
+over to the predicted log instead of tau (tau times the ratio of the charges, predicted /
+fitted; the polytropic model's cooling rate r divided by it). Both apply to every model alike
+(docs/validation.md, "Against measurements").
 
 writes experiments/results/<name>.json and docs/img/<name>.png (pressure overlay with residuals,
 and p-V loops, measured against simulated, on the predicted log).
