@@ -217,6 +217,26 @@ def test_pressure_delay_of_the_logs(identified, mi):
     assert mi.pressure_lag(lower) * 0.1 == pytest.approx(0.3, abs=0.1 + 1e-9)
 
 
+def test_log_delay_recovers_a_known_delay(mi):
+    """`mbari_delay.log_delay` on a synthetic two-chamber log: pressures of the closed-form
+    ideal gas + tau spring (tau 6 s, dead volumes 24 L and 52 L, 200 Pa noise) driven by
+    20 s strokes at 10 Hz, delayed by 3 samples behind the position: the delay found is 3;
+    undelayed, 0."""
+    delay = _script("mbari_delay")
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 120.0, 0.1)
+    x_m = 0.1 + 1.8 * np.abs(((t / 20.0) % 2.0) - 1.0)  # triangle, 0.1-1.9 m
+    for k in (3, 0):
+        log = {}
+        for name, dead, p0 in (("upper", 0.024, 5.0e5), ("lower", 0.052, 12.0e5)):
+            x = mi.STROKE - x_m if name == "upper" else x_m
+            v_g0 = mi.gas_volume(name, dead)
+            p = delay.ideal_tau(t, v_g0 - mi.CHAMBERS[name][1] * x, p0, 6.0, mi.AMBIENT)
+            p = np.concatenate([np.full(k, p[0]), p[: len(p) - k]]) + rng.normal(0, 200.0, len(t))
+            log[name] = dict(t=t, x=x, p_gas=p)
+        assert delay.log_delay(log)[0] == k
+
+
 @pytest.mark.parametrize("chamber", ["upper", "lower"])
 def test_fit_on_measured_log(identified, chamber):
     """The fitted pressure within 0.75 % (RMS) of the log's pressure range; a dead volume
