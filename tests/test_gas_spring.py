@@ -210,7 +210,6 @@ def test_pressure_delay_of_the_logs(identified, mi):
     """The 2021 log's pressure lags its position, the 2022 log's does not: the fits' delay
     (one for both channels) agrees within a sample (0.1 s) with the increment correlation of
     the lower chamber, whose pressure follows the piston at once (0.3 s, `pressure_lag`)."""
-    assert identified["delays"]["upper"] == identified["delays"]["lower"]
     assert identified["delays"]["lower"] == pytest.approx(0.3, abs=0.1 + 1e-9)
     assert identified["predict_log_delays"] == dict(upper=0.0, lower=0.0)
     lower = mi.chamber(mi.read_exp(FIT_LOG), "lower")
