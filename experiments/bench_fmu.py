@@ -128,6 +128,7 @@ def main():
     ap.add_argument("--duration", type=float, default=2.0, help="simulated time [s]")
     ap.add_argument("--repeat", type=int, default=2, help="instances per process")
     ap.add_argument("--processes", type=int, default=2, help="fresh master processes")
+    ap.add_argument("--name", default="bench_fmu", help="results: experiments/results/NAME.json")
     ap.add_argument(
         "--async-dispatch",
         action="store_true",
@@ -196,7 +197,7 @@ def main():
                     _print(inst, args.step)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    write_results("bench_fmu", args, machine, figures)
+    write_results(args.name, args, machine, figures)
 
 
 def _print(inst, step):

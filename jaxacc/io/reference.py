@@ -138,7 +138,7 @@ GUIDE = {
         "-",
         "Kvaerno5, Rodas4",
         "an implicit diffrax solver (Kvaerno3/4/5), or Rodas4, the linearly implicit one: "
-        "2.8-5.6x faster than Kvaerno5 at equal sample error on the flow sine, and ~100x "
+        "2-5x faster than Kvaerno5 at equal sample error on the flow sine, and ~100x "
         "more accurate than its rtol (docs/performance.md)",
     ),
     "simulation.rtol": ("-", "1e-8-1e-4", "relative tolerance of the solver"),
