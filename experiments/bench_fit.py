@@ -191,9 +191,10 @@ def main():
     ap.add_argument("--solver", help="the fit's solver (default: the config's), e.g. Rodas4")
     ap.add_argument("--rtol", type=float, help="the fit's rtol with --solver")
     ap.add_argument("--modes", action="store_true")
+    ap.add_argument("--name", help="results file name (default bench_fit[_SOLVER])")
     args = ap.parse_args()
     figures = {name: run_case(name, args) for name in args.case or list(cases.CASES)}
-    name = f"bench_fit_{args.solver}" if args.solver else "bench_fit"
+    name = args.name or (f"bench_fit_{args.solver}" if args.solver else "bench_fit")
     write_results(name, args, MACHINE, figures)
 
 

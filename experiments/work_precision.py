@@ -139,6 +139,12 @@ def grid(quick):
             opt(solver="Rodas4", energy=False),
             [3e-4, 1e-4, 3e-5, 1e-5],
         ),
+        (  # the baselines' model: their 5 states, no energy integrals
+            "jaxacc Rodas4, own dense output, no energy bookkeeping",
+            "jaxacc",
+            opt(solver="Rodas4", dense_output="hermite", energy=False),
+            [1e-4, 1e-5, 3e-6, 1e-6],
+        ),
         ("jaxacc Kvaerno5 (default)", "jaxacc", opt(), k5),
         ("jaxacc Kvaerno5 diffrax cubic", "jaxacc", opt(dense_output="hermite"), k5[:3]),
         ("jaxacc Kvaerno5 chord", "jaxacc", opt(root_finder="chord"), k5[:3]),
@@ -146,7 +152,7 @@ def grid(quick):
         ("jaxacc Kvaerno3", "jaxacc", opt(solver="Kvaerno3"), k5[1:3]),
     ]
     if quick:  # Rodas4 (both dense outputs, without energies) and the default curve only
-        jx = jx[:4]
+        jx = jx[:5]
     base = [
         ("scipy Radau", "Radau", {}, [1e-4, 1e-5, 1e-6, 1e-7, 1e-8]),
         ("CVODE BDF order<=2", "CVODE2", {}, [1e-4, 1e-5, 1e-6, 1e-7]),
