@@ -101,6 +101,9 @@ def main():
         default=None,
         help="another checkout (e.g. a worktree of the previous revision) run interleaved",
     )
+    ap.add_argument(
+        "--name", default="bench_startup", help="results: experiments/results/NAME.json"
+    )
     args = ap.parse_args()
     machine = begin()
     trees = {"this": ROOT} if args.baseline is None else {"this": ROOT, "baseline": args.baseline}
@@ -118,7 +121,7 @@ def main():
             args.warm_runs,
             trees,
         )
-    write_results("bench_startup", args, machine, figures)
+    write_results(args.name, args, machine, figures)
 
 
 if __name__ == "__main__":
