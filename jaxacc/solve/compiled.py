@@ -166,13 +166,12 @@ def filter_cached(name, fn, *args, announce=None, what=None):
         where = f"{getattr(fn, '__module__', '')}.{getattr(fn, '__qualname__', repr(fn))}"
         key = _key([name, where, repr(treedef), *desc])
         path = folder / f"{name}-{key}.pkl"
-    if key not in _LOADED and announce is not None and (path is None or not path.exists()):
-        announce(compiling(what or name))
-    if key is None:
-        return eqx.filter_jit(fn)(*args)
-    if key not in _LOADED:
-        _LOADED[key] = _load(name, path, fn, leaves, treedef, is_array, arrays)
-    if _LOADED[key] is None:
+    if key not in _LOADED:  # nothing loaded in this process (no folder: never)
+        if announce is not None and (path is None or not path.exists()):
+            announce(compiling(what or name))
+        if key is not None:
+            _LOADED[key] = _load(name, path, fn, leaves, treedef, is_array, arrays)
+    if _LOADED.get(key) is None:
         return eqx.filter_jit(fn)(*args)
     call, skeleton = _LOADED[key]
     out = call(*arrays)

@@ -63,17 +63,14 @@ CC = (
 )
 
 
-def _square(rows, extra=False):
-    """Lower-triangular `rows` (row i: the coefficients of u_1 .. u_i) as a 6 x 6 table; `extra`
-    adds 1 at (5, 4): stage 6 starts from stage 5's point plus u_5."""
-    table = [list(r) + [0.0] * (6 - len(r)) for r in rows]
-    if extra:
-        table[5][4] += 1.0
-    return tuple(tuple(r) for r in table)
+def _square(rows):
+    """Lower-triangular `rows` (row i: the coefficients of u_1 .. u_i) as a 6 x 6 table."""
+    return tuple(tuple(r) + (0.0,) * (6 - len(r)) for r in rows)
 
 
-# stage i is evaluated at y0 + sum_j STAGE_A[i][j] u_j (A's row 5 repeated for stage 6, plus u_5)
-STAGE_A = _square((*A, A[4]), extra=True)
+# stage i is evaluated at y0 + sum_j STAGE_A[i][j] u_j; stage 6 starts from stage 5's point
+# plus u_5 (A's row 5, then 1)
+STAGE_A = _square((*A, (*A[4], 1.0)))
 STAGE_C = _square(CC)
 
 # the continuous extension (Hairer & Wanner's code RODAS, method 1): y(theta) = (1 - theta) y0
