@@ -30,7 +30,7 @@ import numpy as np
 from jaxacc.io.measurements import estimate_noise
 from jaxacc.physics import parameters as P
 from jaxacc.solve import PRIMAL, simulate
-from jaxacc.solve.compiled import filter_cached
+from jaxacc.solve.compiled import filter_cached, prepare
 
 from .transforms import FreeParameters, natural
 
@@ -197,7 +197,18 @@ class Problem:
     def _call(self, fn, u):
         """`fn(structure, u, batches)`, its traced program kept on disk for a later process
         (`jaxacc.solve.compiled.filter_cached`)."""
-        return filter_cached("fit", fn, self._structure, jnp.asarray(u, float), self._batches)
+        return filter_cached("fit", fn, *self._args(u))
+
+    def _args(self, u):
+        return self._structure, jnp.asarray(u, float), self._batches
+
+    def prepare(self, u, jacobian=True):
+        """Start compiling, in the background, the programs a Levenberg-Marquardt fit needs
+        (the Jacobian unless `jacobian=False`, then the residuals at a trial point) for u's
+        shape, while the caller goes on (`jaxacc.solve.compiled.prepare`): a fit's first
+        Jacobian compiles while its design points are solved."""
+        for fn in (_jacobian, _residuals) if jacobian else (_residuals,):
+            prepare("fit", fn, *self._args(u))
 
     # --- public -----------------------------------------------------------------------------
     @property

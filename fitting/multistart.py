@@ -249,6 +249,7 @@ def fit_global(
     timing = {}
     t0 = time.perf_counter()
     u_user = problem.u0()
+    problem.prepare(u_user)  # the polish's programs compile while the design is solved
     ds = data_start(problem)
     u_data = problem.u0({**problem.free.initial, **ds})
     timing["data_start"] = time.perf_counter() - t0

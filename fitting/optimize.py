@@ -116,6 +116,8 @@ def fit(
     """Minimise `problem`'s loss; returns a dict with u, values, loss, iterations, history, and
     the final residuals r and Jacobian J (for `fitting.uncertainty`).
 
+    `problem`: a `fitting.loss.Problem`, or any object with its `u0`, `residuals`, `jacobian`,
+    `values` and `free` (`prepare` is used where it exists).
     `u_start`: the starting u (default `problem.u0()`, the config's values). `minima`: the
     distinct minima of a global search (`fitting.multistart`), kept in the checkpoint and
     returned as `result["minima"]`.
@@ -128,6 +130,8 @@ def fit(
         ckpt.parent.mkdir(parents=True, exist_ok=True)
     opt = optax.adam(adam_lr)
     u0 = problem.u0() if u_start is None else np.asarray(u_start, float)
+    if hasattr(problem, "prepare"):  # `loss.Problem`: trials' residuals compile beside the
+        problem.prepare(u0, jacobian=False)  # first Jacobian (a stand-in problem may not)
     adam_state = opt.init(jnp.asarray(u0))
     treedef = jax.tree.structure(adam_state)
     state = dict(

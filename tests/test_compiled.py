@@ -1,6 +1,9 @@
 """Exported programs (`jaxacc.solve.compiled.filter_cached`): a later process loads the traced
 program instead of tracing, with the same results; static leaves and array shapes name the file;
-a program that cannot be exported runs as plain `eqx.filter_jit`."""
+a program that cannot be exported runs as plain `eqx.filter_jit`; a prepared program
+(`compiled.prepare`) is traced and compiled in the background thread and then used."""
+
+import threading
 
 import equinox as eqx
 import jax
@@ -17,11 +20,13 @@ class _Out(eqx.Module):
 
 
 traced = []
+threads = []
 
 
 def _fn(scale, x, power):
     """`power` is a static (non-array) leaf, `x` an array, `scale` a tuple of both kinds."""
     traced.append(power)
+    threads.append(threading.current_thread().name)
     a, b = scale
     return _Out(y=a * x**power + b, parts={"sum": jnp.sum(x), "n": jnp.asarray(x.shape[0])})
 
@@ -30,7 +35,9 @@ def _fn(scale, x, power):
 def folder(tmp_path, monkeypatch):
     monkeypatch.setattr(compiled, "_folder", lambda: tmp_path)
     monkeypatch.setattr(compiled, "_LOADED", {})
+    monkeypatch.setattr(compiled, "_PENDING", {})
     traced.clear()
+    threads.clear()
     return tmp_path
 
 
@@ -90,3 +97,29 @@ def test_without_a_cache_folder_nothing_is_written(tmp_path, monkeypatch):
     )
     np.testing.assert_array_equal(out.y, np.ones(2))
     assert seen == [compiled.compiling("it")] and not list(tmp_path.iterdir())
+
+
+def test_a_prepared_program_compiles_in_the_background_and_is_used(folder):
+    x = jnp.linspace(0.0, 1.0, 5)
+    scale = (jnp.asarray(2.0), 0.5)
+    compiled.prepare("t", _fn, scale, x, 3)
+    compiled.prepare("t", _fn, scale, x, 3)  # prepared already: nothing more
+    assert len(compiled._PENDING) == 1
+    seen = []
+    out = compiled.filter_cached("t", _fn, (jnp.asarray(4.0), 0.5), x, 3, announce=seen.append)
+    assert traced == [3], "traced once, by the background thread, not again by the call"
+    assert threads[0].startswith("jaxacc-compile")
+    assert compiled._PENDING == {} and len(_files(folder, "t")) == 1
+    assert seen in ([], [compiled.compiling("t")])  # announced only if still compiling
+    np.testing.assert_array_equal(out.y, 4.0 * x**3 + 0.5)
+    again = compiled.filter_cached("t", _fn, scale, x, 3)
+    np.testing.assert_array_equal(again.y, 2.0 * x**3 + 0.5)
+    assert traced == [3] and int(again.parts["n"]) == 5
+
+
+def test_prepare_without_a_cache_folder_does_nothing(monkeypatch):
+    monkeypatch.setattr(compiled, "_folder", lambda: None)
+    monkeypatch.setattr(compiled, "_PENDING", {})
+    traced.clear()
+    compiled.prepare("t", _fn, (jnp.asarray(1.0), 0.0), jnp.ones(2), 1)
+    assert compiled._PENDING == {} and traced == []

@@ -22,6 +22,7 @@ import hashlib
 import logging
 import os
 import pickle
+from concurrent.futures import ThreadPoolExecutor
 from importlib import metadata
 from pathlib import Path
 
@@ -138,21 +139,15 @@ def _compiled_now(jitted, args):
     return jitted
 
 
-_LOADED = {}  # program key -> (jitted call, output skeleton) or None: each loaded once per process
+_LOADED = {}  # program key -> (callable, output skeleton) or None: each loaded once per process
+_PENDING = {}  # program key -> Future of `_load`, started by `prepare`
+_POOL = []  # the one background thread that compiles prepared programs (created on first use)
 
 
-def filter_cached(name, fn, *args, announce=None, what=None):
-    """`eqx.filter_jit(fn)(*args)` with the traced program kept on disk: the arrays among the
-    leaves of `args` are the program's inputs, every other leaf is static (as for
-    `eqx.filter_jit`) and, with the tree structure, the arrays' shapes and dtypes, `name`, the
-    function's qualified name, the jaxacc sources and the library versions, names the file
-    (`_key`). The first process that
-    meets a program traces and exports it; a later one loads it, so it skips the tracing (10-25 s
-    for a batched solve with its sensitivities, measured) and its XLA compile hits the
-    persistent compilation cache. A process loads each program once (`_LOADED`).
-    `announce(message)`, if given, is called before a compile from scratch (`what` is being
-    compiled). Without a cache folder, or when exporting fails (a host callback), it is plain
-    `eqx.filter_jit(fn)`."""
+def _describe(name, fn, args):
+    """(key, path, leaves, treedef, is_array, arrays) of the program `fn(*args)`: the arrays
+    among the leaves of `args` are its inputs, every other leaf is static; key and path are
+    None without a cache folder."""
     folder = _folder()
     leaves, treedef = jax.tree.flatten(args)
     is_array = [isinstance(leaf, (jax.Array, np.ndarray)) for leaf in leaves]
@@ -166,10 +161,32 @@ def filter_cached(name, fn, *args, announce=None, what=None):
         where = f"{getattr(fn, '__module__', '')}.{getattr(fn, '__qualname__', repr(fn))}"
         key = _key([name, where, repr(treedef), *desc])
         path = folder / f"{name}-{key}.pkl"
+    return key, path, leaves, treedef, is_array, arrays
+
+
+def filter_cached(name, fn, *args, announce=None, what=None):
+    """`eqx.filter_jit(fn)(*args)` with the traced program kept on disk: the arrays among the
+    leaves of `args` are the program's inputs, every other leaf is static (as for
+    `eqx.filter_jit`) and, with the tree structure, the arrays' shapes and dtypes, `name`, the
+    function's qualified name, the jaxacc sources and the library versions, names the file
+    (`_key`). The first process that
+    meets a program traces and exports it; a later one loads it, so it skips the tracing (10-25 s
+    for a batched solve with its sensitivities, measured) and its XLA compile hits the
+    persistent compilation cache. A process loads each program once (`_LOADED`); one that
+    `prepare` started is waited for.
+    `announce(message)`, if given, is called before a compile from scratch (`what` is being
+    compiled). Without a cache folder, or when exporting fails (a host callback), it is plain
+    `eqx.filter_jit(fn)`."""
+    key, path, leaves, treedef, is_array, arrays = _describe(name, fn, args)
     if key not in _LOADED:  # nothing loaded in this process (no folder: never)
-        if announce is not None and (path is None or not path.exists()):
+        pending = _PENDING.pop(key, None)
+        if announce is not None and (
+            not pending.done() if pending is not None else path is None or not path.exists()
+        ):
             announce(compiling(what or name))
-        if key is not None:
+        if pending is not None:
+            _LOADED[key] = pending.result()
+        elif key is not None:
             _LOADED[key] = _load(name, path, fn, leaves, treedef, is_array, arrays)
     if _LOADED.get(key) is None:
         return eqx.filter_jit(fn)(*args)
@@ -178,11 +195,32 @@ def filter_cached(name, fn, *args, announce=None, what=None):
     return jax.tree.map(lambda i: out[i], skeleton)
 
 
-def _load(name, path, fn, leaves, treedef, is_array, arrays):
+def prepare(name, fn, *args):
+    """Start making the program of `filter_cached(name, fn, *args)` (loading or tracing it, and
+    its XLA compile) in a background thread, and return at once; that later call waits for it.
+    A command that will need several programs prepares its later ones first, so that they
+    compile while it traces, compiles and runs its first: XLA releases Python's lock while it
+    compiles, and a compile uses one core (measured on 2 cores, two simulations: 5.5 s for both
+    compiled in two threads against 8.8-9.4 s one after the other; `docs/performance.md`). One
+    thread compiles the prepared programs in turn. Does nothing without a cache folder, or when
+    the program is loaded or prepared already. A process that ends (or fails) before it calls
+    `filter_cached` waits for the prepared compile on exit."""
+    key, path, leaves, treedef, is_array, arrays = _describe(name, fn, args)
+    if key is None or key in _LOADED or key in _PENDING:
+        return
+    if not _POOL:
+        _POOL.append(ThreadPoolExecutor(1, thread_name_prefix="jaxacc-compile"))
+    _PENDING[key] = _POOL[0].submit(
+        _load, name, path, fn, leaves, treedef, is_array, arrays, compile_now=True
+    )
+
+
+def _load(name, path, fn, leaves, treedef, is_array, arrays, compile_now=False):
     """(jitted call of the program at `path`, its output skeleton), exported there first when it
     is not; None when exporting or loading fails (logged). The skeleton is the output with each
     array replaced by its index among the program's outputs: a plain object that pickles (a
-    tree definition holding equinox modules does not survive pickling)."""
+    tree definition holding equinox modules does not survive pickling). `compile_now`: the
+    call is the program compiled here for `arrays`' shapes (`prepare`)."""
     try:
         from jax import export
 
@@ -199,7 +237,8 @@ def _load(name, path, fn, leaves, treedef, is_array, arrays):
             return export.export(jax.jit(flat))(*arrays).serialize(), skeletons[0]
 
         blob, skeleton = _load_or_export(path, export_fn)
-        return jax.jit(export.deserialize(bytearray(blob)).call), skeleton
+        call = jax.jit(export.deserialize(bytearray(blob)).call)
+        return (call.lower(*arrays).compile() if compile_now else call), skeleton
     except Exception as e:  # noqa: BLE001 - any failure of the cache falls back to the plain path
         logging.getLogger(__name__).info(
             "exported-program cache not used for %s (%s: %s); compiling directly",
