@@ -1,6 +1,7 @@
 """`jaxacc export-fmu`: an FMI 2.0 co-simulation FMU, run in fmpy (a real FMI master) and
 compared with `jaxacc.simulate` on the same input."""
 
+import ctypes
 import subprocess
 import sys
 import time
@@ -134,6 +135,46 @@ def test_dispatch_probe_finds_async_dispatch(fmu):
     FMU, the fixture, computes with JAX; nothing before switched it off): the calling thread
     spends almost no CPU in the call of a program of several ms."""
     assert not cpu_dispatch_is_synchronous()
+
+
+def _thread_states():
+    """The number of Python thread states of this interpreter (CPython's C API)."""
+    api = ctypes.pythonapi
+    api.PyInterpreterState_Get.restype = ctypes.c_void_p
+    api.PyInterpreterState_ThreadHead.restype = ctypes.c_void_p
+    api.PyInterpreterState_ThreadHead.argtypes = [ctypes.c_void_p]
+    api.PyThreadState_Next.restype = ctypes.c_void_p
+    api.PyThreadState_Next.argtypes = [ctypes.c_void_p]
+    n, ts = 0, api.PyInterpreterState_ThreadHead(api.PyInterpreterState_Get())
+    while ts:
+        n, ts = n + 1, api.PyThreadState_Next(ts)
+    return n
+
+
+def _in_a_native_thread(fn):
+    """Run `fn` in a thread that Python did not start (pthread_create, as a C master's thread),
+    entered as pythonfmu's wrapper enters Python: ctypes' callback, inside PyGILState_Ensure ...
+    PyGILState_Release, which creates a thread state there and deletes it at the end."""
+    libc = ctypes.CDLL(None)
+    start = ctypes.CFUNCTYPE(ctypes.c_void_p, ctypes.c_void_p)(lambda _: fn())
+    thread = ctypes.c_ulong()
+    assert libc.pthread_create(ctypes.byref(thread), None, start, None) == 0
+    assert libc.pthread_join(thread, None) == 0
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="pthread_create via libc")
+def test_slave_keeps_a_foreign_threads_python_state():
+    """`fmu_slave.keep_thread_state` keeps the Python thread state of a thread that Python did
+    not start beyond the call that created it (pythonfmu's wrapper would otherwise create and
+    delete one at every FMI call from a C master: about twice the CPU per step, docs/system.md);
+    without it the call's thread state is gone when the call returns."""
+    from jaxacc.apps import fmu_slave
+
+    before = _thread_states()
+    _in_a_native_thread(lambda: None)
+    assert _thread_states() == before  # created and deleted with the call
+    _in_a_native_thread(fmu_slave.keep_thread_state)
+    assert _thread_states() == before + 1  # kept after the call returned
 
 
 def test_flow_input_fmu_takes_q(tmp_path):

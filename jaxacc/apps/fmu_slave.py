@@ -5,7 +5,9 @@ imports it in the Python that the FMI tool embeds, which must have jaxacc instal
 Not imported by jaxacc itself (it needs pythonfmu at import).
 """
 
+import ctypes
 import json
+import threading
 from pathlib import Path
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
@@ -50,6 +52,29 @@ def configure_process():
     jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 
+_KEPT = threading.local()  # `kept` is set in a thread state that `keep_thread_state` kept
+
+
+def keep_thread_state():
+    """Keep the calling thread's Python thread state for the rest of the process.
+
+    pythonfmu's wrapper runs every FMI call (setReal, doStep, getReal) inside
+    `PyGILState_Ensure()` ... `PyGILState_Release()`. In a thread that Python did not start (a
+    C or C++ master's thread: an HIL rig, a co-simulation tool) that pair creates a new thread
+    state at each call and deletes it at its end, and what Python and the libraries keep per
+    thread state is built again every time: measured in a minimal C master
+    (`experiments/bench_fmu.py --c-master`), a step (setReal + doStep + getReal) then costs
+    about twice the thread CPU (docs/system.md, "The FMU"). One extra `PyGILState_Ensure()`,
+    never released, keeps the thread state: pythonfmu's `Release` no longer reaches the count
+    that deletes it. In a thread Python started (fmpy's master) the state is kept anyway and
+    this only raises the count. The FMU's effect on its host: each thread that calls the FMU
+    keeps a Python thread state (a few kB) until the process ends, also after the FMU is freed.
+    Whether it was kept is a `threading.local` flag, which lives and dies with the thread state."""
+    if not getattr(_KEPT, "kept", False):
+        ctypes.pythonapi.PyGILState_Ensure()
+        _KEPT.kept = True
+
+
 class JaxaccAccumulator(Fmi2Slave):
     author = "jaxacc"
     description = "Piston-type hydro-pneumatic accumulator (jaxacc, Kinnunen et al. model)"
@@ -61,6 +86,7 @@ class JaxaccAccumulator(Fmi2Slave):
         # and simulates.
         real = self.instance_name != "dummyInstance"
         if real:
+            keep_thread_state()
             configure_process()
         from jaxacc.apps.fmu import (
             CONFIG_RESOURCE,
@@ -150,6 +176,7 @@ class JaxaccAccumulator(Fmi2Slave):
 
     def exit_initialization_mode(self):
         # The initial state follows from the inputs the master has set by now (docs/model.md).
+        keep_thread_state()
         self._stepper.reset(self._stepper.time)
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
@@ -157,4 +184,5 @@ class JaxaccAccumulator(Fmi2Slave):
             self._stepper.time = float(start_time)
 
     def do_step(self, current_time, step_size):
+        keep_thread_state()  # a master may step from another thread than it instantiated in
         return self._stepper.step(current_time, step_size)
