@@ -8,12 +8,18 @@ its compiled step from the persistent cache, happen there and are timed as insta
 drives it at a fixed communication step with the config's own input signal (tabulated before the
 loop: the master's work is not the FMU's) and times every step: setReal of the port input,
 doStep, getReal of p_hyd, as thread CPU, process CPU and wall time, and doStep alone (thread
-CPU). Each process runs `--repeat` instances one after the other (the first: a fresh process,
-warm disk cache; the next: the same process). Compares p_hyd with `jaxacc simulate` of the
-config at its sample times.
+CPU); and a fixed JAX-free workload before and after each instance's steps (the machine's speed
+then: this VM runs it at two speeds ~1.8x apart). Each process runs `--repeat` instances one
+after the other (the first: a fresh process, warm disk cache; the next: the same process).
+Compares p_hyd with `jaxacc simulate` of the config at its sample times.
 
     python experiments/bench_fmu.py [--config C] [--step 1e-3] [--duration 2] [--repeat 2]
-        [--processes 2] [--async-dispatch]
+        [--processes 2] [--async-dispatch] [--c-master] [--name NAME]
+
+`--c-master` interleaves two processes of a minimal C master (experiments/fmu_c_master.c, built
+here with `cc`; Linux), one instance each: the FMU as exported, and a copy whose slave does not
+keep the calling thread's Python thread state (`fmu_slave.keep_thread_state`; pythonfmu's
+wrapper then creates and deletes one at every FMI call of a thread Python did not start).
 
 `--async-dispatch` alternates the processes with ones whose master used JAX (with JAX's default
 async CPU dispatch, and the FMU's single-kernel loops) before instantiating the FMU, which then
@@ -21,7 +27,7 @@ cannot switch async dispatch off (`jaxacc.apps.fmu.cpu_dispatch_is_synchronous`)
 comparison, interleaved.
 
 Prints one line per instance (the load average next to it); writes
-experiments/results/bench_fmu.json.
+experiments/results/NAME.json (default bench_fmu).
 """
 
 import argparse
@@ -36,6 +42,8 @@ from pathlib import Path
 
 from common import ROOT, begin, write_results
 
+C_BASELINE = "C master, thread state not kept"
+
 
 def _distribution(ns):
     import numpy as np
@@ -47,6 +55,24 @@ def _distribution(ns):
         "max_us": float(us.max()),
         "mean_us": float(us.mean()),
     }
+
+
+def _reference_us(reps=200):
+    """Median thread CPU [us] of a fixed JAX-free workload (50 small NumPy dot products in a
+    Python loop): the machine's speed at that moment. This 2-core VM runs the same workload at
+    two speeds about 1.8x apart, switching every few seconds (docs/system.md, "The FMU"), so a
+    per-step figure is read next to this one."""
+    import numpy as np
+
+    a = np.linspace(0.0, 1.0, 64)
+    times = np.empty(reps, dtype=np.int64)
+    for k in range(reps):
+        c = time.thread_time_ns()
+        x = 0.0
+        for j in range(50):
+            x += float(np.dot(a, a)) * j
+        times[k] = time.thread_time_ns() - c
+    return float(np.median(times)) / 1e3
 
 
 def child(fmu, signal_file, out_file, step, repeat, jax_first):
@@ -87,6 +113,7 @@ def child(fmu, signal_file, out_file, step, repeat, jax_first):
         slave.exitInitializationMode()
         t_inst = time.perf_counter() - t0
         p = [slave.getReal(p_hyd)[0]]
+        reference_before = _reference_us()
         wall, thread, process, do_step = (np.empty(n, dtype=np.int64) for _ in range(4))
         for k in range(n):
             w, c, pc = time.perf_counter_ns(), time.thread_time_ns(), time.process_time_ns()
@@ -98,6 +125,7 @@ def child(fmu, signal_file, out_file, step, repeat, jax_first):
             process[k] = time.process_time_ns() - pc
             thread[k] = time.thread_time_ns() - c
             wall[k] = time.perf_counter_ns() - w
+        reference_after = _reference_us()
         slave.terminate()
         from jaxacc.apps.fmu import cpu_dispatch_is_synchronous  # the FMU imported it
 
@@ -108,6 +136,7 @@ def child(fmu, signal_file, out_file, step, repeat, jax_first):
                 "load_after": os.getloadavg()[0],
                 "instantiate_s": t_inst,
                 "synchronous_dispatch": cpu_dispatch_is_synchronous(),
+                "reference_us": [reference_before, reference_after],
                 "wall_ns": wall.tolist(),
                 "thread_ns": thread.tolist(),
                 "process_ns": process.tolist(),
@@ -119,6 +148,94 @@ def child(fmu, signal_file, out_file, step, repeat, jax_first):
         # heap at freeInstance or exit (NTNU-IHB/PythonFMU#228; once here, SIGABRT)
         Path(out_file).write_text(json.dumps(runs))
         slave.freeInstance()
+
+
+def build_c_master(folder):
+    """Compile experiments/fmu_c_master.c (with fmpy's copy of the FMI headers) into `folder`;
+    its path, or None (with the reason printed) where there is no C compiler or not Linux."""
+    import fmpy
+
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None or not sys.platform.startswith("linux"):
+        print("--c-master: needs Linux and a C compiler (cc); skipped", flush=True)
+        return None
+    exe = Path(folder) / "fmu_c_master"
+    headers = Path(fmpy.__file__).parent / "c-code"
+    source = Path(__file__).with_name("fmu_c_master.c")
+    subprocess.run([cc, "-O2", f"-I{headers}", "-o", str(exe), str(source), "-ldl"], check=True)
+    return exe
+
+
+def without_kept_thread_state(fmu, out):
+    """A copy of the FMU at `fmu` whose slave does not keep the calling thread's Python thread
+    state (`fmu_slave.keep_thread_state` made a no-op): the baseline of `--c-master`."""
+    import zipfile
+
+    script = "resources/jaxacc_accumulator.py"
+    keep = "        ctypes.pythonapi.PyGILState_Ensure()\n"
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename == script:
+                text = data.decode()
+                if keep not in text:
+                    raise RuntimeError(f"{script}: keep_thread_state's call not found")
+                data = text.replace(keep, "        pass  # baseline: not kept\n").encode()
+            dst.writestr(item, data)
+    return out
+
+
+def c_master(exe, fmu, signal, out_file, step):
+    """One C master process (`build_c_master`) driving one instance of the FMU at `fmu` with the
+    values of `signal`; (return code, the run as `child` writes it, or None). The embedded
+    Python is this one: its shared library preloaded (the FMU's wrapper expects the host to
+    provide it), its prefix and this process's `sys.path` (the checkout first)."""
+    import sysconfig
+
+    import fmpy
+    import numpy as np
+
+    md = fmpy.read_model_description(fmu)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    port = vr["p_line"] if "p_line" in vr else vr["q"]
+    unzipped = Path(fmpy.extract(fmu))
+    library = unzipped / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
+    signal_txt = Path(out_file).with_suffix(".in")
+    np.savetxt(signal_txt, signal)
+    libpython = Path(sysconfig.get_config_var("LIBDIR")) / sysconfig.get_config_var("LDLIBRARY")
+    path = [str(ROOT)] + [p for p in sys.path if p and Path(p).is_dir()]
+    env = dict(
+        os.environ,
+        LD_PRELOAD=str(libpython),
+        PYTHONHOME=sys.base_prefix,
+        PYTHONPATH=os.pathsep.join(path),
+    )
+    cmd = [str(exe), str(library), (unzipped / "resources").as_uri(), md.guid, str(port)]
+    cmd += [str(vr["p_hyd"]), repr(step), str(signal_txt), str(out_file)]
+    load = os.getloadavg()[0]
+    reference_before = _reference_us()
+    code = subprocess.run(cmd, env=env).returncode
+    reference_after = _reference_us()
+    lines = Path(out_file).read_text().split("\n") if Path(out_file).exists() else []
+    rows = [line.split() for line in lines if line]
+    shutil.rmtree(unzipped, ignore_errors=True)
+    if len(rows) != len(signal) + 1:
+        return code, None
+    inst_s, p0 = rows[0]
+    cols = list(zip(*rows[1:], strict=True))
+    return code, {
+        "instance": 0,
+        "load_before": load,
+        "load_after": os.getloadavg()[0],
+        "instantiate_s": float(inst_s),
+        "synchronous_dispatch": None,  # not observable from C
+        "reference_us": [reference_before, reference_after],
+        "wall_ns": [int(x) for x in cols[2]],
+        "thread_ns": [int(x) for x in cols[0]],
+        "process_ns": [int(x) for x in cols[1]],
+        "do_step_thread_ns": [int(x) for x in cols[3]],
+        "p_hyd": [float(p0)] + [float(x) for x in cols[4]],
+    }
 
 
 def main():
@@ -133,6 +250,11 @@ def main():
         "--async-dispatch",
         action="store_true",
         help="interleave processes whose master used JAX before the FMU (async dispatch)",
+    )
+    ap.add_argument(
+        "--c-master",
+        action="store_true",
+        help="interleave a C master process (experiments/fmu_c_master.c, one instance each)",
     )
     ap.add_argument("--child", nargs=6, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -157,18 +279,30 @@ def main():
         figures["export_s"] = time.perf_counter() - t0
         signal = cfg.params.input
         np.save(tmp / "signal.npy", np.array([signal(k * args.step) for k in range(n)], float))
-        masters = ["fmpy only", "JAX first"] if args.async_dispatch else ["fmpy only"]
+        exe = build_c_master(tmp) if args.c_master else None
+        masters = ["fmpy only"] + ["C master", C_BASELINE] * (exe is not None)
+        baseline = without_kept_thread_state(fmu, tmp / "baseline.fmu") if exe else None
+        masters += ["JAX first"] * args.async_dispatch
         for proc in range(args.processes):
             for master in masters:
                 out = tmp / f"run{proc}{master[0]}.json"
-                cmd = [sys.executable, __file__, "--child", str(fmu), str(tmp / "signal.npy")]
-                cmd += [str(out), str(args.step), str(args.repeat), str(int(master != masters[0]))]
-                code = subprocess.run(cmd).returncode
-                runs = json.loads(out.read_text()) if out.exists() else []
+                if master.startswith("C master"):
+                    values = np.load(tmp / "signal.npy")
+                    which = fmu if master == "C master" else baseline
+                    txt = tmp / f"run{proc}{len(master)}.txt"
+                    code, run = c_master(exe, which, values, txt, args.step)
+                    runs = [] if run is None else [run]
+                else:
+                    cmd = [sys.executable, __file__, "--child", str(fmu), str(tmp / "signal.npy")]
+                    cmd += [str(out), str(args.step), str(args.repeat)]
+                    cmd += [str(int(master == "JAX first"))]
+                    code = subprocess.run(cmd).returncode
+                    runs = json.loads(out.read_text()) if out.exists() else []
+                expected = 1 if master.startswith("C master") else args.repeat
                 if code != 0:
                     print(
                         f"process {proc} ({master}) exited with {code} after {len(runs)} of "
-                        f"{args.repeat} instances",
+                        f"{expected} instances",
                         flush=True,
                     )
                     figures.setdefault("failed_processes", []).append(
@@ -205,6 +339,7 @@ def _print(inst, step):
         d = inst[name]
         return f"{d['median_us']:.0f} / {d['p99_us']:.0f} / {d['max_us']:.0f}"
 
+    ref = inst["reference_us"]
     print(
         f"process {inst['process']} ({inst['master']}, synchronous dispatch: "
         f"{inst['synchronous_dispatch']}) instance {inst['instance']}, load "
@@ -212,7 +347,8 @@ def _print(inst, step):
         f"{inst['instantiate_s']:.2f} s; {inst['steps']} steps of {step:g} s, per step "
         f"(setReal + doStep + getReal) median / p99 / max: thread CPU {dist('thread_cpu')} us, "
         f"process CPU {dist('process_cpu')} us, wall {dist('wall')} us; doStep alone thread CPU "
-        f"{dist('do_step_thread_cpu')} us; {inst['wall_per_simulated_s']:.3f} s wall per "
+        f"{dist('do_step_thread_cpu')} us; reference workload {ref[0]:.0f} / {ref[1]:.0f} us "
+        f"before / after; {inst['wall_per_simulated_s']:.3f} s wall per "
         f"simulated s; p_hyd within {inst['p_hyd_error_of_max']:.2e} of the maximum pressure "
         "of simulate",
         flush=True,
