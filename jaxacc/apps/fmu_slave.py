@@ -64,11 +64,12 @@ def keep_thread_state():
     state at each call and deletes it at its end, and what Python and the libraries keep per
     thread state is built again every time: measured in a minimal C master
     (`experiments/bench_fmu.py --c-master`), a step (setReal + doStep + getReal) then costs
-    about twice the thread CPU (docs/system.md, "The FMU"). One extra `PyGILState_Ensure()`,
+    1.7-3x the thread CPU (docs/system.md, "The FMU"). One extra `PyGILState_Ensure()`,
     never released, keeps the thread state: pythonfmu's `Release` no longer reaches the count
     that deletes it. In a thread Python started (fmpy's master) the state is kept anyway and
     this only raises the count. The FMU's effect on its host: each thread that calls the FMU
-    keeps a Python thread state (a few kB) until the process ends, also after the FMU is freed.
+    keeps a Python thread state (some 20 kB with its frame stack) until the process ends, also
+    after the FMU is freed.
     Whether it was kept is a `threading.local` flag, which lives and dies with the thread state."""
     if not getattr(_KEPT, "kept", False):
         ctypes.pythonapi.PyGILState_Ensure()
