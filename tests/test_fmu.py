@@ -166,7 +166,7 @@ def _in_a_native_thread(fn):
 def test_slave_keeps_a_foreign_threads_python_state():
     """`fmu_slave.keep_thread_state` keeps the Python thread state of a thread that Python did
     not start beyond the call that created it (pythonfmu's wrapper would otherwise create and
-    delete one at every FMI call from a C master: about twice the CPU per step, docs/system.md);
+    delete one at every FMI call from a C master: 1.7-3x the CPU per step, docs/system.md);
     without it the call's thread state is gone when the call returns."""
     from jaxacc.apps import fmu_slave
 
