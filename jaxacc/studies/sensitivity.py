@@ -18,7 +18,7 @@ import numpy as np
 from ..physics import parameters
 from ..solve import PRIMAL, Status, simulate
 from ..solve import metrics as M
-from ..solve.compiled import filter_cached, prepare
+from ..solve.compiled import filter_cached
 
 
 def fmt(v):
@@ -39,34 +39,14 @@ def _value_and_jacobian(model, settings, keys, params, x):
     return jax.jacfwd(f, has_aux=True)(x)
 
 
-def _program(cfg, keys):
-    """The arguments of the sensitivities' program (`_value_and_jacobian`) at the nominal point
-    of `keys`."""
-    x0 = jnp.array([parameters.get(cfg.params, k) for k in keys])
-    return (
-        "sensitivities",
-        _value_and_jacobian,
-        cfg.model,
-        cfg.settings,
-        tuple(keys),
-        cfg.params,
-        x0,
-    )
-
-
-def prepare_sensitivities(cfg, keys):
-    """Start compiling `local_sensitivities(cfg, keys)`'s program in the background
-    (`jaxacc.solve.compiled.prepare`): a Monte Carlo study compiles it while its samples run."""
-    prepare(*_program(cfg, keys))
-
-
 def local_sensitivities(cfg, keys):
     """`(x0, metrics, jacobian, status)` at the nominal point `x0` of `keys`: `{metric: value}`,
     `{metric: [d metric / d key for key in keys]}` by forward-mode autodiff through the solver
     (`jax.jacfwd`, `diffrax.ForwardMode`), and the nominal solve's status code."""
-    program = _program(cfg, keys)
-    x0 = program[-1]
-    jac, (val, status) = filter_cached(*program)
+    x0 = jnp.array([parameters.get(cfg.params, k) for k in keys])
+    jac, (val, status) = filter_cached(
+        "sensitivities", _value_and_jacobian, cfg.model, cfg.settings, tuple(keys), cfg.params, x0
+    )
     return (
         np.asarray(x0),
         {k: np.asarray(v) for k, v in val.items()},
