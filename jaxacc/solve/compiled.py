@@ -200,11 +200,12 @@ def prepare(name, fn, *args):
     its XLA compile) in a background thread, and return at once; that later call waits for it.
     A command that will need several programs prepares its later ones first, so that they
     compile while it traces, compiles and runs its first: XLA releases Python's lock while it
-    compiles, and a compile uses one core (measured on 2 cores, two simulations: 5.5 s for both
-    compiled in two threads against 8.8-9.4 s one after the other; `docs/performance.md`). One
-    thread compiles the prepared programs in turn. Does nothing without a cache folder, or when
-    the program is loaded or prepared already. A process that ends (or fails) before it calls
-    `filter_cached` waits for the prepared compile on exit."""
+    compiles (measured on 2 cores, two simulations: 5.5 s for both compiled in two threads
+    against 8.8-9.4 s one after the other; the cold fit 148 -> 141 s, docs/performance.md,
+    "Fit"). One thread compiles the prepared programs in turn, for the default device. Does
+    nothing without a cache folder, or when the program is loaded or prepared already. A
+    process that ends (or fails) before it calls `filter_cached` waits for the prepared
+    compile on exit."""
     key, path, leaves, treedef, is_array, arrays = _describe(name, fn, args)
     if key is None or key in _LOADED or key in _PENDING:
         return
