@@ -15,7 +15,7 @@ from helpers import ROOT, short
 import jaxacc
 from jaxacc.studies import montecarlo, sampling
 from jaxacc.studies.batch import TRACKED, Batch
-from jaxacc.studies.montecarlo import BINS, QuantileSketch
+from jaxacc.studies.montecarlo import BINS, QuantileSketch, spearman
 
 N, SEED, BLOCK = 12, 3, 4
 FILES = ("samples.csv", "bands.csv")
@@ -228,3 +228,43 @@ def test_draws_breaking_a_config_rule_are_invalid_and_not_in_the_bands(mc_config
     assert res["n_ok"] == n_ok and res["n_failed"] == N - n_ok
     bands = np.genfromtxt(tmp_path / "bands.csv", delimiter=",", names=True)
     assert np.all(bands["n_samples"] == n_ok)
+
+
+# --- rank correlations -------------------------------------------------------------------------
+def _ranks(v):
+    """Average ranks from the definition (1-based; ties share the mean of their places)."""
+    return np.array([np.sum(v < x) + (np.sum(v == x) + 1) / 2 for x in v])
+
+
+def test_spearman_ties_take_their_average_rank():
+    # average ranks [1.5, 1.5, 3] and [2, 1, 3]: Pearson sqrt(3)/2 (ordinal ranks gave 0.5)
+    assert spearman([1.0, 1.0, 2.0], [2.0, 1.0, 3.0]) == pytest.approx(np.sqrt(3) / 2, rel=1e-14)
+    assert spearman([2.0, 1.0, 3.0], [1.0, 1.0, 2.0]) == pytest.approx(np.sqrt(3) / 2, rel=1e-14)
+    rng = np.random.default_rng(0)
+    a, b = rng.integers(0, 4, 40).astype(float), rng.integers(0, 5, 40).astype(float)
+    expected = np.corrcoef(_ranks(a), _ranks(b))[0, 1]
+    assert spearman(a, b) == pytest.approx(expected, rel=1e-12)
+    assert spearman(a, 3.0 * a + 1.0) == pytest.approx(1.0, rel=1e-14)  # monotone, many ties
+    assert spearman(a, np.ones(40)) is None and spearman([1.0], [2.0]) is None
+
+
+def test_an_undefined_rank_correlation_is_an_empty_cell_with_its_cause(
+    mc_config, tmp_path, monkeypatch
+):
+    """A metric constant over the samples has no rank correlation: the cell stays empty with
+    the cause, never a made-up 0."""
+    from jaxacc.solve import Status
+    from jaxacc.solve import metrics as M
+    from jaxacc.studies import sensitivity
+
+    names, keys = M.names(mc_config.model), ["gas.precharge_pressure"]
+    fake = (np.array([4.5e6]), {n: 1.0 for n in names}, {n: [2.0] for n in names}, Status.OK)
+    monkeypatch.setattr(sensitivity, "local_sensitivities", lambda cfg, k: fake)
+    rows = np.linspace(4e6, 5e6, 6)[:, None]
+    metrics = np.column_stack([rows[:, 0] * (i + 1) for i in range(len(names))])
+    metrics[:, 0] = 7.0  # the first metric constant
+    path = sensitivity.write(tmp_path / "sensitivity.csv", mc_config, keys, rows, metrics)
+    with open(path, newline="") as f:
+        table = {r["metric"]: r for r in csv.DictReader(f)}
+    assert table[names[0]]["spearman"] == "" and "undefined" in table[names[0]]["cause"]
+    assert float(table[names[1]]["spearman"]) == pytest.approx(1.0) and not table[names[1]]["cause"]

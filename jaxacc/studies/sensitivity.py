@@ -14,6 +14,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy import stats
 
 from ..physics import parameters
 from ..solve import PRIMAL, Status, simulate
@@ -56,13 +57,14 @@ def local_sensitivities(cfg, keys):
 
 
 def spearman(a, b):
-    """Spearman's rank correlation of two samples (0 when either is constant)."""
-    ra = np.argsort(np.argsort(a)).astype(float)
-    rb = np.argsort(np.argsort(b)).astype(float)
-    sa, sb = ra.std(), rb.std()
-    if len(a) < 2 or sa == 0 or sb == 0:
-        return 0.0
-    return float(np.mean((ra - ra.mean()) * (rb - rb.mean())) / (sa * sb))
+    """Spearman's rank correlation of two samples, tied values at their average rank (the usual
+    definition: `scipy.stats.spearmanr`); None when it is undefined (fewer than two values, or
+    either sample constant)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if len(a) < 2 or np.all(a == a[0]) or np.all(b == b[0]):
+        return None
+    ra, rb = stats.rankdata(a), stats.rankdata(b)
+    return float(np.corrcoef(ra, rb)[0, 1])
 
 
 def write(path, cfg, keys, rows_ok, metrics_ok):
@@ -83,5 +85,10 @@ def write(path, cfg, keys, rows_ok, metrics_ok):
                 deriv = "" if cause else fmt(d)
                 el = "" if cause or v == 0 else fmt(d * x0[j] / v)
                 rho = spearman(rows_ok[:, j], metrics_ok[:, m])
-                w.writerow([name, key, fmt(x0[j]), deriv, el, fmt(rho), cause])
+                if rho is None:
+                    why = "rank correlation undefined: under 2 samples or a constant column"
+                    cause = f"{cause}; {why}" if cause else why
+                w.writerow(
+                    [name, key, fmt(x0[j]), deriv, el, "" if rho is None else fmt(rho), cause]
+                )
     return p
