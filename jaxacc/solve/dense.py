@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import linalg
-from .implicit import ReverseSafe, reverse_safe_step
+from .implicit import AbstractForwarding, ReverseSafe, reverse_safe_step
 
 DENSE_OUTPUTS = ("projected", "hermite")
 PROJECTION_ITERATIONS = 2
@@ -86,7 +86,7 @@ class HermiteQuintic(diffrax.AbstractLocalInterpolation):
         return out
 
 
-class ThreePointHermite(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):
+class ThreePointHermite(AbstractForwarding):
     """A Runge-Kutta solver whose dense output is `HermiteQuintic`: the steps are the wrapped
     solver's own (same y1, error estimate and step sizes); the solver state carries the start
     of the previous accepted step (time, value, slope) besides the wrapped solver's state. The
@@ -96,28 +96,6 @@ class ThreePointHermite(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedS
 
     solver: diffrax.AbstractSolver
     reverse_safe: bool = eqx.field(static=True, default=True)
-
-    @property
-    def term_structure(self):
-        return self.solver.term_structure
-
-    @property
-    def scan_kind(self):  # set by diffrax's ForwardMode / DirectAdjoint on the wrapped solver
-        return getattr(self.solver, "scan_kind", None)
-
-    @property
-    def root_finder(self):  # None for a linearly implicit solver (`jaxacc.solve.rosenbrock`)
-        return getattr(self.solver, "root_finder", None)
-
-    @property
-    def root_find_max_steps(self):
-        return getattr(self.solver, "root_find_max_steps", None)
-
-    def order(self, terms):
-        return self.solver.order(terms)
-
-    def error_order(self, terms):
-        return self.solver.error_order(terms)
 
     def interpolation_cls(self, *, t0, t1, y0, y1, k, previous):
         t_prev, y_prev, f_prev, have_prev = previous
@@ -145,9 +123,6 @@ class ThreePointHermite(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedS
         f0 = dense_info["k"][0] / (t1 - t0)  # the first stage's slope, h f(y0), over h
         start = (jnp.asarray(t0, dtype=y0.dtype), y0, f0, jnp.asarray(True))
         return y1, y_error, dict(dense_info, previous=previous), (state, start), result
-
-    def func(self, terms, t0, y0, args):
-        return self.solver.func(terms, t0, y0, args)
 
 
 def slope_times(ts):

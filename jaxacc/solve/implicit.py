@@ -181,7 +181,41 @@ def reverse_safe_step(solver, terms, t0, t1, y0, args, state, made_jump):
     return solver.step(*inputs, made_jump)
 
 
-class ReverseSafe(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):
+class AbstractForwarding(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):
+    """A wrapper of an adaptive `solver` that forwards what diffrax reads of it (its term
+    structure, orders, root finder, scan kind, right-hand side), so that a subclass only says
+    what it changes: the steps (`ReverseSafe`) or the dense output (`dense.ThreePointHermite`).
+    A linearly implicit solver (`jaxacc.solve.rosenbrock`) has no root finder: None."""
+
+    solver: eqx.AbstractVar[diffrax.AbstractSolver]
+
+    @property
+    def term_structure(self):
+        return self.solver.term_structure
+
+    @property
+    def scan_kind(self):  # set by diffrax's ForwardMode / DirectAdjoint on the wrapped solver
+        return getattr(self.solver, "scan_kind", None)
+
+    @property
+    def root_finder(self):
+        return getattr(self.solver, "root_finder", None)
+
+    @property
+    def root_find_max_steps(self):
+        return getattr(self.solver, "root_find_max_steps", None)
+
+    def order(self, terms):
+        return self.solver.order(terms)
+
+    def error_order(self, terms):
+        return self.solver.error_order(terms)
+
+    def func(self, terms, t0, y0, args):
+        return self.solver.func(terms, t0, y0, args)
+
+
+class ReverseSafe(AbstractForwarding):
     """The wrapped implicit solver's steps, with a failed step's derivative zero
     (`reverse_safe_step`), for an adaptive solve (a step-size controller that rejects a failed
     step, as diffrax's `PIDController` does): reverse-mode gradients stay finite when a
@@ -201,36 +235,11 @@ class ReverseSafe(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver)
     solver: diffrax.AbstractSolver
 
     @property
-    def scan_kind(self):  # set by diffrax's ForwardMode / DirectAdjoint on the wrapped solver
-        return self.solver.scan_kind
-
-    @property
-    def term_structure(self):
-        return self.solver.term_structure
-
-    @property
     def interpolation_cls(self):
         return self.solver.interpolation_cls
-
-    @property
-    def root_finder(self):
-        return self.solver.root_finder
-
-    @property
-    def root_find_max_steps(self):
-        return self.solver.root_find_max_steps
-
-    def order(self, terms):
-        return self.solver.order(terms)
-
-    def error_order(self, terms):
-        return self.solver.error_order(terms)
 
     def init(self, terms, t0, t1, y0, args):
         return self.solver.init(terms, t0, t1, y0, args)
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         return reverse_safe_step(self.solver, terms, t0, t1, y0, args, solver_state, made_jump)
-
-    def func(self, terms, t0, y0, args):
-        return self.solver.func(terms, t0, y0, args)
