@@ -130,8 +130,6 @@ def fit(
         ckpt.parent.mkdir(parents=True, exist_ok=True)
     opt = optax.adam(adam_lr)
     u0 = problem.u0() if u_start is None else np.asarray(u_start, float)
-    if hasattr(problem, "prepare"):  # `loss.Problem`: trials' residuals compile beside the
-        problem.prepare(u0, jacobian=False)  # first Jacobian (a stand-in problem may not)
     adam_state = opt.init(jnp.asarray(u0))
     treedef = jax.tree.structure(adam_state)
     state = dict(
@@ -155,6 +153,8 @@ def fit(
             )
     adam_state = jax.tree.unflatten(treedef, [jnp.asarray(x) for x in state["adam"]])
     u = np.asarray(state["u"], float)
+    if hasattr(problem, "prepare"):  # `loss.Problem`: trials' residuals compile beside the
+        problem.prepare(u, jacobian=False)  # first Jacobian (a stand-in problem may not)
     cur = _evaluate(problem, u)
     if not np.isfinite(cur["loss"]):
         raise DataError(f"the fit cannot start: at the starting point, {cur['cause']}")

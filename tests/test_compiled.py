@@ -3,6 +3,8 @@ program instead of tracing, with the same results; static leaves and array shape
 a program that cannot be exported runs as plain `eqx.filter_jit`; a prepared program
 (`compiled.prepare`) is traced and compiled in the background thread and then used."""
 
+import subprocess
+import sys
 import threading
 
 import equinox as eqx
@@ -123,3 +125,40 @@ def test_prepare_without_a_cache_folder_does_nothing(monkeypatch):
     traced.clear()
     compiled.prepare("t", _fn, (jnp.asarray(1.0), 0.0), jnp.ones(2), 1)
     assert compiled._PENDING == {} and traced == []
+
+
+def test_a_failed_prepared_program_is_announced_and_still_runs(folder):
+    x = jnp.arange(3.0)
+    compiled.prepare("cb", _with_callback, x)
+    compiled._PENDING[next(iter(compiled._PENDING))].result()  # the background load is done
+    seen = []
+    out = compiled.filter_cached("cb", _with_callback, x, announce=seen.append, what="it")
+    np.testing.assert_array_equal(out, 2.0 * x)
+    assert seen == [compiled.compiling("it")], "the compile from scratch was not announced"
+
+
+_EXIT_SCRIPT = """
+import sys, time
+from pathlib import Path
+import jax
+from jaxacc.solve import compiled
+jax.config.update("jax_compilation_cache_dir", sys.argv[1])
+def slow(x):  # the running compile: still tracing when the process exits
+    time.sleep(1.0)
+    return x + 1.0
+def queued(x):  # queued behind it: must not run once the process is exiting
+    Path(sys.argv[1], "queued-traced").touch()
+    return x + 2.0
+compiled.prepare("slow", slow, jax.numpy.ones(2))
+compiled.prepare("queued", queued, jax.numpy.ones(2))
+sys.exit(3)
+"""
+
+
+def test_an_exiting_process_drops_the_prepared_programs_not_started(tmp_path):
+    """An error or an interrupt after `prepare` must not wait for every queued compile."""
+    run = subprocess.run(
+        [sys.executable, "-c", _EXIT_SCRIPT, str(tmp_path)], capture_output=True, text=True
+    )
+    assert run.returncode == 3, run.stderr
+    assert not (tmp_path / "queued-traced").exists()

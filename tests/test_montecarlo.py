@@ -246,6 +246,7 @@ def test_spearman_ties_take_their_average_rank():
     assert spearman(a, b) == pytest.approx(expected, rel=1e-12)
     assert spearman(a, 3.0 * a + 1.0) == pytest.approx(1.0, rel=1e-14)  # monotone, many ties
     assert spearman(a, np.ones(40)) is None and spearman([1.0], [2.0]) is None
+    assert spearman([1.0, np.nan, 3.0], [1.0, 2.0, 3.0]) is None  # never a NaN cell
 
 
 def test_an_undefined_rank_correlation_is_an_empty_cell_with_its_cause(

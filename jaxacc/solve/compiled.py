@@ -22,6 +22,7 @@ import hashlib
 import logging
 import os
 import pickle
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from importlib import metadata
 from pathlib import Path
@@ -95,7 +96,7 @@ def _load_or_export(path, export_fn):
             return pickle.load(f)
     record = export_fn()
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    tmp = path.with_suffix(f".{os.getpid()}.{threading.get_ident()}.tmp")
     with open(tmp, "wb") as f:
         pickle.dump(record, f)
     os.replace(tmp, path)
@@ -179,15 +180,21 @@ def filter_cached(name, fn, *args, announce=None, what=None):
     `eqx.filter_jit(fn)`."""
     key, path, leaves, treedef, is_array, arrays = _describe(name, fn, args)
     if key not in _LOADED:  # nothing loaded in this process (no folder: never)
+        say = announce or (lambda message: None)
         pending = _PENDING.pop(key, None)
-        if announce is not None and (
-            not pending.done() if pending is not None else path is None or not path.exists()
-        ):
-            announce(compiling(what or name))
         if pending is not None:
+            waiting = not pending.done()
+            if waiting:
+                say(compiling(what or name))
             _LOADED[key] = pending.result()
+            if _LOADED[key] is None and not waiting:  # it failed: compiled below, from scratch
+                say(compiling(what or name))
         elif key is not None:
+            if not path.exists():
+                say(compiling(what or name))
             _LOADED[key] = _load(name, path, fn, leaves, treedef, is_array, arrays)
+        else:
+            say(compiling(what or name))
     if _LOADED.get(key) is None:
         return eqx.filter_jit(fn)(*args)
     call, skeleton = _LOADED[key]
@@ -204,13 +211,17 @@ def prepare(name, fn, *args):
     against 8.8-9.4 s one after the other; the cold fit 148 -> 141 s, docs/performance.md,
     "Fit"). One thread compiles the prepared programs in turn, for the default device. Does
     nothing without a cache folder, or when the program is loaded or prepared already. A
-    process that ends (or fails) before it calls `filter_cached` waits for the prepared
-    compile on exit."""
+    process that ends (an error, an interrupt) before it uses them drops the prepared programs
+    not yet started and waits for the one compiling."""
     key, path, leaves, treedef, is_array, arrays = _describe(name, fn, args)
     if key is None or key in _LOADED or key in _PENDING:
         return
     if not _POOL:
-        _POOL.append(ThreadPoolExecutor(1, thread_name_prefix="jaxacc-compile"))
+        pool = ThreadPoolExecutor(1, thread_name_prefix="jaxacc-compile")
+        # Python joins the pool's thread at exit after running its queue; drop the queue
+        # first (the hook `concurrent.futures` itself uses, run before that join)
+        threading._register_atexit(lambda: pool.shutdown(wait=False, cancel_futures=True))
+        _POOL.append(pool)
     _PENDING[key] = _POOL[0].submit(
         _load, name, path, fn, leaves, treedef, is_array, arrays, compile_now=True
     )
