@@ -142,7 +142,16 @@ def _compiled_now(jitted, args):
 
 _LOADED = {}  # program key -> (callable, output skeleton) or None: each loaded once per process
 _PENDING = {}  # program key -> Future of `_load`, started by `prepare`
-_POOL = []  # the one background thread that compiles prepared programs (created on first use)
+
+
+@functools.cache
+def _pool():
+    """The one background thread that compiles prepared programs (made on first use)."""
+    pool = ThreadPoolExecutor(1, thread_name_prefix="jaxacc-compile")
+    # Python joins the pool's thread at exit after running its queue; drop the queue first
+    # (the hook `concurrent.futures` itself uses, run before that join)
+    threading._register_atexit(lambda: pool.shutdown(wait=False, cancel_futures=True))
+    return pool
 
 
 def _describe(name, fn, args):
@@ -216,13 +225,7 @@ def prepare(name, fn, *args):
     key, path, leaves, treedef, is_array, arrays = _describe(name, fn, args)
     if key is None or key in _LOADED or key in _PENDING:
         return
-    if not _POOL:
-        pool = ThreadPoolExecutor(1, thread_name_prefix="jaxacc-compile")
-        # Python joins the pool's thread at exit after running its queue; drop the queue
-        # first (the hook `concurrent.futures` itself uses, run before that join)
-        threading._register_atexit(lambda: pool.shutdown(wait=False, cancel_futures=True))
-        _POOL.append(pool)
-    _PENDING[key] = _POOL[0].submit(
+    _PENDING[key] = _pool().submit(
         _load, name, path, fn, leaves, treedef, is_array, arrays, compile_now=True
     )
 

@@ -56,17 +56,20 @@ def local_sensitivities(cfg, keys):
     )
 
 
+NO_RANK_CORRELATION = (
+    "rank correlation undefined: under 2 samples or a constant or non-finite column"
+)
+
+
 def spearman(a, b):
     """Spearman's rank correlation of two samples, tied values at their average rank (the usual
     definition: `scipy.stats.spearmanr`); None when it is undefined (fewer than two values, or
     either sample constant or not finite)."""
     a, b = np.asarray(a, float), np.asarray(b, float)
-    if len(a) < 2 or not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+    finite = np.all(np.isfinite(a)) and np.all(np.isfinite(b))
+    if len(a) < 2 or not finite or np.all(a == a[0]) or np.all(b == b[0]):
         return None
-    if np.all(a == a[0]) or np.all(b == b[0]):
-        return None
-    ra, rb = stats.rankdata(a), stats.rankdata(b)
-    return float(np.corrcoef(ra, rb)[0, 1])
+    return float(stats.spearmanr(a, b).statistic)
 
 
 def write(path, cfg, keys, rows_ok, metrics_ok):
@@ -88,11 +91,7 @@ def write(path, cfg, keys, rows_ok, metrics_ok):
                 el = "" if cause or v == 0 else fmt(d * x0[j] / v)
                 rho = spearman(rows_ok[:, j], metrics_ok[:, m])
                 if rho is None:
-                    why = (
-                        "rank correlation undefined: under 2 samples "
-                        "or a constant or non-finite column"
-                    )
-                    cause = f"{cause}; {why}" if cause else why
+                    cause = f"{cause}; {NO_RANK_CORRELATION}" if cause else NO_RANK_CORRELATION
                 w.writerow(
                     [name, key, fmt(x0[j]), deriv, el, "" if rho is None else fmt(rho), cause]
                 )
