@@ -130,6 +130,29 @@ def test_fmu_in_a_fresh_master_runs_in_the_callers_thread(fmu):
     assert 4e6 < float(p_hyd) < 8e6  # it simulated: p_hyd near the line pressure
 
 
+def test_linux_binary_returns_from_the_exit_hook_at_once(fmu):
+    """The FMU's Linux wrapper is pythonfmu's own but for one byte: `finalizePythonInterpreter`,
+    the ELF destructor's call that releases pythonfmu's freed state a second time when the host
+    exits (a heap corruption that aborted the fresh master above at exit in 16 of 45 runs),
+    returns after its `endbr64` landing pad (`jaxacc.apps.fmu_binary`)."""
+    import zipfile
+    from importlib.resources import files
+
+    from jaxacc.apps.fmu_binary import ENDBR64, RET, exit_hook_offset
+
+    md = fmpy.read_model_description(str(fmu))
+    with zipfile.ZipFile(fmu) as z:
+        shipped = z.read(f"binaries/linux64/{md.coSimulation.modelIdentifier}.so")
+    original = (
+        files("pythonfmu") / "resources" / "binaries" / "linux64" / "libpythonfmu-export.so"
+    ).read_bytes()
+    at = exit_hook_offset(shipped)
+    assert at is not None and at == exit_hook_offset(original)
+    assert shipped[at : at + 5] == ENDBR64 + RET and original[at : at + 5] != ENDBR64 + RET
+    assert len(shipped) == len(original)
+    assert sum(a != b for a, b in zip(shipped, original, strict=True)) == 1
+
+
 def test_dispatch_probe_finds_async_dispatch(fmu):
     """This process started JAX's CPU client with JAX's default async dispatch (exporting the
     FMU, the fixture, computes with JAX; nothing before switched it off): the calling thread

@@ -11,7 +11,8 @@ Two parts:
   interpolate inputs), and the outputs evaluated in the same compiled call (the cost per step:
   docs/system.md, "The FMU").
 - `export_fmu`: packs the config and `fmu_slave.py` (a `pythonfmu.Fmi2Slave` that drives a
-  `Stepper`) into an FMU with pythonfmu's binaries.
+  `Stepper`) into an FMU with pythonfmu's binaries, the Linux one with its faulty exit hook
+  switched off (`fmu_binary`: pythonfmu 0.7.0 frees its state twice when the host exits).
 
 The FMU embeds Python: the machine that runs it needs a Python with jaxacc (and its
 dependencies) importable, the same Python whose shared library the FMI tool loads. pythonfmu ships
@@ -250,9 +251,11 @@ def export_fmu(config_path, out=None) -> Path:
 
     try:
         from pythonfmu.builder import FmuBuilder
+
+        from .fmu_binary import patch_fmu
     except ImportError:
         raise JaxaccError(
-            "export-fmu needs pythonfmu: pip install 'jaxacc[fmi]' (or pip install pythonfmu)"
+            "export-fmu needs pythonfmu and pyelftools: pip install 'jaxacc[fmi]'"
         ) from None
     config_path = Path(config_path)
     cfg = load(config_path)
@@ -278,4 +281,5 @@ def export_fmu(config_path, out=None) -> Path:
         finally:
             sys.path[:] = path_before  # the builder puts the script's folder on sys.path
             sys.modules.pop(script.stem, None)
+    patch_fmu(built)
     return Path(built)
