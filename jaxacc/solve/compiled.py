@@ -30,6 +30,7 @@ from pathlib import Path
 import equinox as eqx
 import jax
 import numpy as np
+from jax import export
 
 from .solution import Solution
 from .solver import PRIMAL, simulate
@@ -118,19 +119,13 @@ def compile_cached(name, fn, args, key):
     if folder is not None:
         shapes = [f"{np.shape(a)}{np.asarray(a).dtype}" for a in args]
         path = folder / f"{name}-{_key([name, key, *shapes])}.pkl"
-        try:
-            from jax import export
 
-            def export_fn():
-                return export.export(jax.jit(fn))(*args).serialize(), None
+        def export_fn():
+            return export.export(jax.jit(fn))(*args).serialize(), None
 
-            blob, _ = _load_or_export(path, export_fn)
-            program = export.deserialize(bytearray(blob))
-            return _compiled_now(jax.jit(program.call), args)
-        except Exception as e:  # noqa: BLE001 - any failure of the cache falls back
-            logging.getLogger(__name__).info(
-                "exported-program cache not used for %s (%s: %s)", name, type(e).__name__, e
-            )
+        loaded = _exported(name, path, export_fn, lambda call: _compiled_now(call, args))
+        if loaded is not None:
+            return loaded[0]
     return _compiled_now(jax.jit(fn), args)
 
 
@@ -236,24 +231,33 @@ def _load(name, path, fn, leaves, treedef, is_array, arrays, compile_now=False):
     array replaced by its index among the program's outputs: a plain object that pickles (a
     tree definition holding equinox modules does not survive pickling). `compile_now`: the
     call is the program compiled here for `arrays`' shapes (`prepare`)."""
+
+    def export_fn():
+        skeletons = []
+
+        def flat(*arrs):
+            it = iter(arrs)
+            full = [next(it) if a else leaf for leaf, a in zip(leaves, is_array, strict=True)]
+            out, out_tree = jax.tree.flatten(fn(*jax.tree.unflatten(treedef, full)))
+            skeletons.append(jax.tree.unflatten(out_tree, range(len(out))))
+            return out
+
+        return export.export(jax.jit(flat))(*arrays).serialize(), skeletons[0]
+
+    finish = (lambda call: call.lower(*arrays).compile()) if compile_now else None
+    return _exported(name, path, export_fn, finish)
+
+
+def _exported(name, path, export_fn, finish=None):
+    """(`finish(call)`, extra), where call is the jitted call of the program serialised at
+    `path` (exported there by `export_fn() -> (serialised program, extra)` first when it is
+    not) and `finish` defaults to nothing; None when exporting, loading or `finish` fails
+    (logged: the caller compiles the function directly). The one place that turns a cached
+    program into a callable, for `compile_cached` and `filter_cached`."""
     try:
-        from jax import export
-
-        def export_fn():
-            skeletons = []
-
-            def flat(*arrs):
-                it = iter(arrs)
-                full = [next(it) if a else leaf for leaf, a in zip(leaves, is_array, strict=True)]
-                out, out_tree = jax.tree.flatten(fn(*jax.tree.unflatten(treedef, full)))
-                skeletons.append(jax.tree.unflatten(out_tree, range(len(out))))
-                return out
-
-            return export.export(jax.jit(flat))(*arrays).serialize(), skeletons[0]
-
-        blob, skeleton = _load_or_export(path, export_fn)
+        blob, extra = _load_or_export(path, export_fn)
         call = jax.jit(export.deserialize(bytearray(blob)).call)
-        return (call.lower(*arrays).compile() if compile_now else call), skeleton
+        return (call if finish is None else finish(call)), extra
     except Exception as e:  # noqa: BLE001 - any failure of the cache falls back to the plain path
         logging.getLogger(__name__).info(
             "exported-program cache not used for %s (%s: %s); compiling directly",
