@@ -27,6 +27,7 @@ import math
 import sys
 import tempfile
 import time
+import warnings
 from dataclasses import replace
 from pathlib import Path
 
@@ -281,5 +282,10 @@ def export_fmu(config_path, out=None) -> Path:
         finally:
             sys.path[:] = path_before  # the builder puts the script's folder on sys.path
             sys.modules.pop(script.stem, None)
-    patch_fmu(built)
+    for name in patch_fmu(built):
+        warnings.warn(
+            f"{name}: not pythonfmu 0.7.0's Linux wrapper, whose exit crash export-fmu fixes "
+            '(docs/system.md, "The host\'s exit"); left as it is',
+            stacklevel=2,
+        )
     return Path(built)
