@@ -4,15 +4,16 @@ pythonfmu 0.7.0's wrapper (`binaries/linux64/<model>.so`) keeps its embedded-Pyt
 static `std::shared_ptr` and also resets that pointer in an ELF destructor
 (`__attribute__((destructor)) onLibraryUnload` -> `finalizePythonInterpreter`). When the host
 process exits (`dlclose` never unloads the library: it has `STB_GNU_UNIQUE` symbols), the C++
-runtime destroys the static first, which frees the shared state's 128-byte block, and the ELF destructor then runs on the destroyed pointer: it
-decrements a counter inside the freed block (`lock xadd -1, 8(block)`). Where glibc has put that
-block on a free list, offset 8 is the list's back pointer, and the host aborts at a later free with
-"corrupted double-linked list" (exit status 134), after all its FMI work is done. Seen in a fresh
-fmpy master in 16 of 45 runs (three at once, each with a cold compile); valgrind reports the read of
-the freed block in `finalizePythonInterpreter` (docs/system.md, "The host's exit").
+runtime destroys the static first, which frees the shared state's 128-byte block, and the ELF
+destructor then runs on the destroyed pointer: it decrements a counter inside the freed block
+(`lock xadd -1, 8(block)`). Where glibc has put that block on a free list, offset 8 is the list's
+back pointer, and the host aborts at a later free with "corrupted double-linked list" (exit status
+134), after all its FMI work is done. Seen in a fresh fmpy master in 16 of 45 runs (three at once,
+each with a cold compile); valgrind reports the read of the freed block in
+`finalizePythonInterpreter` (docs/system.md, "The host's exit").
 
-`without_exit_hook` changes that binary only, known by its SHA-256 (another pythonfmu's is
-reported and left as it is), and makes `finalizePythonInterpreter` return at once: an x86-64 `ret` as its
+`without_exit_hook` changes that binary only, known by its SHA-256 (another pythonfmu's is reported
+and left as it is), and makes `finalizePythonInterpreter` return at once: an x86-64 `ret` as its
 first instruction, after the `endbr64` landing pad where it starts with one (so that an indirect
 call through the PLT still lands on it with indirect-branch tracking on). The static's own
 destructor still releases the state once, as it should; on Linux nothing else calls
