@@ -15,6 +15,15 @@ DATA = Path(__file__).resolve().parent / "data"
 REFERENCE_CASES = DATA / "reference_cases"
 
 
+def pythonfmu_linux_wrapper():
+    """pythonfmu's own Linux wrapper binary as pythonfmu ships it (an exported FMU's
+    `binaries/linux64/<model>.so` is a copy, with `jaxacc.apps.fmu_binary`'s one byte changed)."""
+    from importlib.resources import files
+
+    wrapper = files("pythonfmu") / "resources" / "binaries" / "linux64" / "libpythonfmu-export.so"
+    return wrapper.read_bytes()
+
+
 def short(cfg, duration, sample_rate=None, **settings):
     """A copy of `cfg.settings` with a shorter horizon (and any other solver settings)."""
     s = cfg.settings

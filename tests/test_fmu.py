@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 import pytest
-from helpers import CONFIGS, DATA
+from helpers import CONFIGS, DATA, pythonfmu_linux_wrapper
 
 import jaxacc
 from jaxacc.apps.cli import main
@@ -136,16 +136,13 @@ def test_linux_binary_returns_from_the_exit_hook_at_once(fmu):
     exits (a heap corruption that aborted the fresh master above at exit in 16 of 45 runs),
     returns after its `endbr64` landing pad (`jaxacc.apps.fmu_binary`)."""
     import zipfile
-    from importlib.resources import files
 
     from jaxacc.apps.fmu_binary import ENDBR64, RET, exit_hook_offset
 
     md = fmpy.read_model_description(str(fmu))
     with zipfile.ZipFile(fmu) as z:
         shipped = z.read(f"binaries/linux64/{md.coSimulation.modelIdentifier}.so")
-    original = (
-        files("pythonfmu") / "resources" / "binaries" / "linux64" / "libpythonfmu-export.so"
-    ).read_bytes()
+    original = pythonfmu_linux_wrapper()
     at = exit_hook_offset(shipped)
     assert at is not None and at == exit_hook_offset(original)
     assert shipped[at : at + 5] == ENDBR64 + RET and original[at : at + 5] != ENDBR64 + RET

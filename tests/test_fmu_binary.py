@@ -2,17 +2,15 @@
 binary packed into a small archive (the exported FMU's binary: tests/test_fmu.py)."""
 
 import zipfile
-from importlib.resources import files
 
 import pytest
+from helpers import pythonfmu_linux_wrapper
 
 from jaxacc.apps.fmu_binary import ENDBR64, RET, exit_hook_offset, patch_fmu, without_exit_hook
 
 pytest.importorskip("pythonfmu")
 
-ORIGINAL = (
-    files("pythonfmu") / "resources" / "binaries" / "linux64" / "libpythonfmu-export.so"
-).read_bytes()
+ORIGINAL = pythonfmu_linux_wrapper()
 SO = "binaries/linux64/Model.so"
 MEMBERS = {  # name -> (bytes, compression)
     "modelDescription.xml": (b"<fmiModelDescription/>", zipfile.ZIP_DEFLATED),
@@ -54,6 +52,8 @@ def test_patch_keeps_every_member_and_reports_nothing(tmp_path):
                 assert z.read(name) == data
         assert z.read(SO) == without_exit_hook(ORIGINAL)
     assert [p.name for p in tmp_path.iterdir()] == ["m.fmu"]
+    patched = fmu.read_bytes()
+    assert patch_fmu(fmu) == [] and fmu.read_bytes() == patched  # patched already: as it is
 
 
 def test_unknown_binary_is_reported_and_left_as_it_is(tmp_path):

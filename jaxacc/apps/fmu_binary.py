@@ -82,28 +82,30 @@ def without_exit_hook(binary: bytes) -> bytes | None:
 def patch_fmu(path) -> list[str]:
     """Rewrite the FMU at `path` with the exit hook of its Linux wrapper binaries switched off
     (`without_exit_hook`). Returns the names of the wrapper binaries it does not know, which it
-    leaves as they are. The new archive is written beside the FMU and then replaces it, so a
-    failure leaves the FMU as it was."""
+    leaves as they are. The FMU is rewritten only where a binary changes: the new archive is
+    written beside it and then replaces it, so a failure leaves the FMU as it was."""
     path = os.fspath(path)
     with zipfile.ZipFile(path) as src:
         comment = src.comment
         members = [(info, src.read(info.filename)) for info in src.infolist()]
-    unknown = []
+    unknown, changed = [], False
     for i, (info, data) in enumerate(members):
         if info.filename.startswith("binaries/linux64/") and info.filename.endswith(".so"):
             patched = without_exit_hook(data)
             if patched is None:
                 unknown.append(info.filename)
-            else:
+            elif patched != data:
                 members[i] = (info, patched)
-    tmp = f"{path}.{os.getpid()}.tmp"
-    try:
-        with zipfile.ZipFile(tmp, "w") as dst:
-            dst.comment = comment
-            for info, data in members:
-                dst.writestr(info, data)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+                changed = True
+    if changed:
+        tmp = f"{path}.{os.getpid()}.tmp"
+        try:
+            with zipfile.ZipFile(tmp, "w") as dst:
+                dst.comment = comment
+                for info, data in members:
+                    dst.writestr(info, data)
+            os.replace(tmp, path)
+        finally:
+            if os.path.exists(tmp):
+                os.remove(tmp)
     return unknown
