@@ -145,3 +145,33 @@ def test_series_reads_states_outputs_and_time(cycle_100mm):
     assert set(sol.names) == {"t", *sol.states, *sol.outputs}
     with pytest.raises(KeyError, match="p_gass.*known: t, "):
         sol.series("p_gass")
+
+
+@pytest.mark.parametrize(
+    "solver, dense_output, primal",
+    [("Kvaerno5", "projected", False), ("Rodas4", "hermite", True)],
+)
+def test_a_solve_traces_its_step_once(monkeypatch, config_100mm, solver, dense_output, primal):
+    """diffrax traces a solver's step four times per solve (its shapes for the dense output
+    and the loop, then the loop's body) and the reverse-safe masking twice in each: all of them
+    reuse one trace (`implicit.traced_step`, `implicit.with_scan_kind`), for either adjoint
+    and either dense output. Counted at the solver class's own `step`."""
+    import diffrax
+    import equinox as eqx
+
+    from jaxacc import solve
+    from jaxacc.solve.rosenbrock import Rodas4
+
+    cls = Rodas4 if solver == "Rodas4" else getattr(diffrax, solver)
+    traces, step = [], cls.step
+
+    def counted(self, *inputs):
+        traces.append(type(self).__name__)
+        return step(self, *inputs)
+
+    monkeypatch.setattr(cls, "step", counted)
+    cfg = config_100mm
+    settings = short(cfg, 1.0, solver=solver, dense_output=dense_output)
+    adjoint = solve.PRIMAL if primal else None
+    eqx.filter_eval_shape(solve.simulate, cfg.model, cfg.params, settings, adjoint)
+    assert traces == [cls.__name__]

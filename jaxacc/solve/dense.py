@@ -29,7 +29,7 @@ dense output: diffrax's cubic for the Kvaerno solvers, RODAS's continuous extens
 (`jaxacc.solve.rosenbrock`).
 """
 
-from functools import partial
+from collections.abc import Callable
 
 import diffrax
 import equinox as eqx
@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import linalg
-from .implicit import AbstractForwarding, ReverseSafe, reverse_safe_step
+from .implicit import AbstractForwarding, ReverseSafe, TracedOnce, reverse_safe_step, traced_step
 
 DENSE_OUTPUTS = ("projected", "hermite")
 PROJECTION_ITERATIONS = 2
@@ -96,6 +96,7 @@ class ThreePointHermite(AbstractForwarding):
 
     solver: diffrax.AbstractSolver
     reverse_safe: bool = eqx.field(static=True, default=True)
+    step_fn: Callable = eqx.field(static=True, default_factory=traced_step, repr=False)
 
     def interpolation_cls(self, *, t0, t1, y0, y1, k, previous):
         t_prev, y_prev, f_prev, have_prev = previous
@@ -118,8 +119,12 @@ class ThreePointHermite(AbstractForwarding):
         state, previous = solver_state
         t_prev, y_prev, f_prev, have_prev = previous
         previous = (t_prev, y_prev, f_prev, have_prev & ~jnp.asarray(made_jump))
-        step = partial(reverse_safe_step, self.solver) if self.reverse_safe else self.solver.step
-        y1, y_error, dense_info, state, result = step(terms, t0, t1, y0, args, state, made_jump)
+        inputs = (terms, t0, t1, y0, args, state, made_jump)
+        if self.reverse_safe:
+            out = reverse_safe_step(self.solver, *inputs, step_fn=self.step_fn)
+        else:
+            out = self.step_fn(self.solver, *inputs)
+        y1, y_error, dense_info, state, result = out
         f0 = dense_info["k"][0] / (t1 - t0)  # the first stage's slope, h f(y0), over h
         start = (jnp.asarray(t0, dtype=y0.dtype), y0, f0, jnp.asarray(True))
         return y1, y_error, dict(dense_info, previous=previous), (state, start), result
@@ -200,5 +205,5 @@ def dense_solver(solver, dense_output, reverse_safe=True):
     if dense_output == "projected":
         return ThreePointHermite(solver, reverse_safe)
     if dense_output == "hermite":
-        return ReverseSafe(solver) if reverse_safe else solver
+        return ReverseSafe(solver) if reverse_safe else TracedOnce(solver)
     raise ValueError(f"unknown dense output {dense_output!r} ({', '.join(DENSE_OUTPUTS)})")

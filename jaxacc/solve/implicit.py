@@ -3,6 +3,7 @@ and the linear solver of its stage equations (`QuadratureLU`: an LU of the coupl
 the quadrature states solved by substitution, with `linalg`'s LAPACK-free LU)."""
 
 import inspect
+from collections.abc import Callable
 
 import diffrax
 import equinox as eqx
@@ -159,8 +160,46 @@ def _failed(out):
     return (result != diffrax.RESULTS.successful) | ~jnp.all(jnp.isfinite(y1))
 
 
-def reverse_safe_step(solver, terms, t0, t1, y0, args, state, made_jump):
-    """`solver.step(...)`, whose derivative is zero where the step failed (`_failed`).
+def _call_step(solver, terms, t0, t1, y0, args, state, made_jump):
+    return solver.step(terms, t0, t1, y0, args, state, made_jump)
+
+
+def traced_step():
+    """A new `step_fn(solver, terms, t0, t1, y0, args, state, made_jump)` that calls
+    `solver.step(...)` under `eqx.filter_jit`: within one program a second call with the same
+    solver and input types reuses the first call's trace (JAX's trace cache) instead of tracing
+    the step again. A step is traced several times per solve: diffrax evaluates its shape for
+    the dense output's structure (`diffeqsolve`, needed by the cavitation event) and twice more
+    for its loop's structure (`body_fun_aux`), then traces the loop's body, and
+    `reverse_safe_step` calls it twice more inside that. Measured on configs/piston_100mm.toml
+    (Kvaerno5, `PRIMAL`): 4 traces of the step -> 1, trace + lower 4.6-4.9 -> 2.9-3.2 s, XLA's
+    compile and the program unchanged (docs/performance.md, "Compile time").
+    A new function per wrapper, not one for the module: the trace cache lives as long as the
+    function, so the traces (and the models and tracers they hold) go with the solver that
+    used them instead of staying in a module-wide cache."""
+    return eqx.filter_jit(lambda *inputs: _call_step(*inputs))
+
+
+def with_scan_kind(solver, adjoint):
+    """`solver` with the stage-loop kind (`scan_kind`) set beforehand that diffrax's `adjoint`
+    gives a Runge-Kutta solver whose kind is unset ("lax" for `ForwardMode`, "bounded" for
+    `DirectAdjoint`: `diffrax._adjoint`; `RecursiveCheckpointAdjoint` leaves it unset).
+    diffrax sets it after it has evaluated the step's shape for the dense output, so without
+    this the step's shape and the loop's step are two different solvers to the trace cache
+    (`traced_step`) and the step is traced twice.
+    Any other solver or adjoint: `solver` unchanged."""
+    kinds = {diffrax.ForwardMode: "lax", diffrax.DirectAdjoint: "bounded"}
+    kind = kinds.get(type(adjoint))
+    if kind is None or not isinstance(solver, diffrax.AbstractRungeKutta):
+        return solver
+    if solver.scan_kind is not None:
+        return solver
+    return eqx.tree_at(lambda s: s.scan_kind, solver, kind, is_leaf=lambda x: x is None)
+
+
+def reverse_safe_step(solver, terms, t0, t1, y0, args, state, made_jump, step_fn=_call_step):
+    """`solver.step(...)`, whose derivative is zero where the step failed (`_failed`), the step
+    called through `step_fn` (`traced_step()`: traced once for both calls below).
 
     A failed step is rejected and its output discarded (diffrax's `jnp.where(keep_step, y1,
     y0)`), so it contributes no derivative; but a Newton iteration that diverged leaves inf/NaN
@@ -174,11 +213,10 @@ def reverse_safe_step(solver, terms, t0, t1, y0, args, state, made_jump):
     (A custom JVP that masked the tangents did the same but leaked a batch tracer of
     `made_jump` inside diffrax's checkpointed loop under `vmap`: the fit's reverse mode.)"""
     inputs = (solver, terms, t0, t1, y0, args, state)
-    keep = jax.lax.stop_gradient(~_failed(solver.step(*inputs[1:], made_jump)))
+    keep = jax.lax.stop_gradient(~_failed(step_fn(*inputs, made_jump)))
     dynamic, static = eqx.partition(inputs, eqx.is_inexact_array)
     dynamic = jax.tree.map(lambda x: jnp.where(keep, x, jax.lax.stop_gradient(x)), dynamic)
-    solver, *inputs = eqx.combine(dynamic, static)
-    return solver.step(*inputs, made_jump)
+    return step_fn(*eqx.combine(dynamic, static), made_jump)
 
 
 class AbstractForwarding(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):
@@ -215,7 +253,31 @@ class AbstractForwarding(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrapped
         return self.solver.func(terms, t0, y0, args)
 
 
-class ReverseSafe(AbstractForwarding):
+class AbstractOwnDense(AbstractForwarding):
+    """A forwarding wrapper that keeps the wrapped solver's dense output and solver state and
+    changes only its steps."""
+
+    @property
+    def interpolation_cls(self):
+        return self.solver.interpolation_cls
+
+    def init(self, terms, t0, t1, y0, args):
+        return self.solver.init(terms, t0, t1, y0, args)
+
+
+class TracedOnce(AbstractOwnDense):
+    """The wrapped solver unchanged, its step traced once per program (`traced_step`): for a
+    solve that is not differentiated in reverse mode (`ReverseSafe` does the same for one that
+    is)."""
+
+    solver: diffrax.AbstractSolver
+    step_fn: Callable = eqx.field(static=True, default_factory=traced_step, repr=False)
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        return self.step_fn(self.solver, terms, t0, t1, y0, args, solver_state, made_jump)
+
+
+class ReverseSafe(AbstractOwnDense):
     """The wrapped implicit solver's steps, with a failed step's derivative zero
     (`reverse_safe_step`), for an adaptive solve (a step-size controller that rejects a failed
     step, as diffrax's `PIDController` does): reverse-mode gradients stay finite when a
@@ -233,13 +295,8 @@ class ReverseSafe(AbstractForwarding):
     ~0.9 s step of the second cycle whose Newton iterate went to NaN (tests/test_gradients.py)."""
 
     solver: diffrax.AbstractSolver
-
-    @property
-    def interpolation_cls(self):
-        return self.solver.interpolation_cls
-
-    def init(self, terms, t0, t1, y0, args):
-        return self.solver.init(terms, t0, t1, y0, args)
+    step_fn: Callable = eqx.field(static=True, default_factory=traced_step, repr=False)
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
-        return reverse_safe_step(self.solver, terms, t0, t1, y0, args, solver_state, made_jump)
+        inputs = (terms, t0, t1, y0, args, solver_state, made_jump)
+        return reverse_safe_step(self.solver, *inputs, step_fn=self.step_fn)

@@ -15,7 +15,7 @@ from ..physics.gas_spring import GasSpring
 from ..physics.parameters import Parameters
 from ..setup import require_float64
 from . import dense
-from .implicit import implicit_solver
+from .implicit import implicit_solver, with_scan_kind
 from .solution import Settings, Solution, Status
 
 # Attempts, all rejected, after which a run that never took a step counts as one whose first
@@ -137,8 +137,9 @@ def simulate(
     controller = diffrax.PIDController(rtol=settings.rtol, atol=settings.atol)
     if jumps is not None:
         controller = diffrax.ClipStepSizeController(controller, jump_ts=jumps)
-    solver = implicit_solver(settings.solver, settings.rtol, model.n_quadratures)
     adjoint = default_adjoint(settings) if adjoint is None else adjoint
+    solver = implicit_solver(settings.solver, settings.rtol, model.n_quadratures)
+    solver = with_scan_kind(solver, adjoint)  # the step traced once (`implicit.traced_step`)
     # reverse mode: a rejected step's diverged Newton iteration must not make the gradient NaN
     reverse_safe = not isinstance(adjoint, diffrax.ForwardMode)
     projected = settings.dense_output == "projected" and bool(model.fast_states)
