@@ -45,7 +45,7 @@ def test_model_description(fmu):
 def test_fmu_in_fmpy_matches_simulate(fmu, simulate_jit):
     """fmpy drives the FMU with the config's p_line(t) sampled at each communication point (held
     over the step) and a constant T_amb; simulate integrates the continuous signal at rtol 1e-6
-    with adaptive steps. The FMU's p_hyd and p_gas (fixed 1 ms Kvaerno3 steps) stay within 2e-3
+    with adaptive steps. The FMU's p_hyd and p_gas (fixed 1 ms Rodas4 steps) stay within 2e-3
     of the maximum pressure of simulate's, from t = 0 on. Prints the cost per step (not
     asserted: the machine may be loaded; experiments/bench_fmu.py measures it)."""
     cfg = jaxacc.load_config(CONFIG)
