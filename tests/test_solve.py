@@ -151,27 +151,39 @@ def test_series_reads_states_outputs_and_time(cycle_100mm):
     "solver, dense_output, primal",
     [("Kvaerno5", "projected", False), ("Rodas4", "hermite", True)],
 )
-def test_a_solve_traces_its_step_once(monkeypatch, config_100mm, solver, dense_output, primal):
+def test_a_solve_traces_its_step_and_its_model_once(
+    monkeypatch, config_100mm, solver, dense_output, primal
+):
     """diffrax traces a solver's step four times per solve (its shapes for the dense output
-    and the loop, then the loop's body) and the reverse-safe masking twice in each: all of them
-    reuse one trace (`implicit.traced_step`, `implicit.with_scan_kind`), for either adjoint
-    and either dense output. Counted at the solver class's own `step`."""
+    and the loop, then the loop's body), the reverse-safe masking twice in each, and a step
+    calls the model at every stage, Newton iteration and projection: all of them reuse one
+    trace of the step and one of the model (`implicit.traced_once`, `implicit.with_scan_kind`),
+    for either adjoint and either dense output. Counted at the solver class's own `step` and
+    the model's `__call__` (before: 8 and 11 for Kvaerno5 projected with the default adjoint,
+    4 and 17 for Rodas4 with PRIMAL)."""
     import diffrax
     import equinox as eqx
 
     from jaxacc import solve
+    from jaxacc.physics.accumulator import Accumulator
     from jaxacc.solve.rosenbrock import Rodas4
 
     cls = Rodas4 if solver == "Rodas4" else getattr(diffrax, solver)
-    traces, step = [], cls.step
+    traces = []
 
-    def counted(self, *inputs):
-        traces.append(type(self).__name__)
-        return step(self, *inputs)
+    def counting(owner, name):
+        original = getattr(owner, name)
 
-    monkeypatch.setattr(cls, "step", counted)
+        def counted(self, *inputs):
+            traces.append(f"{type(self).__name__}.{name}")
+            return original(self, *inputs)
+
+        monkeypatch.setattr(owner, name, counted)
+
+    counting(cls, "step")
+    counting(Accumulator, "__call__")
     cfg = config_100mm
     settings = short(cfg, 1.0, solver=solver, dense_output=dense_output)
     adjoint = solve.PRIMAL if primal else None
     eqx.filter_eval_shape(solve.simulate, cfg.model, cfg.params, settings, adjoint)
-    assert traces == [cls.__name__]
+    assert sorted(traces) == sorted([f"{cls.__name__}.step", "Accumulator.__call__"])

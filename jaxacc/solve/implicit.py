@@ -164,20 +164,25 @@ def _call_step(solver, terms, t0, t1, y0, args, state, made_jump):
     return solver.step(terms, t0, t1, y0, args, state, made_jump)
 
 
+def traced_once(fn):
+    """`fn` under a new `eqx.filter_jit`: within one program a second call with the same input
+    types (and static parts) reuses the first call's trace (JAX's trace cache), and JAX's caches
+    of the traced function's JVP and batching serve the transformed calls as well, instead of
+    tracing `fn`'s Python again at every call. XLA inlines the call: the compiled program is
+    the same. A new function per call of `traced_once`, not one for the module: the trace
+    cache lives as long as the function (equinox's and JAX's caches are keyed on it weakly), so
+    the traces, and the models and tracers they hold, go with the solve that made them."""
+    return eqx.filter_jit(lambda *args: fn(*args))
+
+
 def traced_step():
     """A new `step_fn(solver, terms, t0, t1, y0, args, state, made_jump)` that calls
-    `solver.step(...)` under `eqx.filter_jit`: within one program a second call with the same
-    solver and input types reuses the first call's trace (JAX's trace cache) instead of tracing
-    the step again. A step is traced several times per solve: diffrax evaluates its shape for
-    the dense output's structure (`diffeqsolve`, needed by the cavitation event) and twice more
-    for its loop's structure (`body_fun_aux`), then traces the loop's body, and
-    `reverse_safe_step` calls it twice more inside that. Measured on configs/piston_100mm.toml
-    (Kvaerno5, `PRIMAL`): 4 traces of the step -> 1, trace + lower 4.6-4.9 -> 2.9-3.2 s, XLA's
-    compile and the program unchanged (docs/performance.md, "Compile time").
-    A new function per wrapper, not one for the module: the trace cache lives as long as the
-    function, so the traces (and the models and tracers they hold) go with the solver that
-    used them instead of staying in a module-wide cache."""
-    return eqx.filter_jit(lambda *inputs: _call_step(*inputs))
+    `solver.step(...)`, traced once per solve (`traced_once`). diffrax traces a step several
+    times per solve: it evaluates its shape for the dense output's structure (`diffeqsolve`,
+    needed by the cavitation event) and twice more for its loop's structure (`body_fun_aux`),
+    then traces the loop's body, and `reverse_safe_step` calls it twice more inside that
+    (docs/performance.md, "Compile time", session 7)."""
+    return traced_once(_call_step)
 
 
 def with_scan_kind(solver, adjoint):

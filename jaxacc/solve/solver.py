@@ -15,7 +15,7 @@ from ..physics.gas_spring import GasSpring
 from ..physics.parameters import Parameters
 from ..setup import require_float64
 from . import dense
-from .implicit import implicit_solver, with_scan_kind
+from .implicit import implicit_solver, traced_once, with_scan_kind
 from .solution import Settings, Solution, Status
 
 # Attempts, all rejected, after which a run that never took a step counts as one whose first
@@ -143,8 +143,11 @@ def simulate(
     # reverse mode: a rejected step's diverged Newton iteration must not make the gradient NaN
     reverse_safe = not isinstance(adjoint, diffrax.ForwardMode)
     projected = settings.dense_output == "projected" and bool(model.fast_states)
+    # the vector field traced once for the step's stages, its Newton iterations' JVPs and the
+    # projection's Newton steps, with JAX's JVP and batching of that trace cached too
+    field = traced_once(model)
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(lambda t, y, args: jnp.where(go, model(t, y, args), 0.0)),
+        diffrax.ODETerm(lambda t, y, args: jnp.where(go, field(t, y, args), 0.0)),
         dense.dense_solver(solver, settings.dense_output, reverse_safe),
         t0=0.0,
         t1=ts[-1],
@@ -162,7 +165,7 @@ def simulate(
     if projected:  # the stiff pair solved from the interpolant's slope (`jaxacc.solve.dense`)
         fast = [model.index(n) for n in model.fast_states]
         ys = dense.project(
-            model, fast, settings.sample_times, ys[0], ys[1], (params, derived), jumps
+            field, fast, settings.sample_times, ys[0], ys[1], (params, derived), jumps
         )
     ys = jnp.where(go, ys * derived.scales, jnp.nan)
     # the sample at t = 0 is the initial state, also when no step was accepted (max_steps = 1)
