@@ -45,7 +45,7 @@ def test_model_description(fmu):
 def test_fmu_in_fmpy_matches_simulate(fmu, simulate_jit):
     """fmpy drives the FMU with the config's p_line(t) sampled at each communication point (held
     over the step) and a constant T_amb; simulate integrates the continuous signal at rtol 1e-6
-    with adaptive steps. The FMU's p_hyd and p_gas (fixed 1 ms Rodas4 steps) stay within 2e-3
+    with adaptive steps. The FMU's p_hyd and p_gas (fixed 1 ms Kvaerno3 steps) stay within 2e-3
     of the maximum pressure of simulate's, from t = 0 on. Prints the cost per step (not
     asserted: the machine may be loaded; experiments/bench_fmu.py measures it)."""
     cfg = jaxacc.load_config(CONFIG)
@@ -216,3 +216,26 @@ def test_export_fmu_bad_input_is_one_line(tmp_path, capsys):
     assert not (tmp_path / "x.fmu").exists()
     assert main(["export-fmu", str(CONFIG), "--out", str(tmp_path / "x.zip")]) == 2
     assert "--out" in capsys.readouterr().err and not (tmp_path / "x.zip").exists()
+
+
+def test_stepper_reports_a_stop_impact_and_recovers(config_100mm):
+    """The FMU's step at the fluid-end stop: a flow of -3 L/s drives the piston of
+    configs/piston_100mm.toml into x = 0, where the fluid cavitates. The steps that cannot be
+    taken are reported as failed (state kept), no step reported as taken leaves the piston
+    inside the stop, and the steps go on once +3 L/s flows in. (Rodas4 as the FMU's solver
+    failed this: it returned such a step as taken, with x -0.24 mm, and failed every step
+    after it, also under inflow; `jaxacc.apps.fmu.FMU_SOLVER`.)"""
+    from jaxacc.apps.fmu import Stepper
+
+    stepper = Stepper(config_100mm)
+    stroke = float(config_100mm.params.geometry.stroke)
+    taken = []
+    for q, n in ((-3e-3, 300), (3e-3, 150)):
+        stepper.u = q
+        for _ in range(n):
+            ok = stepper.step(stepper.time, STEP)
+            taken.append(ok)
+            if ok:
+                assert stepper.outputs()["x"] >= -1e-6 * stroke, (len(taken), stepper.outputs())
+    assert not all(taken[:300])  # the impact is reported
+    assert all(taken[-100:])  # and the inflow moves the piston off the stop again

@@ -5,7 +5,7 @@ Two parts:
 - `Stepper`: the co-simulation itself, independent of any FMI library. It compiles one program
   per communication step when it is created and keeps the state between steps. A step is the
   accumulator's vector field (`Component`, which calls `Accumulator.evaluate_port`, the physics
-  of `jaxacc simulate`) integrated with fixed steps of the L-stable, linearly implicit Rodas4
+  of `jaxacc simulate`) integrated with the fixed-step L-stable Kvaerno3 of the monitor
   (`jaxacc.solve.implicit.fixed_steps`) at internal steps of at most 1 ms, with the inputs held
   over the step (zero-order hold, the usual co-simulation semantics; the FMU does not
   interpolate inputs), and the outputs evaluated in the same compiled call (the cost per step:
@@ -39,20 +39,21 @@ import numpy as np
 from ..errors import ConfigError, JaxaccError
 from ..solve.compiled import compile_cached
 from ..solve.component import Component
-from ..solve.implicit import fixed_steps, implicit_solver
+from ..solve.implicit import FIXED_STEP_SOLVER, fixed_steps, implicit_solver
 
 CONFIG_RESOURCE = "jaxacc_config.json"  # the config inside the FMU's resources folder
 OUTPUTS = ("p_hyd", "q", "x", "v", "p_gas", "T_gas", "F_friction")
 INTERNAL_STEP = 1e-3  # [s] longest internal step of the FMU's fixed-step solver
-# The FMU's fixed-step method: Rodas4 (`jaxacc.solve.rosenbrock`: L-stable, stiffly accurate,
-# one Jacobian and LU per step and no Newton loop), not the monitor's Kvaerno3
-# (`solve.implicit.FIXED_STEP_SOLVER`, Newton at each of its stages). Measured in one process,
-# interleaved, on tests/data/fmu_pressure_sine_100mm.toml at 1 ms steps (docs/system.md, "The
-# FMU"): `Stepper.step` 76.5-78.6 us thread CPU median against 89.4-92.9 us with Kvaerno3; its
-# p_hyd 2.5e-4 of the maximum pressure off `jaxacc simulate` (Kvaerno3 1.9e-4), after line
-# pressure jumps of 6 -> 13 and 6 -> 16 MPa 3.2e-4 and 1.6e-4 (Kvaerno3 6.9e-5 and 4.1e-4).
-FMU_SOLVER = "Rodas4"
-NEWTON_RTOL = 1e-8  # the stage equations' Newton tolerance, for a Kvaerno `FMU_SOLVER`
+# The FMU's fixed-step method: the monitor's Kvaerno3 (`solve.implicit.FIXED_STEP_SOLVER`).
+# The linearly implicit Rodas4 (`jaxacc.solve.rosenbrock`: one Jacobian and LU per step, no
+# Newton loop) costs ~13 us less per step (`Stepper.step` 76.5-78.6 against 89.4-92.9 us thread
+# CPU median, one process, interleaved, session 7) but gives wrong states where the step cannot
+# be taken: with no convergence test, and its error estimate unused by fixed steps, a 1 ms step
+# in which the piston hits the fluid-end stop under a flow input returns "ok" with x inside the
+# stop, and every later step fails, where Kvaerno3's Newton reports that step as failed and
+# recovers when the inflow starts (tests/test_fmu.py, docs/system.md "The FMU"). Kvaerno3 stays.
+FMU_SOLVER = FIXED_STEP_SOLVER
+NEWTON_RTOL = 1e-8  # the rtol that sets the stage equations' Newton tolerance (as the monitor)
 
 
 def cpu_dispatch_is_synchronous(work=50):
@@ -140,11 +141,11 @@ class Stepper:
     a new process skips the tracing (`jaxacc.solve.compiled.compile_cached`); without it they
     are traced here.
 
-    A step is one call of one compiled program (`_advance`), compiled here, once: fixed steps
-    of the L-stable `FMU_SOLVER` (Rodas4) at internal steps of at most `internal_step` [s]
-    (default `INTERNAL_STEP`), the outputs evaluated in the same call; the state stays a list
-    of floats between calls. On the 6 +- 1 MPa line-pressure test case the FMU's p_hyd is
-    within 2.5e-4 of the maximum pressure of `jaxacc simulate` at 1 ms steps
+    A step is one call of one compiled program (`_advance`), compiled here, once: the fixed-step
+    L-stable `FMU_SOLVER` (Kvaerno3, as the monitor's transition) at internal steps of at
+    most `internal_step` [s] (default `INTERNAL_STEP`), the outputs evaluated in the same call;
+    the state stays a list of floats between calls. On the 6 +- 1 MPa line-pressure test case the
+    FMU's p_hyd is within 2e-4 of the maximum pressure of `jaxacc simulate` at 1 ms steps
     (tests/test_fmu.py). Adaptive steps would resolve the ~2 kHz piston-on-oil mode (~15
     internal steps per 1 ms, measured) for accuracy that the held inputs do not have anyway."""
 

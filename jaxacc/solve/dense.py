@@ -201,7 +201,8 @@ def project(vector_field, fast, ts, ys, ys_shifted, args, jumps=None):
 def dense_solver(solver, dense_output, reverse_safe=True):
     """The solver with the dense output `dense_output` (see `DENSE_OUTPUTS`), its steps
     reverse-safe (`implicit.ReverseSafe`) unless `reverse_safe` is False (forward mode needs
-    no masking: its select discards a rejected step's tangent)."""
+    no masking: its select discards a rejected step's tangent; `implicit.TracedOnce`), and
+    traced once per solve either way (`implicit.traced_step`)."""
     if dense_output == "projected":
         return ThreePointHermite(solver, reverse_safe)
     if dense_output == "hermite":

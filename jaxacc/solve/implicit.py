@@ -169,9 +169,13 @@ def traced_once(fn):
     types (and static parts) reuses the first call's trace (JAX's trace cache), and JAX's caches
     of the traced function's JVP and batching serve the transformed calls as well, instead of
     tracing `fn`'s Python again at every call. XLA inlines the call: the compiled program is
-    the same. A new function per call of `traced_once`, not one for the module: the trace
-    cache lives as long as the function (equinox's and JAX's caches are keyed on it weakly), so
-    the traces, and the models and tracers they hold, go with the solve that made them."""
+    the same. A new function per call of `traced_once`, not one for the module: equinox keys its
+    jitted function on it weakly, so a module-level one would add every solve's traces to one
+    cache for the life of the process. JAX's own bounded caches still hold a traced function
+    for a while (`api_util.donation_vector`, an LRU of 4096 entries keyed on the call's tree
+    structure, and `pjit._infer_params_cached`, 2048): measured by a reviewer, tracing a 1 s
+    simulation again and again kept ~6 MB per trace, against ~10 MB before this change, bounded
+    by those sizes."""
     return eqx.filter_jit(lambda *args: fn(*args))
 
 
@@ -192,7 +196,8 @@ def with_scan_kind(solver, adjoint):
     diffrax sets it after it has evaluated the step's shape for the dense output, so without
     this the step's shape and the loop's step are two different solvers to the trace cache
     (`traced_step`) and the step is traced twice.
-    Any other solver or adjoint: `solver` unchanged."""
+    Any other solver or adjoint, a subclass of those two included (it may loop otherwise):
+    `solver` unchanged."""
     kinds = {diffrax.ForwardMode: "lax", diffrax.DirectAdjoint: "bounded"}
     kind = kinds.get(type(adjoint))
     if kind is None or not isinstance(solver, diffrax.AbstractRungeKutta):

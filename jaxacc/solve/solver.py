@@ -101,12 +101,15 @@ def default_adjoint(settings: Settings) -> diffrax.AbstractAdjoint:
 
 # The adjoint of a solve that is never differentiated in reverse mode: a simulation, a sweep or
 # Monte Carlo member, a fit's loss evaluation or forward-mode Jacobian. `diffrax.ForwardMode` is
-# a plain while loop whose steps are traced once; `simulate`'s default (`default_adjoint`) keeps
-# reverse mode possible and pays for it at every compile: a checkpointed loop, and each step
-# traced twice for the reverse-safe masking (`implicit.reverse_safe_step`). Measured on
-# configs/piston_100mm.toml (Kvaerno5, projected dense output, quiet 2-core machine): tracing
-# 6.6 -> 3.6 s, XLA compile 8.0 -> 6.1 s, StableHLO 13 322 -> 10 681 lines, the same samples to
-# the last bit and the same run time. Every forward-only program of jaxacc passes it.
+# a plain while loop; `simulate`'s default (`default_adjoint`) keeps reverse mode possible and
+# pays for it at every compile: a checkpointed loop, and each step evaluated twice for the
+# reverse-safe masking (`implicit.reverse_safe_step`). Measured on configs/piston_100mm.toml
+# (Kvaerno5, projected dense output, quiet 2-core machine, session 4, when the masking also
+# traced each step twice): tracing 6.6 -> 3.6 s, XLA compile 8.0 -> 6.1 s, StableHLO 13 322 ->
+# 10 681 lines, the same samples to the last bit and the same run time. Since session 7 both
+# trace the step and the model once (`implicit.traced_once`): tracing 2.6-2.7 s for the default,
+# 2.4-2.5 s with PRIMAL (experiments/results/bench_trace_s7b.json). Every forward-only program
+# of jaxacc passes it.
 PRIMAL = diffrax.ForwardMode()
 
 
