@@ -200,9 +200,7 @@ def with_scan_kind(solver, adjoint):
     `solver` unchanged."""
     kinds = {diffrax.ForwardMode: "lax", diffrax.DirectAdjoint: "bounded"}
     kind = kinds.get(type(adjoint))
-    if kind is None or not isinstance(solver, diffrax.AbstractRungeKutta):
-        return solver
-    if solver.scan_kind is not None:
+    if kind is None or not isinstance(solver, diffrax.AbstractRungeKutta) or solver.scan_kind:
         return solver
     return eqx.tree_at(lambda s: s.scan_kind, solver, kind, is_leaf=lambda x: x is None)
 
