@@ -26,6 +26,12 @@ jaxacc sets nothing. The `jaxacc` command (`jaxacc.apps.cli.main`) and the test 
   reads once, when JAX first initialises its CPU backend. The solver is written to qualify
   (`jaxacc.solve.linalg`). Measured on the 100 mm flow sine, 62.5 s at rtol 1e-5: one simulation
   ~7x faster (docs/performance.md). No effect on GPU.
+- `enable_fast_cpu_compile()`: XLA:CPU emits its fused kernels with its classic elemental
+  emitter instead of the newer MLIR fusion emitters (`xla_cpu_use_fusion_emitters=false`, also
+  through `XLA_FLAGS`). Measured on the shipped configs' programs: the same executable results
+  to the last bit and the same run time, and 25-35 % less CPU in XLA's compile (one simulation
+  8.0 -> 5.5 s CPU, a Monte Carlo study's sensitivities 14.1 -> 8.6 s wall; docs/performance.md,
+  "Session 8"). No effect on GPU.
 """
 
 import logging
@@ -84,6 +90,7 @@ def enable_compilation_cache(path: str | os.PathLike[str] | None = None) -> str 
 
 
 SMALL_LOOP_OPTION = "xla_cpu_small_while_loop_byte_threshold"
+FUSION_EMITTERS_OPTION = "xla_cpu_use_fusion_emitters"
 
 
 def _backends_initialized():
@@ -95,33 +102,62 @@ def _backends_initialized():
         return True
 
 
+def _add_xla_flag(flag, name, in_force, too_late):
+    """Append `flag` to `XLA_FLAGS` and return True, unless the variable already sets the
+    option `name` (the caller's choice wins: returns whether `in_force` is in it) or JAX's
+    backends are initialised (XLA has read its flags: logs the note `too_late`, returns
+    False)."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if name in flags:
+        return in_force in flags
+    if _backends_initialized():
+        logging.getLogger(__name__).info(
+            "JAX's backends are initialised: XLA has read XLA_FLAGS, so %s", too_late
+        )
+        return False
+    os.environ["XLA_FLAGS"] = f"{flags} {flag}".strip()
+    return True
+
+
 def enable_small_loop_kernels(byte_threshold: int = 1 << 30) -> bool:
     """Raise XLA:CPU's size limit for compiling a while loop into one kernel to
     `byte_threshold` bytes (module docstring), through `XLA_FLAGS`. Returns True when the flag
     is in force for this process's CPU backend. Does nothing (and returns False) when
     `XLA_FLAGS` already sets `xla_backend_extra_options` (the caller's choice wins) or when JAX
     has already initialised its backends (XLA has read its flags; a note is logged)."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_backend_extra_options" in flags:
-        return SMALL_LOOP_OPTION in flags
-    if _backends_initialized():
-        logging.getLogger(__name__).info(
-            "JAX's backends are initialised: XLA has read XLA_FLAGS, so the solver loops run "
-            "kernel by kernel in this process (call enable_small_loop_kernels() first)"
-        )
-        return False
-    option = f"--xla_backend_extra_options={SMALL_LOOP_OPTION}={int(byte_threshold)}"
-    os.environ["XLA_FLAGS"] = f"{flags} {option}".strip()
-    return True
+    return _add_xla_flag(
+        f"--xla_backend_extra_options={SMALL_LOOP_OPTION}={int(byte_threshold)}",
+        "xla_backend_extra_options",
+        SMALL_LOOP_OPTION,
+        "the solver loops run kernel by kernel in this process (call "
+        "enable_small_loop_kernels() first)",
+    )
+
+
+def enable_fast_cpu_compile() -> bool:
+    """XLA:CPU's classic kernel emitter instead of its MLIR fusion emitters (module docstring),
+    through `XLA_FLAGS`: the same results, compiled with 25-35 % less CPU. Returns True when the
+    flag is in force for this process's CPU backend; does nothing (and returns False) when
+    `XLA_FLAGS` already sets `xla_cpu_use_fusion_emitters` to anything else, or when JAX has
+    already initialised its backends (a note is logged)."""
+    return _add_xla_flag(
+        f"--{FUSION_EMITTERS_OPTION}=false",
+        FUSION_EMITTERS_OPTION,
+        f"{FUSION_EMITTERS_OPTION}=false",
+        "XLA compiles with its default emitters in this process (call "
+        "enable_fast_cpu_compile() first)",
+    )
 
 
 def configure_process() -> str | None:
     """What the `jaxacc` command and the tests do at start-up: `EQX_ON_ERROR=nan` (unless the
     environment sets it; effective only before equinox is imported), single-kernel solver
-    loops (effective only before JAX initialises its backends), float64, and the compilation
-    cache of `default_cache_dir()`. Returns the cache folder (None: no cache)."""
+    loops and XLA:CPU's faster-compiling emitter (both effective only before JAX initialises
+    its backends), float64, and the compilation cache of `default_cache_dir()`. Returns the
+    cache folder (None: no cache)."""
     if "equinox" not in sys.modules:  # afterwards the variable would claim what is not so
         os.environ.setdefault("EQX_ON_ERROR", "nan")
     enable_small_loop_kernels()
+    enable_fast_cpu_compile()
     enable_float64()
     return enable_compilation_cache()
