@@ -38,7 +38,9 @@ from common import begin, write_results
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "piston_100mm.toml"
-JAXACC = Path(sys.executable).with_name("jaxacc")
+# the `jaxacc` command of the checkout on PYTHONPATH (the console script's `command()` is its
+# `__main__`), so that a baseline checkout runs its own entry point
+JAXACC = [sys.executable, "-m", "jaxacc.apps.cli"]
 BANNER = "Very slow compile"
 
 
@@ -54,7 +56,7 @@ def run(cache, argv, tree=ROOT):
     env = dict(os.environ, JAXACC_CACHE_DIR=str(cache), PYTHONPATH=str(tree))
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
     t, c = time.perf_counter(), children_cpu()
-    p = subprocess.run([str(JAXACC), *argv], env=env, capture_output=True, text=True)
+    p = subprocess.run([*JAXACC, *argv], env=env, capture_output=True, text=True)
     wall, cpu = time.perf_counter() - t, children_cpu() - c
     if p.returncode != 0:
         raise RuntimeError(f"jaxacc {argv[0]} failed ({p.returncode}): {p.stderr[-2000:]}")

@@ -58,6 +58,7 @@ def _simulate_into(args, cfg, out):
     from ..solve.compiled import simulate_cached
 
     csv_units, shown = _units(args)
+    plots.preload()
     start = time.perf_counter()
     sol = simulate_cached(cfg.model, cfg.params, cfg.settings, announce=_announce)
     sol.ts.block_until_ready()
@@ -133,12 +134,14 @@ def _fit(args):
 
 
 def _sweep(args):
+    from ..io import plots
     from ..io.config import load
     from ..studies import sweep
 
     cfg = load(args.config)
     values = sweep.parse_sets(args.set, cfg)
     out = Path(args.out or Path("runs") / f"sweep_{Path(args.config).stem}")
+    plots.preload()
     res = sweep.run(
         cfg,
         values,
@@ -178,11 +181,13 @@ def _member_warnings(warned, index):
 
 
 def _montecarlo(args):
+    from ..io import plots
     from ..io.config import load
     from ..studies import montecarlo
 
     cfg = load(args.config)
     out = Path(args.out or Path("runs") / f"montecarlo_{Path(args.config).stem}")
+    plots.preload()
     res = montecarlo.run(
         cfg,
         args.samples,
@@ -513,5 +518,17 @@ def main(argv=None):
             signal.signal(signal.SIGTERM, previous)
 
 
+def command():
+    """The console script `jaxacc`: `main()`, then `gc.freeze()` before the interpreter ends,
+    so that its teardown does not walk every object JAX's tracing left (~0.25 s of each
+    command's exit on 2 cores, measured). Not in `main`, which tests and other programs call in
+    a process that goes on."""
+    import gc
+
+    code = main()
+    gc.freeze()
+    return code
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(command())
