@@ -25,7 +25,6 @@ Writes `experiments/results/bench_startup.json`.
 """
 
 import argparse
-import os
 import re
 import resource
 import subprocess
@@ -34,12 +33,13 @@ import tempfile
 import time
 from pathlib import Path
 
-from common import begin, write_results
+from common import START_ENV, begin, write_results
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "piston_100mm.toml"
-# the `jaxacc` command of the checkout on PYTHONPATH (the console script's `command()` is its
-# `__main__`), so that a baseline checkout runs its own entry point
+# the `jaxacc` command of the checkout `tree` (the console script's `command()` is its
+# `__main__`), run in that folder: `-m` puts the working folder first on the path, ahead of an
+# editable install of this checkout, so a baseline checkout runs its own code
 JAXACC = [sys.executable, "-m", "jaxacc.apps.cli"]
 BANNER = "Very slow compile"
 
@@ -53,10 +53,10 @@ def run(cache, argv, tree=ROOT):
     """One `jaxacc` command of the checkout `tree` with `cache` as its cache folder: dict of
     wall, cpu, solve (the time `simulate` prints, NaN for other commands) and banner (XLA's
     slow-compile warning seen)."""
-    env = dict(os.environ, JAXACC_CACHE_DIR=str(cache), PYTHONPATH=str(tree))
+    env = dict(START_ENV, JAXACC_CACHE_DIR=str(cache), PYTHONPATH=str(tree))
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
     t, c = time.perf_counter(), children_cpu()
-    p = subprocess.run([*JAXACC, *argv], env=env, capture_output=True, text=True)
+    p = subprocess.run([*JAXACC, *argv], env=env, capture_output=True, text=True, cwd=tree)
     wall, cpu = time.perf_counter() - t, children_cpu() - c
     if p.returncode != 0:
         raise RuntimeError(f"jaxacc {argv[0]} failed ({p.returncode}): {p.stderr[-2000:]}")

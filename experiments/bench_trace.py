@@ -22,11 +22,12 @@ Writes `experiments/results/bench_trace.json` (or `--name`).
 import argparse
 import hashlib
 import json
-import os
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from common import START_ENV
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "piston_100mm.toml"
@@ -79,7 +80,7 @@ def child(program):
 
 
 def measure(program, tree):
-    env = dict(os.environ, JAXACC_CACHE_DIR="", PYTHONPATH=f"{tree}:{Path(__file__).parent}")
+    env = dict(START_ENV, JAXACC_CACHE_DIR="", PYTHONPATH=f"{tree}:{Path(__file__).parent}")
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
     p = subprocess.run(
         [sys.executable, __file__, "--child", program],

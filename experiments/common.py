@@ -21,6 +21,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "experiments" / "results"
+# the environment as the script started, before `begin` adds its settings (XLA_FLAGS): a child
+# process of another checkout (a baseline) makes its own
+START_ENV = dict(os.environ)
 
 
 def begin():
@@ -49,11 +52,13 @@ def machine():
         pass
     from jaxacc.setup import SMALL_LOOP_OPTION
 
+    flags = os.environ.get("XLA_FLAGS", "")
     return (
         f"{cpu}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; python "
         f"{platform.python_version()}, numpy {np.__version__}, jax {jax.__version__} "
         f"({jax.default_backend()}), diffrax {diffrax.__version__}; single-kernel loops: "
-        f"{SMALL_LOOP_OPTION in os.environ.get('XLA_FLAGS', '')}"
+        f"{SMALL_LOOP_OPTION in flags}; classic emitter: "
+        f"{'xla_cpu_use_fusion_emitters=false' in flags}"
     )
 
 

@@ -28,10 +28,11 @@ jaxacc sets nothing. The `jaxacc` command (`jaxacc.apps.cli.main`) and the test 
   ~7x faster (docs/performance.md). No effect on GPU.
 - `enable_fast_cpu_compile()`: XLA:CPU emits its fused kernels with its classic elemental
   emitter instead of the newer MLIR fusion emitters (`xla_cpu_use_fusion_emitters=false`, also
-  through `XLA_FLAGS`). Measured on the shipped configs' programs: the same executable results
-  to the last bit and the same run time, and 25-35 % less CPU in XLA's compile (one simulation
-  8.0 -> 5.5 s CPU, a Monte Carlo study's sensitivities 14.1 -> 8.6 s wall; docs/performance.md,
-  "Session 8"). No effect on GPU.
+  through `XLA_FLAGS`). Measured on `configs/piston_100mm.toml`: the simulation programs compute
+  the same samples to the last bit (tests/test_linalg.py) in the same run time; the forward-
+  mode sensitivities and the fit's Jacobians differ at round-off; XLA's compile takes 25-35 %
+  less CPU (one simulation 8.0 -> 5.5 s, a Monte Carlo study's sensitivities 14.7 -> 10.0 s
+  wall; docs/performance.md, "Session 8"). No effect on GPU.
 """
 
 import logging
@@ -136,10 +137,10 @@ def enable_small_loop_kernels(byte_threshold: int = 1 << 30) -> bool:
 
 def enable_fast_cpu_compile() -> bool:
     """XLA:CPU's classic kernel emitter instead of its MLIR fusion emitters (module docstring),
-    through `XLA_FLAGS`: the same results, compiled with 25-35 % less CPU. Returns True when the
-    flag is in force for this process's CPU backend; does nothing (and returns False) when
-    `XLA_FLAGS` already sets `xla_cpu_use_fusion_emitters` to anything else, or when JAX has
-    already initialised its backends (a note is logged)."""
+    through `XLA_FLAGS`: the same results (to round-off), compiled with 25-35 % less CPU.
+    Returns True when the flag is in force for this process's CPU backend; does nothing (and
+    returns False) when `XLA_FLAGS` already sets `xla_cpu_use_fusion_emitters` to anything
+    else, or when JAX has already initialised its backends (a note is logged)."""
     return _add_xla_flag(
         f"--{FUSION_EMITTERS_OPTION}=false",
         FUSION_EMITTERS_OPTION,
