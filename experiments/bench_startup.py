@@ -38,8 +38,8 @@ from common import START_ENV, begin, write_results
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "piston_100mm.toml"
 # the `jaxacc` command of the checkout `tree` (the console script's `command()` is its
-# `__main__`), run in that folder: `-m` puts the working folder first on the path, ahead of an
-# editable install of this checkout, so a baseline checkout runs its own code
+# `__main__`), run in that folder: `-m` puts the working folder first on the path, ahead of
+# PYTHONPATH, so run from another checkout's folder it would import that checkout's code
 JAXACC = [sys.executable, "-m", "jaxacc.apps.cli"]
 BANNER = "Very slow compile"
 

@@ -28,7 +28,8 @@ START_ENV = dict(os.environ)
 
 def begin():
     """Make the `jaxacc` command's process settings (float64, the compilation cache,
-    EQX_ON_ERROR=nan, single-kernel loops on the CPU: `jaxacc.configure_process`) and print the
+    EQX_ON_ERROR=nan, single-kernel loops and the classic emitter on the CPU:
+    `jaxacc.configure_process`) and print the
     machine line. Call before anything imports equinox. Returns the machine line."""
     from jaxacc.setup import configure_process
 
@@ -53,6 +54,7 @@ def machine():
     from jaxacc.setup import SMALL_LOOP_OPTION
 
     flags = os.environ.get("XLA_FLAGS", "")
+    # spelled out, not `setup.FUSION_EMITTERS_OPTION`: a baseline checkout may predate it
     return (
         f"{cpu}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; python "
         f"{platform.python_version()}, numpy {np.__version__}, jax {jax.__version__} "

@@ -7,8 +7,9 @@ Importing jaxacc changes no process-wide setting. It needs float64: call
 `jaxacc.enable_float64()` first (`simulate` and `load_config` raise with this fix otherwise);
 `jaxacc.enable_compilation_cache()` opts in to the persistent compilation cache;
 `jaxacc.configure_process()`, called before anything else runs on JAX, does what the `jaxacc`
-command does: float64, the cache, `EQX_ON_ERROR=nan` and single-kernel solver loops on the CPU
-(~7x faster simulations; see `jaxacc.setup` for each and why).
+command does: float64, the cache, `EQX_ON_ERROR=nan`, single-kernel solver loops on the CPU
+(~7x faster simulations) and XLA:CPU's faster-compiling emitter (see `jaxacc.setup` for each and
+why).
 
 The public names below are imported on first use (PEP 562), so that `jaxacc.apps.cli` can set
 `EQX_ON_ERROR` before anything imports equinox: `import jaxacc` alone imports only `jax`.

@@ -28,11 +28,11 @@ jaxacc sets nothing. The `jaxacc` command (`jaxacc.apps.cli.main`) and the test 
   ~7x faster (docs/performance.md). No effect on GPU.
 - `enable_fast_cpu_compile()`: XLA:CPU emits its fused kernels with its classic elemental
   emitter instead of the newer MLIR fusion emitters (`xla_cpu_use_fusion_emitters=false`, also
-  through `XLA_FLAGS`). Measured on `configs/piston_100mm.toml`: the simulation programs compute
-  the same samples to the last bit (tests/test_linalg.py) in the same run time; the forward-
-  mode sensitivities and the fit's Jacobians differ at round-off; XLA's compile takes 25-35 %
-  less CPU (one simulation 8.0 -> 5.5 s, a Monte Carlo study's sensitivities 14.7 -> 10.0 s
-  wall; docs/performance.md, "Session 8"). No effect on GPU.
+  through `XLA_FLAGS`; only for the jaxlib release it was measured on, `FAST_COMPILE_JAXLIB`).
+  Measured on `configs/piston_100mm.toml`: the simulation programs compute the same samples to
+  the last bit (tests/test_setup.py) in the same run time; the forward-mode sensitivities and
+  the fit's Jacobians differ at round-off; XLA's compile takes 21-36 % less CPU (one
+  simulation's 8.0 -> 5.5 s; docs/performance.md, "Session 8"). No effect on GPU.
 """
 
 import logging
@@ -92,6 +92,10 @@ def enable_compilation_cache(path: str | os.PathLike[str] | None = None) -> str 
 
 SMALL_LOOP_OPTION = "xla_cpu_small_while_loop_byte_threshold"
 FUSION_EMITTERS_OPTION = "xla_cpu_use_fusion_emitters"
+# XLA aborts the process on a flag name it does not know, and `xla_cpu_use_fusion_emitters`
+# lives only while XLA:CPU moves to its new emitters (the classic runtime's switch was removed
+# in jax 0.7): it is set only for the jaxlib release it was measured on
+FAST_COMPILE_JAXLIB = (0, 10)
 
 
 def _backends_initialized():
@@ -103,20 +107,31 @@ def _backends_initialized():
         return True
 
 
-def _add_xla_flag(flag, name, in_force, too_late):
-    """Append `flag` to `XLA_FLAGS` and return True, unless the variable already sets the
-    option `name` (the caller's choice wins: returns whether `in_force` is in it) or JAX's
-    backends are initialised (XLA has read its flags: logs the note `too_late`, returns
-    False)."""
+def _xla_option(flags, name):
+    """The value that the last `--name=value` of `flags` (an `XLA_FLAGS` string) sets, "true"
+    for a bare `--name`, or None when it sets none (XLA takes the last of repeated flags)."""
+    value = None
+    for token in flags.split():
+        key, sep, rest = token.lstrip("-").partition("=")
+        if key == name:
+            value = rest if sep else "true"
+    return value
+
+
+def _add_xla_flag(name, value, in_force, too_late):
+    """Append `--name=value` to `XLA_FLAGS` and return True, unless the variable already sets
+    `name` (the caller's choice wins: returns `in_force(its value)`) or JAX's backends are
+    initialised (XLA has read its flags: logs the note `too_late`, returns False)."""
     flags = os.environ.get("XLA_FLAGS", "")
-    if name in flags:
-        return in_force in flags
+    given = _xla_option(flags, name)
+    if given is not None:
+        return in_force(given)
     if _backends_initialized():
         logging.getLogger(__name__).info(
             "JAX's backends are initialised: XLA has read XLA_FLAGS, so %s", too_late
         )
         return False
-    os.environ["XLA_FLAGS"] = f"{flags} {flag}".strip()
+    os.environ["XLA_FLAGS"] = f"{flags} --{name}={value}".strip()
     return True
 
 
@@ -127,9 +142,9 @@ def enable_small_loop_kernels(byte_threshold: int = 1 << 30) -> bool:
     `XLA_FLAGS` already sets `xla_backend_extra_options` (the caller's choice wins) or when JAX
     has already initialised its backends (XLA has read its flags; a note is logged)."""
     return _add_xla_flag(
-        f"--xla_backend_extra_options={SMALL_LOOP_OPTION}={int(byte_threshold)}",
         "xla_backend_extra_options",
-        SMALL_LOOP_OPTION,
+        f"{SMALL_LOOP_OPTION}={int(byte_threshold)}",
+        lambda given: SMALL_LOOP_OPTION in given,
         "the solver loops run kernel by kernel in this process (call "
         "enable_small_loop_kernels() first)",
     )
@@ -137,14 +152,30 @@ def enable_small_loop_kernels(byte_threshold: int = 1 << 30) -> bool:
 
 def enable_fast_cpu_compile() -> bool:
     """XLA:CPU's classic kernel emitter instead of its MLIR fusion emitters (module docstring),
-    through `XLA_FLAGS`: the same results (to round-off), compiled with 25-35 % less CPU.
-    Returns True when the flag is in force for this process's CPU backend; does nothing (and
-    returns False) when `XLA_FLAGS` already sets `xla_cpu_use_fusion_emitters` to anything
-    else, or when JAX has already initialised its backends (a note is logged)."""
+    through `XLA_FLAGS`: the same results (to round-off), compiled with 21-36 % less CPU.
+    Returns True when the flag is in force for this process's CPU backend. Does nothing (and
+    returns False) when `XLA_FLAGS` already sets `xla_cpu_use_fusion_emitters` (the caller's
+    choice wins: True if it is false), when JAX has already initialised its backends, or with
+    a jaxlib other than the `FAST_COMPILE_JAXLIB` release, which may not know the flag (a note
+    is logged)."""
+    from importlib.metadata import version
+
+    release = tuple(int(part) for part in version("jaxlib").split(".")[:2])
+    if (
+        release != FAST_COMPILE_JAXLIB
+        and _xla_option(os.environ.get("XLA_FLAGS", ""), FUSION_EMITTERS_OPTION) is None
+    ):
+        logging.getLogger(__name__).info(
+            "jaxlib %s: %s is set only for jaxlib %s.x (an unknown flag would abort XLA)",
+            version("jaxlib"),
+            FUSION_EMITTERS_OPTION,
+            ".".join(map(str, FAST_COMPILE_JAXLIB)),
+        )
+        return False
     return _add_xla_flag(
-        f"--{FUSION_EMITTERS_OPTION}=false",
         FUSION_EMITTERS_OPTION,
-        f"{FUSION_EMITTERS_OPTION}=false",
+        "false",
+        lambda given: given.lower() in ("false", "0"),
         "XLA compiles with its default emitters in this process (call "
         "enable_fast_cpu_compile() first)",
     )

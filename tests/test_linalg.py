@@ -72,20 +72,3 @@ def test_solver_loops_compile_to_single_kernels(config_100mm):
     targets = set(re.findall(r"custom_call @([\w.]+)", text))
     targets |= set(re.findall(r'call_target_name = "([^"]+)"', text))
     assert not any("lapack" in t or "getrf" in t for t in targets), targets
-
-
-def test_fast_compile_emitter_computes_the_same_samples(config_100mm):
-    """conftest calls `configure_process`, which compiles with XLA:CPU's classic emitter
-    (`setup.enable_fast_cpu_compile`, for its shorter compile). The same solve compiled with
-    XLA's default MLIR fusion emitters computes every sample to the last bit: the flag changes
-    how long XLA takes, never the answer."""
-    assert f"{setup.FUSION_EMITTERS_OPTION}=false" in os.environ.get("XLA_FLAGS", "")
-    settings = short(config_100mm, 0.5)
-    lowered = jax.jit(
-        lambda p: jaxacc.simulate(config_100mm.model, p, settings, jaxacc.solve.PRIMAL).states
-    ).lower(config_100mm.params)
-    fast = lowered.compile()(config_100mm.params)
-    default = lowered.compile({setup.FUSION_EMITTERS_OPTION: True})(config_100mm.params)
-    assert np.isfinite(fast["p_hyd"]).all() and len(fast["p_hyd"]) > 10
-    for name in fast:
-        np.testing.assert_array_equal(np.asarray(fast[name]), np.asarray(default[name]), name)

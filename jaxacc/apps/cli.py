@@ -58,7 +58,6 @@ def _simulate_into(args, cfg, out):
     from ..solve.compiled import simulate_cached
 
     csv_units, shown = _units(args)
-    plots.preload()
     start = time.perf_counter()
     sol = simulate_cached(cfg.model, cfg.params, cfg.settings, announce=_announce)
     sol.ts.block_until_ready()
@@ -134,14 +133,12 @@ def _fit(args):
 
 
 def _sweep(args):
-    from ..io import plots
     from ..io.config import load
     from ..studies import sweep
 
     cfg = load(args.config)
     values = sweep.parse_sets(args.set, cfg)
     out = Path(args.out or Path("runs") / f"sweep_{Path(args.config).stem}")
-    plots.preload()
     res = sweep.run(
         cfg,
         values,
@@ -181,13 +178,11 @@ def _member_warnings(warned, index):
 
 
 def _montecarlo(args):
-    from ..io import plots
     from ..io.config import load
     from ..studies import montecarlo
 
     cfg = load(args.config)
     out = Path(args.out or Path("runs") / f"montecarlo_{Path(args.config).stem}")
-    plots.preload()
     res = montecarlo.run(
         cfg,
         args.samples,
@@ -520,9 +515,9 @@ def main(argv=None):
 
 def command():
     """The console script `jaxacc`: `main()`, then `gc.freeze()` before the interpreter ends,
-    so that its teardown does not walk every object JAX's tracing left (~0.25 s of each
-    command's exit on 2 cores, measured). Not in `main`, which tests and other programs call in
-    a process that goes on."""
+    so that its teardown does not walk every object JAX's tracing left: 0.3-0.7 s of each
+    command's exit on 2 cores (docs/performance.md, "Session 8"). Not in `main`, which tests
+    and other programs call in a process that goes on."""
     import gc
 
     code = main()

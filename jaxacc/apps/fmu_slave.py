@@ -37,7 +37,8 @@ def configure_process():
     """The process-wide settings of an instantiated FMU, which is an application inside its
     host's process: those of the `jaxacc` command (`jaxacc.setup.configure_process`: failed
     checks in compiled code as NaN, so that a failed step is a status and the compiled step can
-    enter JAX's persistent cache; single-kernel solver loops; float64; the compilation cache),
+    enter JAX's persistent cache; single-kernel solver loops; the faster-compiling emitter;
+    float64; the compilation cache),
     and JAX's CPU programs run in the calling thread (`jax_cpu_enable_async_dispatch` off): a
     step is ~30 us of compiled work, and handing it to a worker thread and waiting for it
     doubles the CPU per step (docs/system.md, "The FMU"). JAX reads that setting, and XLA its

@@ -7,7 +7,6 @@ of `jaxacc.io.units.PLOT` on the axes only, each axis labelled with a physical n
 (`units.label`), never an offset or a scientific-notation multiplier (`plain`).
 """
 
-import threading
 from pathlib import Path
 
 import numpy as np
@@ -16,27 +15,6 @@ from ..solve import metrics as M
 from .units import PLOT, QUANTITIES, key_name, label
 
 GAMMA_N2 = 1.4  # c_p / c_v of nitrogen as an ideal diatomic gas: the adiabat guide's exponent
-
-
-def preload():
-    """Start importing matplotlib's figure, Agg and font modules (its font list loaded) in a
-    background thread, and return the thread: a command calls it before its solve, whose XLA
-    compile leaves a core idle (XLA's optimisation passes run on one thread), so that its first
-    plot does not wait ~0.5 s for them (measured on 2 cores). The plots need not wait for the
-    thread: Python's import lock makes a plot's own import wait for the one under way. A failed
-    import is left to the plot that imports the module again, which reports it."""
-
-    def load():
-        try:
-            from matplotlib import font_manager  # noqa: F401 - loads the font list
-            from matplotlib.backends import backend_agg  # noqa: F401
-            from matplotlib.figure import Figure  # noqa: F401
-        except Exception:  # noqa: BLE001 - reported by the plot's own import
-            pass
-
-    thread = threading.Thread(target=load, name="jaxacc-matplotlib")
-    thread.start()
-    return thread
 
 
 def canvas(figsize=None):

@@ -76,8 +76,10 @@ def _worker_batch(blob):
     """`(Batch, return_trajectories)` of a pickled `Job`, built once per worker process.
 
     A worker process runs jaxacc tasks only, so it makes the settings the `jaxacc` command makes
-    (`setup.configure_process`: float64, the compilation cache; `EQX_ON_ERROR` comes with the
-    environment a LocalCluster's workers inherit, or the one a cluster's job script sets)."""
+    (`setup.configure_process`: float64, the compilation cache, the XLA flags of single-kernel
+    loops and the faster-compiling emitter when JAX has not started yet; `EQX_ON_ERROR` comes
+    with the environment a LocalCluster's workers inherit, or the one a cluster's job script
+    sets)."""
     from ..setup import configure_process
 
     configure_process()
