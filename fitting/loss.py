@@ -80,7 +80,13 @@ class _Structure(eqx.Module):
                     ys = [jnp.interp(t, sol.ts, y) for y in ys]
                 return jnp.stack(ys), sol.status
 
-            ys, st = jax.vmap(one)(b["params"], b["t"], b["nuisance"])
+            members = (b["params"], b["t"], b["nuisance"])
+            if len(b["t"]) == 1:  # one experiment: no vmap, whose trace costs ~1.5x (measured)
+                ys, st = jax.tree.map(
+                    lambda a: a[None], one(*jax.tree.map(lambda a: a[0], members))
+                )
+            else:
+                ys, st = jax.vmap(one)(*members)
             out.append(ys)
             status = jnp.maximum(status, jnp.max(st))
         return out, status
@@ -118,7 +124,10 @@ def _loss(s, u, b):
 
 @eqx.filter_jit
 def _loss_batch(s, U, b):
-    return jax.vmap(lambda u: s.loss(u, b, PRIMAL))(U)
+    # `lax.map`, not `vmap`: one candidate at a time, so that each solver loop stays one XLA:CPU
+    # kernel (under vmap diffrax's saving is a scatter: `jaxacc.studies.batch`), and the trace
+    # and the compile are those of one loss
+    return jax.lax.map(lambda u: s.loss(u, b, PRIMAL), U)
 
 
 @eqx.filter_jit
@@ -242,8 +251,8 @@ class Problem:
         return self._call(_loss, u)
 
     def loss_batch(self, U):
-        """(losses, statuses) at every row of U, in one `jax.vmap`ped call (a multi-start
-        design costs one batched solve, see `fitting.multistart`)."""
+        """(losses, statuses) at every row of U, in one call that maps the rows (a multi-start
+        design costs one compiled program, see `fitting.multistart`)."""
         losses, status = self._call(_loss_batch, U)
         return np.asarray(losses), np.asarray(status)
 

@@ -20,7 +20,7 @@ found three ways, from cheapest to dearest:
    space u of `fitting.transforms`, a factor `spread` (default 3) each way for every free key
    (u is the log of the relative change for positive keys), narrower for the keys the data
    determine directly, plus the user's start and the data start themselves. All of them are
-   evaluated in one `jax.vmap`ped loss call (`Problem.loss_batch`).
+   evaluated in one mapped loss call (`Problem.loss_batch`: `lax.map` over the rows).
 3. **Polish**: the `polish` best candidates (distinct in u) are each run to convergence by
    Levenberg-Marquardt; the lowest is the answer and every distinct minimum found is listed,
    best first (`result["minima"]`, docs/fit-diagnostics.md), so a user sees whether other answers
