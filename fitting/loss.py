@@ -8,7 +8,8 @@ up to a constant, so its Gauss-Newton curvature J^T J is the Fisher information 
 (J^T J)^-1 the covariance of the estimate (`fitting.uncertainty`).
 
 Experiments of the same shape (same model flags, solver settings, sample count, channels and
-parameter layout) are stacked and solved in one `jax.vmap`ped call, each member with its own
+parameter layout) are stacked and solved in one `jax.vmap`ped call (a group of one without
+`vmap`, whose trace costs ~1.5x), each member with its own
 `Parameters` (its own input table, initial position and, when they come from different configs,
 its own accumulator); the free values are shared by all members.
 
@@ -258,7 +259,15 @@ class Problem:
 
     def loss_and_grad(self, u, mode="forward"):
         """((loss, status), dloss/du), `mode` "forward" (ForwardMode + jacfwd) or "reverse"
-        (RecursiveCheckpointAdjoint + grad)."""
+        (RecursiveCheckpointAdjoint + grad). Reverse mode is refused (NotImplementedError) for
+        a problem with two or more experiments of one shape: through their `vmap`ped solve it
+        returned NaN (found by tests/test_fitting.py's group test, not traced yet); the fit
+        itself uses the forward-mode Jacobian."""
+        if mode == "reverse" and any(len(idx) > 1 for idx in self.groups):
+            raise NotImplementedError(
+                "reverse-mode gradient of stacked experiments (a vmapped solve) is NaN; use "
+                "mode='forward'"
+            )
         fn = {"forward": _grad_forward, "reverse": _grad_reverse}[mode]
         return self._call(fn, u)
 

@@ -224,7 +224,7 @@ def fit_global(
     log=None,
 ):
     """Global fit of `problem`: data start, `starts` design points and the user's start
-    evaluated in one batched call, the `polish` best (distinct) polished by Levenberg-Marquardt
+    evaluated in one mapped call, the `polish` best (distinct) polished by Levenberg-Marquardt
     (`fitting.optimize.fit`, up to `iterations` each, after `adam_steps` Adam steps). Returns
     the `fit` result of the best, with `"minima"` (distinct minima, best first:
     `{"loss", "values"}`) and `"strategy"` (the data start, the candidate losses, iterations

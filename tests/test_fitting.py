@@ -150,6 +150,50 @@ def test_gradients_against_finite_differences(truth_cfg):
         assert float(g_rev[i]) == pytest.approx(g_fwd[i], rel=1e-6, abs=1e-9 * scale), i
 
 
+def test_a_group_of_two_experiments_equals_its_members(truth_cfg):
+    """Experiments of one shape are stacked and solved under one `vmap`; a group of one is
+    solved without it (`fitting.loss`). Two noisy draws of the same run make one group of two:
+    its residuals and Jacobian equal those of the two one-experiment problems, which share the
+    compiled programs of `test_gradients_against_finite_differences` (same settings and run).
+    Its reverse-mode gradient was NaN, so `loss_and_grad(mode="reverse")` refuses a group of
+    two or more (checked here) until that is traced."""
+    from jaxacc.physics import parameters as P
+
+    cfg = dataclasses.replace(truth_cfg, settings=short(truth_cfg, 1.0, rtol=1e-10, atol=1e-13))
+    cols = rig.truth(cfg, "sine", 1.0, frequency=0.5)
+    cfg = dataclasses.replace(cfg, params=P.set_many(cfg.params, START))
+    exps = []
+    for seed in (0, 1):
+        c = rig.add_noise(cols, "sine", seed)
+        inp = "q" if "q" in c else "p_line"
+        quantity = "flow" if inp == "q" else "pressure"
+        channels = {name: c[name] for name in data.CHANNELS if name in c}
+        m = data.Measurement("sine", c["t"], quantity, c[inp], None, channels)
+        exps.append(data.experiment(cfg, m))
+    both = loss.Problem(exps, FREE)
+    singles = [loss.Problem([e], FREE) for e in exps]
+    assert len(both.groups) == 1 and len(both.groups[0]) == 2  # the vmap path
+    n, k = len(both.free), len(singles[0].nuisance)
+    u = both.u0() + 0.01 * np.arange(both.n_params)
+    # each single's u: the shared free values, then its own initial-position offsets
+    us = [np.concatenate([u[:n], u[n + i * k : n + (i + 1) * k]]) for i in range(2)]
+    # to 1e-6 of the largest residual (~1e-9 of p_hyd): the vmapped loops are compiled kernel
+    # by kernel, the single ones as one kernel, and the two round differently (measured 1.1e-6)
+    (r2, _), J2 = both.jacobian(u)
+    parts = [s.jacobian(ui) for s, ui in zip(singles, us, strict=True)]
+    r1 = np.concatenate([np.asarray(r) for (r, _), _ in parts])
+    np.testing.assert_allclose(np.asarray(r2), r1, rtol=0, atol=1e-6 * np.max(np.abs(r1)))
+    rows = np.cumsum([0, *(len(r) for (r, _), _ in parts)])
+    for i, (_, Ji) in enumerate(parts):
+        Ji, block = np.asarray(Ji), np.asarray(J2)[rows[i] : rows[i + 1]]
+        cols_i = [*range(n), *range(n + i * k, n + (i + 1) * k)]
+        np.testing.assert_allclose(block[:, cols_i], Ji, rtol=0, atol=1e-6 * np.max(np.abs(Ji)))
+        others = np.setdiff1d(np.arange(both.n_params), cols_i)
+        assert np.all(block[:, others] == 0)  # another experiment's offset moves nothing here
+    with pytest.raises(NotImplementedError, match="mode='forward'"):
+        both.loss_and_grad(u, mode="reverse")
+
+
 def test_resume_equals_uninterrupted(truth_cfg, rig_truth, tmp_path):
     pr = _problem(truth_cfg, rig_truth, 1)
     whole = optimize.fit(

@@ -22,6 +22,7 @@ import hashlib
 import logging
 import os
 import pickle
+import sys
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from importlib import metadata
@@ -51,15 +52,29 @@ def _folder():
 
 
 @functools.cache
-def _source_hash():
-    """Hash of every module of the jaxacc package (its subpackages included), so that an exported
-    program never outlives a change of the code that traced it."""
+def _source_hash(package=None):
+    """Hash of every module of the package folder `package` (default: jaxacc's; its
+    subpackages included), so that an exported program never outlives a change of the code
+    that traced it."""
     h = hashlib.sha256()
-    package = Path(__file__).resolve().parents[1]
+    package = Path(__file__).resolve().parents[1] if package is None else package
     for f in sorted(package.rglob("*.py")):
         h.update(f.relative_to(package).as_posix().encode())
         h.update(f.read_bytes())
     return h.hexdigest()
+
+
+def _caller_hash(fn):
+    """`_source_hash` of the top-level package that defines `fn` when that is not jaxacc (the
+    fit's programs live in `fitting`), "" otherwise: its sources key the program too."""
+    top = sys.modules.get(getattr(fn, "__module__", "").partition(".")[0])
+    path = getattr(top, "__file__", None)
+    if top is None or top is sys.modules[__name__.partition(".")[0]] or path is None:
+        return ""
+    path = Path(path).resolve()
+    if path.name == "__init__.py":
+        return _source_hash(path.parent)
+    return hashlib.sha256(path.read_bytes()).hexdigest()  # a one-file module
 
 
 @functools.cache
@@ -164,7 +179,7 @@ def _describe(name, fn, args):
             for leaf, a in zip(leaves, is_array, strict=True)
         ]
         where = f"{getattr(fn, '__module__', '')}.{getattr(fn, '__qualname__', repr(fn))}"
-        key = _key([name, where, repr(treedef), *desc])
+        key = _key([name, where, _caller_hash(fn), repr(treedef), *desc])
         path = folder / f"{name}-{key}.pkl"
     return key, path, leaves, treedef, is_array, arrays
 
