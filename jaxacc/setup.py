@@ -118,14 +118,18 @@ def _xla_option(flags, name):
     return value
 
 
-def _add_xla_flag(name, value, in_force, too_late):
+def _add_xla_flag(name, value, in_force, too_late, unknown=None):
     """Append `--name=value` to `XLA_FLAGS` and return True, unless the variable already sets
-    `name` (the caller's choice wins: returns `in_force(its value)`) or JAX's backends are
+    `name` (the caller's choice wins: returns `in_force(its value)`), or `unknown` is given
+    (a note why this XLA may not know the flag: logged, returns False), or JAX's backends are
     initialised (XLA has read its flags: logs the note `too_late`, returns False)."""
     flags = os.environ.get("XLA_FLAGS", "")
     given = _xla_option(flags, name)
     if given is not None:
         return in_force(given)
+    if unknown is not None:
+        logging.getLogger(__name__).info("%s", unknown)
+        return False
     if _backends_initialized():
         logging.getLogger(__name__).info(
             "JAX's backends are initialised: XLA has read XLA_FLAGS, so %s", too_late
@@ -160,24 +164,18 @@ def enable_fast_cpu_compile() -> bool:
     is logged)."""
     from importlib.metadata import version
 
-    release = tuple(int(part) for part in version("jaxlib").split(".")[:2])
-    if (
-        release != FAST_COMPILE_JAXLIB
-        and _xla_option(os.environ.get("XLA_FLAGS", ""), FUSION_EMITTERS_OPTION) is None
-    ):
-        logging.getLogger(__name__).info(
-            "jaxlib %s: %s is set only for jaxlib %s.x (an unknown flag would abort XLA)",
-            version("jaxlib"),
-            FUSION_EMITTERS_OPTION,
-            ".".join(map(str, FAST_COMPILE_JAXLIB)),
-        )
-        return False
+    jaxlib = version("jaxlib")
+    measured = tuple(int(part) for part in jaxlib.split(".")[:2]) == FAST_COMPILE_JAXLIB
     return _add_xla_flag(
         FUSION_EMITTERS_OPTION,
         "false",
         lambda given: given.lower() in ("false", "0"),
         "XLA compiles with its default emitters in this process (call "
         "enable_fast_cpu_compile() first)",
+        unknown=None
+        if measured
+        else f"jaxlib {jaxlib}: {FUSION_EMITTERS_OPTION} is set only for jaxlib "
+        f"{'.'.join(map(str, FAST_COMPILE_JAXLIB))}.x (an unknown flag would abort XLA)",
     )
 
 

@@ -173,24 +173,34 @@ def load_experiment(name):
     return load(name)
 
 
+def rig_experiment(cfg, run, cols, seed):
+    """The `Experiment` of the rig run `run` (noise-free columns `cols`, `rig.truth`) with its
+    sensor noise drawn with `seed`, for the model and start values of `cfg`."""
+    from jaxacc.io import measurements as data
+    from jaxacc.studies import rig
+
+    c = rig.add_noise(cols, run, seed)
+    inp = "q" if "q" in c else "p_line"
+    quantity = "flow" if inp == "q" else "pressure"
+    m = data.Measurement(
+        run, c["t"], quantity, c[inp], None, {k: c[k] for k in data.CHANNELS if k in c}
+    )
+    return data.experiment(cfg, m)
+
+
+def started(truth_cfg, start=START):
+    """`truth_cfg` with the FREE keys set to `start` (where a fit begins)."""
+    import dataclasses
+
+    from jaxacc.physics import parameters as P
+
+    return dataclasses.replace(truth_cfg, params=P.set_many(truth_cfg.params, start))
+
+
 def rig_problem(truth_cfg, rig_truth, seed, start=START):
     """The `fitting.loss.Problem` of the noisy rig runs `rig_truth` (`{run: noise-free
     columns}`, the conftest fixture) drawn with `seed`, fitted from `start` (the FREE keys)."""
-    import dataclasses
-
     from fitting import loss
-    from jaxacc.io import measurements as data
-    from jaxacc.physics import parameters as P
-    from jaxacc.studies import rig
 
-    cfg = dataclasses.replace(truth_cfg, params=P.set_many(truth_cfg.params, start))
-    exps = []
-    for run, cols in rig_truth.items():
-        c = rig.add_noise(cols, run, seed)
-        inp = "q" if "q" in c else "p_line"
-        quantity = "flow" if inp == "q" else "pressure"
-        m = data.Measurement(
-            run, c["t"], quantity, c[inp], None, {k: c[k] for k in data.CHANNELS if k in c}
-        )
-        exps.append(data.experiment(cfg, m))
-    return loss.Problem(exps, FREE)
+    cfg = started(truth_cfg, start)
+    return loss.Problem([rig_experiment(cfg, run, c, seed) for run, c in rig_truth.items()], FREE)

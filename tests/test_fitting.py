@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import FREE, START, TRUTH, rig_problem, short
+from helpers import FREE, START, TRUTH, rig_experiment, rig_problem, short, started
 
 import jaxacc
 from fitting import loss, optimize, uncertainty
@@ -157,19 +157,9 @@ def test_a_group_of_two_experiments_equals_its_members(truth_cfg):
     compiled programs of `test_gradients_against_finite_differences` (same settings and run).
     Its reverse-mode gradient was NaN, so `loss_and_grad(mode="reverse")` refuses a group of
     two or more (checked here) until that is traced."""
-    from jaxacc.physics import parameters as P
-
     cfg = dataclasses.replace(truth_cfg, settings=short(truth_cfg, 1.0, rtol=1e-10, atol=1e-13))
     cols = rig.truth(cfg, "sine", 1.0, frequency=0.5)
-    cfg = dataclasses.replace(cfg, params=P.set_many(cfg.params, START))
-    exps = []
-    for seed in (0, 1):
-        c = rig.add_noise(cols, "sine", seed)
-        inp = "q" if "q" in c else "p_line"
-        quantity = "flow" if inp == "q" else "pressure"
-        channels = {name: c[name] for name in data.CHANNELS if name in c}
-        m = data.Measurement("sine", c["t"], quantity, c[inp], None, channels)
-        exps.append(data.experiment(cfg, m))
+    exps = [rig_experiment(started(cfg), "sine", cols, seed) for seed in (0, 1)]
     both = loss.Problem(exps, FREE)
     singles = [loss.Problem([e], FREE) for e in exps]
     assert len(both.groups) == 1 and len(both.groups[0]) == 2  # the vmap path

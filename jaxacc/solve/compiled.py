@@ -54,10 +54,12 @@ def _folder():
 @functools.cache
 def _source_hash(package=None):
     """Hash of every module of the package folder `package` (default: jaxacc's; its
-    subpackages included), so that an exported program never outlives a change of the code
-    that traced it."""
+    subpackages included; a one-file module's path: that file), so that an exported program
+    never outlives a change of the code that traced it."""
     h = hashlib.sha256()
     package = Path(__file__).resolve().parents[1] if package is None else package
+    if package.is_file():
+        return hashlib.sha256(package.read_bytes()).hexdigest()
     for f in sorted(package.rglob("*.py")):
         h.update(f.relative_to(package).as_posix().encode())
         h.update(f.read_bytes())
@@ -72,9 +74,7 @@ def _caller_hash(fn):
     if top is None or top is sys.modules[__name__.partition(".")[0]] or path is None:
         return ""
     path = Path(path).resolve()
-    if path.name == "__init__.py":
-        return _source_hash(path.parent)
-    return hashlib.sha256(path.read_bytes()).hexdigest()  # a one-file module
+    return _source_hash(path.parent if path.name == "__init__.py" else path)
 
 
 @functools.cache
