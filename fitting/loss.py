@@ -13,6 +13,12 @@ parameter layout) are stacked and solved in one `jax.vmap`ped call (a group of o
 `Parameters` (its own input table, initial position and, when they come from different configs,
 its own accumulator); the free values are shared by all members.
 
+Two compiled programs serve a fit: the simulated channels (`Problem.simulated`; the residuals,
+the loss and the design's candidates are computed from them in numpy, one candidate at a time)
+and the residual Jacobian (`Problem.jacobian`). Each experiment's solve is one traced function
+shared by both (`_solve`): its Python is traced once per process, and the Jacobian transforms
+that trace.
+
 Gradients: `loss_and_grad(..., mode="reverse")` differentiates through diffrax with
 `RecursiveCheckpointAdjoint`, a checkpoint per step (the default of `jaxacc.simulate`,
 `jaxacc.solve.default_adjoint`, which says why); `mode="forward"` uses
@@ -22,6 +28,7 @@ Levenberg-Marquardt step and the covariance is always forward mode.
 """
 
 import dataclasses
+import functools
 
 import equinox as eqx
 import jax
@@ -36,6 +43,18 @@ from jaxacc.solve.compiled import filter_cached, prepare
 from .transforms import FreeParameters, natural
 
 POSITION_SCALE = 1e-5  # [m] per unit of a nuisance initial-position offset
+
+
+@functools.lru_cache(maxsize=16)
+def _solve(model, settings, reverse):
+    """`simulate(model, params, settings)` as one traced function of `params` (adjoint: the
+    default, for reverse mode, when `reverse`, else `PRIMAL`), shared by every program of a fit
+    of that model and settings: the design's and the trials' simulations trace it, and the
+    Jacobian's forward-mode derivative transforms the same trace (JAX's trace cache, as
+    `jaxacc.solve.implicit.traced_once` within one solve) instead of tracing the solver's
+    Python again. XLA inlines the call. Bounded: a fit has a few (model, settings) pairs."""
+    adjoint = None if reverse else PRIMAL
+    return eqx.filter_jit(lambda params: simulate(model, params, settings, adjoint=adjoint))
 
 
 def _group_key(e):
@@ -75,7 +94,7 @@ class _Structure(eqx.Module):
                 if model.position_given:
                     x0 = params.initial.position + POSITION_SCALE * u_ext[k]
                     params = P.set(params, "initial.position", x0)
-                sol = simulate(model, params, settings, adjoint=adjoint)
+                sol = _solve(model, settings, adjoint is None)(params)
                 ys = [sol.series(c) for c in channels]
                 if not uniform:
                     ys = [jnp.interp(t, sol.ts, y) for y in ys]
@@ -109,26 +128,8 @@ class _Structure(eqx.Module):
 # (`jaxacc.solve.default_adjoint`); plain solves and forward-mode derivatives
 # `jaxacc.solve.PRIMAL` (`diffrax.ForwardMode()`: cheaper to compile, same values).
 @eqx.filter_jit
-def _residuals(s, u, b):
-    return s.residuals(u, b, PRIMAL)
-
-
-@eqx.filter_jit
 def _simulated(s, u, b):
     return s.simulated(u, b, PRIMAL)
-
-
-@eqx.filter_jit
-def _loss(s, u, b):
-    return s.loss(u, b, PRIMAL)
-
-
-@eqx.filter_jit
-def _loss_batch(s, U, b):
-    # `lax.map`, not `vmap`: one candidate at a time, so that each solver loop stays one XLA:CPU
-    # kernel (under vmap diffrax's saving is a scatter: `jaxacc.studies.batch`), and the trace
-    # and the compile are those of one loss
-    return jax.lax.map(lambda u: s.loss(u, b, PRIMAL), U)
 
 
 @eqx.filter_jit
@@ -202,6 +203,7 @@ class Problem:
         self._structure = _Structure(
             tuple(static), tuple(self.free.keys), tuple(self.free.transforms)
         )
+        self._weights = [(np.asarray(b["data"]), np.asarray(b["inv_sigma"])) for b in self._batches]
         self.n_residuals = sum(e.n_residuals for e in self.experiments)
 
     def _call(self, fn, u):
@@ -213,12 +215,21 @@ class Problem:
         return self._structure, jnp.asarray(u, float), self._batches
 
     def prepare(self, u, jacobian=True):
-        """Start compiling, in the background, the programs a Levenberg-Marquardt fit needs
-        (the Jacobian unless `jacobian=False`, then the residuals at a trial point) for u's
-        shape, while the caller goes on (`jaxacc.solve.compiled.prepare`): a fit's first
-        Jacobian compiles while its design points are solved."""
-        for fn in (_jacobian, _residuals) if jacobian else (_residuals,):
-            prepare("fit", fn, *self._args(u))
+        """Start compiling, in the background, the Jacobian's program (`jacobian=False`: the
+        simulated channels', what a trial point needs) for u's shape, while the caller goes on
+        (`jaxacc.solve.compiled.prepare`): a fit's first Jacobian compiles while its design
+        points are solved."""
+        prepare("fit", _jacobian if jacobian else _simulated, *self._args(u))
+
+    def _scaled(self, sims):
+        """The residual vector of the simulated channels `sims` (per group, as
+        `_Structure.residuals` orders it), in numpy."""
+        return np.concatenate(
+            [
+                ((np.asarray(y) - data) * inv_sigma[:, :, None]).ravel()
+                for y, (data, inv_sigma) in zip(sims, self._weights, strict=True)
+            ]
+        )
 
     # --- public -----------------------------------------------------------------------------
     @property
@@ -245,17 +256,20 @@ class Problem:
 
     def residuals(self, u):
         """(r, status): the scaled residual vector at u and the worst solver status."""
-        return self._call(_residuals, u)
+        sims, status = self._call(_simulated, u)
+        return self._scaled(sims), status
 
     def loss(self, u):
         """(loss, status) at u (forward solve only)."""
-        return self._call(_loss, u)
+        r, status = self.residuals(u)
+        return float(r @ r), status
 
     def loss_batch(self, U):
-        """(losses, statuses) at every row of U, in one call that maps the rows (a multi-start
-        design costs one compiled program, see `fitting.multistart`)."""
-        losses, status = self._call(_loss_batch, U)
-        return np.asarray(losses), np.asarray(status)
+        """(losses, statuses) at every row of U: one candidate after the other through the one
+        compiled program of `residuals` (a multi-start design compiles nothing more, see
+        `fitting.multistart`)."""
+        out = [self.loss(u) for u in np.asarray(U, float)]
+        return np.array([o[0] for o in out]), np.array([int(o[1]) for o in out])
 
     def loss_and_grad(self, u, mode="forward"):
         """((loss, status), dloss/du), `mode` "forward" (ForwardMode + jacfwd) or "reverse"

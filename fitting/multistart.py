@@ -20,7 +20,8 @@ found three ways, from cheapest to dearest:
    space u of `fitting.transforms`, a factor `spread` (default 3) each way for every free key
    (u is the log of the relative change for positive keys), narrower for the keys the data
    determine directly, plus the user's start and the data start themselves. All of them are
-   evaluated in one mapped loss call (`Problem.loss_batch`: `lax.map` over the rows).
+   evaluated by `Problem.loss_batch`, one after the other through the one compiled program
+   of the simulated channels that the polish's trial points use too.
 3. **Polish**: the `polish` best candidates (distinct in u) are each run to convergence by
    Levenberg-Marquardt; the lowest is the answer and every distinct minimum found is listed,
    best first (`result["minima"]`, docs/fit-diagnostics.md), so a user sees whether other answers
@@ -224,7 +225,7 @@ def fit_global(
     log=None,
 ):
     """Global fit of `problem`: data start, `starts` design points and the user's start
-    evaluated in one mapped call, the `polish` best (distinct) polished by Levenberg-Marquardt
+    evaluated, the `polish` best (distinct) polished by Levenberg-Marquardt
     (`fitting.optimize.fit`, up to `iterations` each, after `adam_steps` Adam steps). Returns
     the `fit` result of the best, with `"minima"` (distinct minima, best first:
     `{"loss", "values"}`) and `"strategy"` (the data start, the candidate losses, iterations
@@ -249,7 +250,7 @@ def fit_global(
     timing = {}
     t0 = time.perf_counter()
     u_user = problem.u0()
-    problem.prepare(u_user)  # the polish's programs compile while the design is solved
+    problem.prepare(u_user)  # the polish's Jacobian compiles while the design is solved
     ds = data_start(problem)
     u_data = problem.u0({**problem.free.initial, **ds})
     timing["data_start"] = time.perf_counter() - t0
