@@ -16,8 +16,8 @@ its own accumulator); the free values are shared by all members.
 Two compiled programs serve a fit: the simulated channels (`Problem.simulated`; the residuals,
 the loss and the design's candidates are computed from them in numpy, one candidate at a time)
 and the residual Jacobian (`Problem.jacobian`). Each experiment's solve is one traced function
-shared by both (`_solve`): its Python is traced once per process, and the Jacobian transforms
-that trace.
+shared by both (`jaxacc.solve.shared_simulate`): its Python is traced once per process, and the
+Jacobian transforms that trace.
 
 Gradients: `loss_and_grad(..., mode="reverse")` differentiates through diffrax with
 `RecursiveCheckpointAdjoint`, a checkpoint per step (the default of `jaxacc.simulate`,
@@ -28,7 +28,6 @@ Levenberg-Marquardt step and the covariance is always forward mode.
 """
 
 import dataclasses
-import functools
 
 import equinox as eqx
 import jax
@@ -37,24 +36,12 @@ import numpy as np
 
 from jaxacc.io.measurements import estimate_noise
 from jaxacc.physics import parameters as P
-from jaxacc.solve import PRIMAL, simulate
+from jaxacc.solve import PRIMAL, shared_simulate
 from jaxacc.solve.compiled import filter_cached, prepare
 
 from .transforms import FreeParameters, natural
 
 POSITION_SCALE = 1e-5  # [m] per unit of a nuisance initial-position offset
-
-
-@functools.lru_cache(maxsize=16)
-def _solve(model, settings, reverse):
-    """`simulate(model, params, settings)` as one traced function of `params` (adjoint: the
-    default, for reverse mode, when `reverse`, else `PRIMAL`), shared by every program of a fit
-    of that model and settings: the design's and the trials' simulations trace it, and the
-    Jacobian's forward-mode derivative transforms the same trace (JAX's trace cache, as
-    `jaxacc.solve.implicit.traced_once` within one solve) instead of tracing the solver's
-    Python again. XLA inlines the call. Bounded: a fit has a few (model, settings) pairs."""
-    adjoint = None if reverse else PRIMAL
-    return eqx.filter_jit(lambda params: simulate(model, params, settings, adjoint=adjoint))
 
 
 def _group_key(e):
@@ -94,7 +81,7 @@ class _Structure(eqx.Module):
                 if model.position_given:
                     x0 = params.initial.position + POSITION_SCALE * u_ext[k]
                     params = P.set(params, "initial.position", x0)
-                sol = _solve(model, settings, adjoint is None)(params)
+                sol = shared_simulate(model, settings, reverse=adjoint is None)(params)
                 ys = [sol.series(c) for c in channels]
                 if not uniform:
                     ys = [jnp.interp(t, sol.ts, y) for y in ys]

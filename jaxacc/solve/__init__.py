@@ -13,4 +13,5 @@ from .solution import Solution as Solution
 from .solution import Status as Status
 from .solver import PRIMAL as PRIMAL
 from .solver import default_adjoint as default_adjoint
+from .solver import shared_simulate as shared_simulate
 from .solver import simulate as simulate

@@ -58,7 +58,7 @@ import numpy as np
 from ..errors import ConfigError
 from ..io.schema import member_errors
 from ..physics import parameters
-from ..solve import PRIMAL, Status, simulate
+from ..solve import Status, shared_simulate
 from ..solve import metrics as M
 from ..solve.compiled import filter_cached
 from .sketch import TRACKED as TRACKED  # the trajectories the Monte Carlo bands follow
@@ -79,7 +79,7 @@ def member(model, settings, keys, trajectories=()):
 
     def f(params, row):
         p = parameters.set_many(params, {k: row[i] for i, k in enumerate(keys)})
-        sol = simulate(model, p, settings, PRIMAL)
+        sol = shared_simulate(model, settings)(p)
         metrics = M.design_metrics(model, p, sol)
         out = dict(steps=sol.steps, metrics=metrics)
         finite = jnp.all(jnp.stack([jnp.isfinite(v) for v in metrics.values()]))

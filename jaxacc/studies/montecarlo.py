@@ -42,6 +42,7 @@ from . import sampling, sensitivity
 from .checkpoint import Checkpoint, OutLock
 from .cluster import Job, check_options, chunk_results
 from .sensitivity import local_sensitivities as local_sensitivities
+from .sensitivity import prepare_sensitivities
 from .sensitivity import spearman as spearman
 from .sketch import BINS as BINS
 from .sketch import PILOT, QUANTILES, tracked
@@ -160,6 +161,8 @@ def run(
         if not resume:
             clear_outputs(out)  # starting over: the old results go with the old checkpoint
         state = _State(n, M.names(cfg.model), tracked(cfg.model))
+        if sensitivity and max_chunks is None:  # compiled while the samples are solved
+            prepare_sensitivities(cfg, keys)
         for lo, hi, path in ck.finished():
             state.replay(lo, hi, ck.read(path))
         # invalid draws are simulated with the nominal values by the batch (kept in it so that

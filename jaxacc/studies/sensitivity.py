@@ -17,9 +17,9 @@ import numpy as np
 from scipy import stats
 
 from ..physics import parameters
-from ..solve import PRIMAL, Status, simulate
+from ..solve import Status, shared_simulate
 from ..solve import metrics as M
-from ..solve.compiled import filter_cached
+from ..solve.compiled import filter_cached, prepare
 
 
 def fmt(v):
@@ -33,23 +33,42 @@ def _value_and_jacobian(model, settings, keys, params, x):
 
     def f(x):  # metrics, and (metrics, status) as aux: value and Jacobian in one pass
         p = parameters.set_many(params, dict(zip(keys, x, strict=True)))
-        sol = simulate(model, p, settings, PRIMAL)
+        sol = shared_simulate(model, settings)(p)
         metrics = M.design_metrics(model, p, sol)
         return metrics, (metrics, sol.status)
 
     return jax.jacfwd(f, has_aux=True)(x)
 
 
+def _program(cfg, keys):
+    """`(name, fn, *args)` of the sensitivities' program (`filter_cached`, `prepare`)."""
+    x0 = jnp.array([parameters.get(cfg.params, k) for k in keys])
+    return (
+        "sensitivities",
+        _value_and_jacobian,
+        cfg.model,
+        cfg.settings,
+        tuple(keys),
+        cfg.params,
+        x0,
+    )
+
+
+def prepare_sensitivities(cfg, keys):
+    """Start making `local_sensitivities(cfg, keys)`'s program in the background
+    (`jaxacc.solve.compiled.prepare`): a Monte Carlo study's sensitivities then compile while
+    its samples are solved, instead of after them."""
+    prepare(*_program(cfg, keys))
+
+
 def local_sensitivities(cfg, keys):
     """`(x0, metrics, jacobian, status)` at the nominal point `x0` of `keys`: `{metric: value}`,
     `{metric: [d metric / d key for key in keys]}` by forward-mode autodiff through the solver
     (`jax.jacfwd`, `diffrax.ForwardMode`), and the nominal solve's status code."""
-    x0 = jnp.array([parameters.get(cfg.params, k) for k in keys])
-    jac, (val, status) = filter_cached(
-        "sensitivities", _value_and_jacobian, cfg.model, cfg.settings, tuple(keys), cfg.params, x0
-    )
+    program = _program(cfg, keys)
+    jac, (val, status) = filter_cached(*program)
     return (
-        np.asarray(x0),
+        np.asarray(program[-1]),
         {k: np.asarray(v) for k, v in val.items()},
         {k: np.asarray(v) for k, v in jac.items()},
         int(status),
