@@ -25,8 +25,10 @@ found three ways, from cheapest to dearest:
 3. **Polish**: the `polish` best candidates (distinct in u) are each run to convergence by
    Levenberg-Marquardt; the lowest is the answer and every distinct minimum found is listed,
    best first (`result["minima"]`, docs/fit-diagnostics.md), so a user sees whether other answers
-   exist
-   and how much worse they fit.
+   exist and how much worse they fit. A polish whose iterate comes within `DISTINCT` of a
+   minimum an earlier polish found, at a loss no lower, stops there: it has joined that minimum
+   (the same one to `distinct`), and its last iterations would only converge it again
+   (measured on the 125 mm rig case: the second polish joined after 13 of its 19 iterations).
 
 Measured on the virtual rig (`experiments/bench_fit.py`): see `docs/fit.md`.
 """
@@ -277,6 +279,12 @@ def fit_global(
     t0 = time.perf_counter()
     results = []
     failed = []
+
+    def joins(u, loss):  # at a minimum polished already: it would end there (`fit`'s joins)
+        return any(
+            loss >= r["loss"] and np.max(np.abs(u[:k] - r["u"][:k])) <= DISTINCT for r in results
+        )
+
     for j, i in enumerate(picks):
         try:
             res = fit(
@@ -285,13 +293,17 @@ def fit_global(
                 adam_steps=adam_steps,
                 u_start=U[i],
                 progress=progress and j == 0,
+                joins=joins,
             )
         except DataError as e:  # a forward solve succeeded there, its Jacobian did not
             failed.append(e)
             say(f"polish {j + 1}/{len(picks)}: candidate #{i} skipped: {e}")
             continue
         results.append(res)
-        say(f"polish {j + 1}/{len(picks)}: loss {res['loss']:.6g} in {res['iterations']} it")
+        joined = " (joined a minimum found already: stopped there)" if res["joined"] else ""
+        say(
+            f"polish {j + 1}/{len(picks)}: loss {res['loss']:.6g} in {res['iterations']} it{joined}"
+        )
     if not results:
         raise failed[0]
     timing["polish"] = time.perf_counter() - t0

@@ -112,6 +112,7 @@ def fit(
     stop_after=None,
     u_start=None,
     minima=None,
+    joins=None,
 ):
     """Minimise `problem`'s loss; returns a dict with u, values, loss, iterations, history, and
     the final residuals r and Jacobian J (for `fitting.uncertainty`).
@@ -122,8 +123,10 @@ def fit(
     distinct minima of a global search (`fitting.multistart`), kept in the checkpoint and
     returned as `result["minima"]`.
 
-    `stop_after` (iterations) interrupts the loop as if killed after a checkpoint (for tests
-    of `resume`).
+    `joins(u, loss)`: called after each accepted Levenberg-Marquardt step; when it is true the
+    loop stops there with `result["joined"] = True` (`fitting.multistart`: a polish that has
+    reached a minimum another polish found). `stop_after` (iterations) interrupts the loop as if
+    killed after a checkpoint (for tests of `resume`).
     """
     ckpt = Path(out_dir) / "checkpoint.json" if out_dir is not None else None
     if ckpt is not None:
@@ -185,6 +188,8 @@ def fit(
                 u, cur = u + step, new
                 if rel < ftol or np.max(np.abs(step)) < xtol:
                     state["done"] = True
+                elif joins is not None and joins(u, cur["loss"]):
+                    state["done"] = state["joined"] = True
         if accepted:
             state["iteration"] += 1
             state["history"].append(cur["loss"])
@@ -212,6 +217,7 @@ def fit(
         J=cur["J"],
         minima=state.get("minima"),
         failures=dict(state.get("failures", {})),  # {cause: rejected evaluations}
+        joined=bool(state.get("joined", False)),
     )
 
 

@@ -27,7 +27,7 @@ import pytest
 from helpers import CONFIGS, FREE, TRUTH, rig_problem
 
 import jaxacc
-from fitting import cases, loss, multistart, uncertainty
+from fitting import cases, loss, multistart, optimize, uncertainty
 
 SHORT = {
     "80mm_4": (("sine", 20.0, 0.05), ("valve", 12.0, 6e6, 13e6)),
@@ -143,3 +143,40 @@ def test_global_fit_on_the_short_runs(truth_cfg, rig_truth):
         tol = 0.12 if k == "friction.viscous" else 0.06
         assert res["values"][k] == pytest.approx(TRUTH[k], rel=tol), (k, res["values"][k])
     assert res["minima"][0]["loss"] == pytest.approx(res["loss"], rel=1e-6)
+
+
+class _Rosenbrock:
+    """A stand-in problem for `optimize.fit`: the residuals (10 (u1 - u0^2), 1 - u0), minimum
+    at (1, 1), a curved valley that Levenberg-Marquardt follows in many steps."""
+
+    class free:
+        keys = ["a", "b"]
+
+    def u0(self):
+        return np.array([-1.2, 1.0])
+
+    def values(self, u):
+        return dict(zip(self.free.keys, u, strict=True))
+
+    def residuals(self, u):
+        return np.array([10.0 * (u[1] - u[0] ** 2), 1.0 - u[0]]), 0
+
+    def jacobian(self, u):
+        return self.residuals(u), np.array([[-20.0 * u[0], 10.0], [-1.0, 0.0]])
+
+
+def test_a_polish_stops_where_it_joins_a_known_minimum():
+    """`fit(joins=...)` (what `fit_global` gives its later polishes) stops at the first accepted
+    step where `joins` is true, flagged `joined`; a `joins` that never holds changes nothing."""
+    pr = _Rosenbrock()
+    plain = optimize.fit(pr, iterations=100, progress=False)
+    assert plain["converged"] and not plain["joined"]
+    assert np.allclose(plain["u"], 1.0, atol=1e-6)
+    never = optimize.fit(pr, iterations=100, progress=False, joins=lambda u, loss: False)
+    assert np.array_equal(never["u"], plain["u"]) and never["history"] == plain["history"]
+    near = lambda u, loss: np.max(np.abs(u - 1.0)) <= multistart.DISTINCT  # noqa: E731
+    joined = optimize.fit(pr, iterations=100, progress=False, joins=near)
+    assert joined["joined"] and joined["iterations"] < plain["iterations"]
+    assert near(joined["u"], joined["loss"]) and not near(pr.u0(), None)
+    # the same path as the plain fit, cut at its first step inside
+    assert joined["history"] == plain["history"][: joined["iterations"]]
