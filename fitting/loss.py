@@ -36,12 +36,16 @@ import numpy as np
 
 from jaxacc.io.measurements import estimate_noise
 from jaxacc.physics import parameters as P
-from jaxacc.solve import PRIMAL, shared_simulate
+from jaxacc.solve import PRIMAL, Status, shared_simulate
 from jaxacc.solve.compiled import filter_cached, prepare
 
 from .transforms import FreeParameters, natural
 
 POSITION_SCALE = 1e-5  # [m] per unit of a nuisance initial-position offset
+# What a solve raises at run time instead of returning a status: XLA's runtime error and
+# equinox's (`eqx.error_if` checks inside diffrax, optimistix and lineax, e.g. a non-finite
+# linear solve, when `EQX_ON_ERROR` is not "nan"). Anything else is a bug and propagates.
+SOLVER_ERRORS = (jax.errors.JaxRuntimeError, eqx.EquinoxRuntimeError)
 
 
 def _group_key(e):
@@ -251,11 +255,22 @@ class Problem:
         r, status = self.residuals(u)
         return float(r @ r), status
 
-    def loss_batch(self, U):
+    def loss_batch(self, U, progress=False):
         """(losses, statuses) at every row of U: one candidate after the other through the one
         compiled program of `residuals` (a multi-start design compiles nothing more, see
-        `fitting.multistart`)."""
-        out = [self.loss(u) for u in np.asarray(U, float)]
+        `fitting.multistart`); a row whose solve raises (`SOLVER_ERRORS`) gets loss inf and
+        status FAILURE, the others go on. `progress`: a progress bar over the rows."""
+        rows = np.asarray(U, float)
+        if progress:
+            from tqdm import tqdm
+
+            rows = tqdm(rows, desc="design", unit="candidate")
+        out = []
+        for u in rows:
+            try:
+                out.append(self.loss(u))
+            except SOLVER_ERRORS:
+                out.append((np.inf, Status.FAILURE))
         return np.array([o[0] for o in out]), np.array([int(o[1]) for o in out])
 
     def loss_and_grad(self, u, mode="forward"):

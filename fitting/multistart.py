@@ -262,7 +262,7 @@ def fit_global(
         cand += list(design(problem, u_data, starts, spread, list(ds), seed))
     U = np.asarray(cand)
     t0 = time.perf_counter()
-    losses, status = problem.loss_batch(U)
+    losses, status = problem.loss_batch(U, progress=progress)
     losses = np.where(np.asarray(status) == 0, np.asarray(losses), np.inf)
     losses = np.where(np.isfinite(losses), losses, np.inf)
     timing["design"] = time.perf_counter() - t0

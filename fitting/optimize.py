@@ -23,7 +23,6 @@ deterministic the result equals that of an uninterrupted fit.
 import json
 from pathlib import Path
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -32,13 +31,11 @@ import optax
 from jaxacc.errors import DataError
 from jaxacc.solve import Status
 
+from .loss import SOLVER_ERRORS
+
 LAMBDA0 = 1e-2  # initial damping: a cautious first step (a failed trial costs a solve)
 MAX_TRIES = 12
 PREDICTED_TOL = 1e-10  # relative loss decrease below which LM has converged
-# What a solve raises at run time instead of returning a status: XLA's runtime error and
-# equinox's (`eqx.error_if` checks inside diffrax, optimistix and lineax, e.g. a non-finite
-# linear solve, when `EQX_ON_ERROR` is not "nan"). Anything else is a bug and propagates.
-SOLVER_ERRORS = (jax.errors.JaxRuntimeError, eqx.EquinoxRuntimeError)
 
 
 def _evaluate(problem, u):

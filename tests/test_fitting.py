@@ -118,6 +118,30 @@ def test_a_failing_solve_is_a_rejected_step_and_a_bug_is_not():
         optimize._evaluate(Raising(TypeError("a bug")), np.zeros(2))
 
 
+def test_a_design_candidate_that_raises_is_a_failed_candidate(truth_cfg, rig_truth):
+    """`Problem.loss_batch` evaluates one row after the other: a row whose solve raises a
+    solver runtime error gets loss inf and status FAILURE, and the rows after it still run."""
+    import jax
+
+    from jaxacc.solve import Status
+
+    pr = rig_problem(truth_cfg, rig_truth, seed=0)
+    seen = []
+
+    def loss(u):  # a stand-in for the compiled loss: row 1 raises
+        seen.append(float(u[0]))
+        if u[0] == 1.0:
+            raise jax.errors.JaxRuntimeError("non-finite linear solve")
+        return float(u[0]) ** 2, 0
+
+    pr.loss = loss
+    U = np.arange(3.0)[:, None] * np.ones(pr.n_params)
+    losses, status = pr.loss_batch(U)
+    assert seen == [0.0, 1.0, 2.0]
+    assert losses.tolist() == [0.0, np.inf, 4.0]
+    assert status.tolist() == [0, int(Status.FAILURE), 0]
+
+
 def test_gradients_against_finite_differences(truth_cfg):
     """dloss/du by forward mode (2 J^T r, ForwardMode) and by reverse mode
     (RecursiveCheckpointAdjoint) against central differences of the loss (h = 1e-3 in u).
