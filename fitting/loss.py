@@ -36,7 +36,7 @@ import numpy as np
 
 from jaxacc.io.measurements import estimate_noise
 from jaxacc.physics import parameters as P
-from jaxacc.solve import PRIMAL, Status, shared_simulate
+from jaxacc.solve import Status, shared_simulate
 from jaxacc.solve.compiled import filter_cached, prepare
 
 from .transforms import FreeParameters, natural
@@ -70,7 +70,7 @@ class _Structure(eqx.Module):
     keys: tuple = eqx.field(static=True)
     transforms: tuple = eqx.field(static=True)
 
-    def simulated(self, u, batches, adjoint):
+    def simulated(self, u, batches, reverse=False):
         """Per group: simulated channels at the measured times, shape (members, channels, n),
         and the worst status code."""
         values = natural(self.keys, self.transforms, u)
@@ -85,7 +85,7 @@ class _Structure(eqx.Module):
                 if model.position_given:
                     x0 = params.initial.position + POSITION_SCALE * u_ext[k]
                     params = P.set(params, "initial.position", x0)
-                sol = shared_simulate(model, settings, reverse=adjoint is None)(params)
+                sol = shared_simulate(model, settings, reverse)(params)
                 ys = [sol.series(c) for c in channels]
                 if not uniform:
                     ys = [jnp.interp(t, sol.ts, y) for y in ys]
@@ -102,40 +102,41 @@ class _Structure(eqx.Module):
             status = jnp.maximum(status, jnp.max(st))
         return out, status
 
-    def residuals(self, u, batches, adjoint):
-        sims, status = self.simulated(u, batches, adjoint)
+    def residuals(self, u, batches, reverse=False):
+        sims, status = self.simulated(u, batches, reverse)
         r = [
             ((y - b["data"]) * b["inv_sigma"][:, :, None]).ravel()
             for y, b in zip(sims, batches, strict=True)
         ]
         return jnp.concatenate(r), status
 
-    def loss(self, u, batches, adjoint):
-        r, status = self.residuals(u, batches, adjoint)
+    def loss(self, u, batches, reverse=False):
+        r, status = self.residuals(u, batches, reverse)
         return jnp.sum(r**2), status
 
 
-# The compiled pieces. Reverse mode uses simulate's default adjoint
+# The compiled pieces. Reverse mode (`reverse=True`) uses simulate's default adjoint
 # (`jaxacc.solve.default_adjoint`); plain solves and forward-mode derivatives
-# `jaxacc.solve.PRIMAL` (`diffrax.ForwardMode()`: cheaper to compile, same values).
+# `jaxacc.solve.PRIMAL` (`diffrax.ForwardMode()`: cheaper to compile, same values), through
+# `jaxacc.solve.shared_simulate`.
 @eqx.filter_jit
 def _simulated(s, u, b):
-    return s.simulated(u, b, PRIMAL)
+    return s.simulated(u, b)
 
 
 @eqx.filter_jit
 def _grad_reverse(s, u, b):
-    return jax.value_and_grad(lambda u: s.loss(u, b, None), has_aux=True)(u)
+    return jax.value_and_grad(lambda u: s.loss(u, b, reverse=True), has_aux=True)(u)
 
 
 @eqx.filter_jit
 def _grad_forward(s, u, b):
-    return _value_and_jacfwd(lambda u: s.loss(u, b, PRIMAL), u)
+    return _value_and_jacfwd(lambda u: s.loss(u, b), u)
 
 
 @eqx.filter_jit
 def _jacobian(s, u, b):
-    return _value_and_jacfwd(lambda u: s.residuals(u, b, PRIMAL), u)
+    return _value_and_jacfwd(lambda u: s.residuals(u, b), u)
 
 
 class Problem:
@@ -257,20 +258,18 @@ class Problem:
 
     def loss_batch(self, U, progress=False):
         """(losses, statuses) at every row of U: one candidate after the other through the one
-        compiled program of `residuals` (a multi-start design compiles nothing more, see
+        compiled program of `simulated` (a multi-start design compiles nothing more, see
         `fitting.multistart`); a row whose solve raises (`SOLVER_ERRORS`) gets loss inf and
         status FAILURE, the others go on. `progress`: a progress bar over the rows."""
-        rows = np.asarray(U, float)
-        if progress:
-            from tqdm import tqdm
+        from tqdm import tqdm
 
-            rows = tqdm(rows, desc="design", unit="candidate")
         out = []
-        for u in rows:
-            try:
-                out.append(self.loss(u))
-            except SOLVER_ERRORS:
-                out.append((np.inf, Status.FAILURE))
+        with tqdm(np.asarray(U, float), "design", unit="candidate", disable=not progress) as rows:
+            for u in rows:
+                try:
+                    out.append(self.loss(u))
+                except SOLVER_ERRORS:
+                    out.append((np.inf, Status.FAILURE))
         return np.array([o[0] for o in out]), np.array([int(o[1]) for o in out])
 
     def loss_and_grad(self, u, mode="forward"):

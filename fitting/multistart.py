@@ -212,6 +212,17 @@ def distinct(points, tol=DISTINCT):
     return kept
 
 
+def joins_minimum(results, u, loss, k):
+    """Whether the iterate u (loss `loss`) of a polish has reached a minimum of `results`
+    (earlier polishes' `fit` results): every one of the first `k` coordinates within `DISTINCT`
+    of it (the same minimum to `distinct`), at a loss no lower. Only converged polishes count:
+    one that stopped at its iteration limit, or itself joined, is not a minimum to join."""
+    return any(
+        r["converged"] and loss >= r["loss"] and np.max(np.abs(u[:k] - r["u"][:k])) <= DISTINCT
+        for r in results
+    )
+
+
 # --- 3. the strategy --------------------------------------------------------------------------
 def fit_global(
     problem,
@@ -281,9 +292,7 @@ def fit_global(
     failed = []
 
     def joins(u, loss):  # at a minimum polished already: it would end there (`fit`'s joins)
-        return any(
-            loss >= r["loss"] and np.max(np.abs(u[:k] - r["u"][:k])) <= DISTINCT for r in results
-        )
+        return joins_minimum(results, u, loss, k)
 
     for j, i in enumerate(picks):
         try:

@@ -121,9 +121,9 @@ def fit(
     returned as `result["minima"]`.
 
     `joins(u, loss)`: called after each accepted Levenberg-Marquardt step; when it is true the
-    loop stops there with `result["joined"] = True` (`fitting.multistart`: a polish that has
-    reached a minimum another polish found). `stop_after` (iterations) interrupts the loop as if
-    killed after a checkpoint (for tests of `resume`).
+    loop stops there with `result["joined"] = True` and `converged` False (`fitting.multistart`:
+    a polish that has reached a minimum another polish found). `stop_after` (iterations)
+    interrupts the loop as if killed after a checkpoint (for tests of `resume`).
     """
     ckpt = Path(out_dir) / "checkpoint.json" if out_dir is not None else None
     if ckpt is not None:
@@ -209,7 +209,7 @@ def fit(
         loss=cur["loss"],
         iterations=state["iteration"],
         history=list(state["history"]),
-        converged=bool(state["done"]),
+        converged=bool(state["done"]) and not state.get("joined", False),
         r=cur["r"],
         J=cur["J"],
         minima=state.get("minima"),

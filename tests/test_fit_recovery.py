@@ -176,7 +176,23 @@ def test_a_polish_stops_where_it_joins_a_known_minimum():
     assert np.array_equal(never["u"], plain["u"]) and never["history"] == plain["history"]
     near = lambda u, loss: np.max(np.abs(u - 1.0)) <= multistart.DISTINCT  # noqa: E731
     joined = optimize.fit(pr, iterations=100, progress=False, joins=near)
-    assert joined["joined"] and joined["iterations"] < plain["iterations"]
+    assert joined["joined"] and not joined["converged"]
+    assert joined["iterations"] < plain["iterations"]
     assert near(joined["u"], joined["loss"]) and not near(pr.u0(), None)
     # the same path as the plain fit, cut at its first step inside
     assert joined["history"] == plain["history"][: joined["iterations"]]
+
+
+def test_only_a_converged_minimum_is_joined():
+    """`multistart.joins_minimum`: within DISTINCT of a converged polish's minimum in every
+    fitted coordinate (nuisance coordinates after `k` ignored) and at a loss no lower; never a
+    polish that stopped at its iteration limit or itself joined."""
+    d = multistart.DISTINCT
+    done = dict(u=np.array([0.0, 0.0, 5.0]), loss=10.0, converged=True)
+    near = np.array([0.9 * d, -0.9 * d, -5.0])
+    assert multistart.joins_minimum([done], near, 10.0, k=2)
+    assert not multistart.joins_minimum([done], near, 9.9, k=2)  # lower: a better point
+    assert not multistart.joins_minimum([done], np.array([1.1 * d, 0.0, 5.0]), 11.0, k=2)
+    for cut in (dict(done, converged=False), dict(done, converged=False, joined=True)):
+        assert not multistart.joins_minimum([cut], near, 11.0, k=2)
+    assert multistart.joins_minimum([dict(done, converged=False), done], near, 11.0, k=2)

@@ -205,7 +205,10 @@ def shared_simulate(model, settings, reverse=False):
     simulations and its Jacobian, a Monte Carlo block and its sensitivities) then trace the
     solver's Python once: JAX's trace cache serves the second program, and its forward-mode
     derivative and batching transform that trace (as `implicit.traced_once` does within one
-    solve). XLA inlines the call: the compiled code is the same. Measured on the fit of three
+    solve). XLA inlines the call: the compiled code is the same. The 16 most recent functions
+    are kept, each with its traces (one per parameter shape: ~6-10 MB each,
+    `implicit.traced_once`), so a long-lived process that solves many shapes of one model holds
+    their traces, bounded by JAX's own caches (2048 entries). Measured on the fit of three
     short rig runs (scratch, one process): the residuals' trace after the design's 3.27 ->
     0.03 s, the Jacobian's 14.3 -> 11.0 s."""
     try:

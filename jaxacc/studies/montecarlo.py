@@ -161,7 +161,9 @@ def run(
         if not resume:
             clear_outputs(out)  # starting over: the old results go with the old checkpoint
         state = _State(n, M.names(cfg.model), tracked(cfg.model))
-        if sensitivity and max_chunks is None:  # compiled while the samples are solved
+        # compiled while the samples are solved (a run that ends early waits for that compile
+        # at exit: `compiled.prepare`); not for a run cut by `max_chunks` or without a valid draw
+        if sensitivity and max_chunks is None and (bad == "").any():
             prepare_sensitivities(cfg, keys)
         for lo, hi, path in ck.finished():
             state.replay(lo, hi, ck.read(path))
