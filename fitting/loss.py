@@ -8,10 +8,12 @@ up to a constant, so its Gauss-Newton curvature J^T J is the Fisher information 
 (J^T J)^-1 the covariance of the estimate (`fitting.uncertainty`).
 
 Experiments of the same shape (same model flags, solver settings, sample count, channels and
-parameter layout) are stacked and solved in one `jax.vmap`ped call (a group of one without
-`vmap`, whose trace costs ~1.5x), each member with its own
-`Parameters` (its own input table, initial position and, when they come from different configs,
-its own accumulator); the free values are shared by all members.
+parameter layout) are stacked and solved one after the other in one program (`jax.lax.map`,
+as `jaxacc.studies.batch` maps a Monte Carlo block: each solver loop stays one XLA:CPU kernel,
+and the trace is one member's), each member with its own `Parameters` (its own input table,
+initial position and, when they come from different configs, its own accumulator); the free
+values are shared by all members. Under `jax.vmap` instead, the reverse-mode gradient of a
+group of two was NaN (tests/test_fitting.py's group test) and the loops ran kernel by kernel.
 
 Two compiled programs serve a fit: the simulated channels (`Problem.simulated`; the residuals,
 the loss and the design's candidates are computed from them in numpy, one candidate at a time)
@@ -92,12 +94,12 @@ class _Structure(eqx.Module):
                 return jnp.stack(ys), sol.status
 
             members = (b["params"], b["t"], b["nuisance"])
-            if len(b["t"]) == 1:  # one experiment: no vmap, whose trace costs ~1.5x (measured)
+            if len(b["t"]) == 1:  # one experiment: solved as it is, without a loop around it
                 ys, st = jax.tree.map(
                     lambda a: a[None], one(*jax.tree.map(lambda a: a[0], members))
                 )
             else:
-                ys, st = jax.vmap(one)(*members)
+                ys, st = jax.lax.map(lambda m, one=one: one(*m), members)
             out.append(ys)
             status = jnp.maximum(status, jnp.max(st))
         return out, status
@@ -274,15 +276,7 @@ class Problem:
 
     def loss_and_grad(self, u, mode="forward"):
         """((loss, status), dloss/du), `mode` "forward" (ForwardMode + jacfwd) or "reverse"
-        (RecursiveCheckpointAdjoint + grad). Reverse mode is refused (NotImplementedError) for
-        a problem with two or more experiments of one shape: through their `vmap`ped solve it
-        returned NaN (found by tests/test_fitting.py's group test, not traced yet); the fit
-        itself uses the forward-mode Jacobian."""
-        if mode == "reverse" and any(len(idx) > 1 for idx in self.groups):
-            raise NotImplementedError(
-                "reverse-mode gradient of stacked experiments (a vmapped solve) is NaN; use "
-                "mode='forward'"
-            )
+        (RecursiveCheckpointAdjoint + grad); the fit itself uses the forward-mode Jacobian."""
         fn = {"forward": _grad_forward, "reverse": _grad_reverse}[mode]
         return self._call(fn, u)
 

@@ -175,24 +175,24 @@ def test_gradients_against_finite_differences(truth_cfg):
 
 
 def test_a_group_of_two_experiments_equals_its_members(truth_cfg):
-    """Experiments of one shape are stacked and solved under one `vmap`; a group of one is
-    solved without it (`fitting.loss`). Two noisy draws of the same run make one group of two:
-    its residuals and Jacobian equal those of the two one-experiment problems, which share the
-    compiled programs of `test_gradients_against_finite_differences` (same settings and run).
-    Its reverse-mode gradient was NaN, so `loss_and_grad(mode="reverse")` refuses a group of
-    two or more (checked here) until that is traced."""
+    """Experiments of one shape are stacked and solved one after the other in one program
+    (`lax.map`); a group of one is solved as it is (`fitting.loss`). Two noisy draws of the same
+    run make one group of two: its residuals and Jacobian equal those of the two one-experiment
+    problems, which share the compiled programs of `test_gradients_against_finite_differences`
+    (same settings and run). Its reverse-mode gradient is its members' too: under the `vmap`
+    the group was solved with before, it was NaN."""
     cfg = dataclasses.replace(truth_cfg, settings=short(truth_cfg, 1.0, rtol=1e-10, atol=1e-13))
     cols = rig.truth(cfg, "sine", 1.0, frequency=0.5)
     exps = [rig_experiment(started(cfg), "sine", cols, seed) for seed in (0, 1)]
     both = loss.Problem(exps, FREE)
     singles = [loss.Problem([e], FREE) for e in exps]
-    assert len(both.groups) == 1 and len(both.groups[0]) == 2  # the vmap path
+    assert len(both.groups) == 1 and len(both.groups[0]) == 2  # the mapped path
     n, k = len(both.free), len(singles[0].nuisance)
     u = both.u0() + 0.01 * np.arange(both.n_params)
     # each single's u: the shared free values, then its own initial-position offsets
     us = [np.concatenate([u[:n], u[n + i * k : n + (i + 1) * k]]) for i in range(2)]
-    # to 1e-6 of the largest residual (~1e-9 of p_hyd): the vmapped loops are compiled kernel
-    # by kernel, the single ones as one kernel, and the two round differently (measured 1.1e-6)
+    # to 1e-6 of the largest residual (~1e-9 of p_hyd): the mapped and the single solves are
+    # compiled in two programs, which may round differently
     (r2, _), J2 = both.jacobian(u)
     parts = [s.jacobian(ui) for s, ui in zip(singles, us, strict=True)]
     r1 = np.concatenate([np.asarray(r) for (r, _), _ in parts])
@@ -204,8 +204,15 @@ def test_a_group_of_two_experiments_equals_its_members(truth_cfg):
         np.testing.assert_allclose(block[:, cols_i], Ji, rtol=0, atol=1e-6 * np.max(np.abs(Ji)))
         others = np.setdiff1d(np.arange(both.n_params), cols_i)
         assert np.all(block[:, others] == 0)  # another experiment's offset moves nothing here
-    with pytest.raises(NotImplementedError, match="mode='forward'"):
-        both.loss_and_grad(u, mode="reverse")
+    # reverse mode: the group's gradient is its members' (shared free values summed)
+    (_, _), g2 = both.loss_and_grad(u, mode="reverse")
+    g1 = [
+        np.asarray(s.loss_and_grad(ui, mode="reverse")[1])
+        for s, ui in zip(singles, us, strict=True)
+    ]
+    want = np.concatenate([g1[0][:n] + g1[1][:n], g1[0][n:], g1[1][n:]])
+    assert np.all(np.isfinite(g2))
+    np.testing.assert_allclose(np.asarray(g2), want, rtol=1e-6, atol=1e-9 * np.max(np.abs(want)))
 
 
 def test_resume_equals_uninterrupted(truth_cfg, rig_truth, tmp_path):
