@@ -27,17 +27,27 @@ def fmt(v):
 
 
 def _value_and_jacobian(model, settings, keys, params, x):
-    """(d metrics / d x, (metrics, status)) at the values `x` of `keys`, forward mode."""
+    """(d metrics / d x, (metrics, status)) at the values `x` of `keys`, forward mode: one
+    `jax.jvp` per key, mapped (`lax.map`), not `jax.jacfwd`'s `vmap` of it. The program then
+    holds one tangent's solve and no batched copy of it: measured on configs/piston_100mm.toml
+    (4 keys, scratch, one process each, no cache) trace 3.6-4.6 s against 6.2-7.7 s and XLA
+    compile 8.5-9.7 s against 8.6-9.3 s; it runs 0.44 s against 0.14 s (once per study), with
+    the same derivatives to the printed digits."""
 
     model = M.with_bookkeeping(model)
 
-    def f(x):  # metrics, and (metrics, status) as aux: value and Jacobian in one pass
+    def f(x):
         p = parameters.set_many(params, dict(zip(keys, x, strict=True)))
         sol = shared_simulate(model, settings)(p)
-        metrics = M.design_metrics(model, p, sol)
-        return metrics, (metrics, sol.status)
+        return M.design_metrics(model, p, sol), sol.status
 
-    return jax.jacfwd(f, has_aux=True)(x)
+    def column(e):  # d metrics / d x along e, with the values (the same in every column)
+        (metrics, status), (dm, _) = jax.jvp(f, (x,), (e,))
+        return dm, (metrics, status)
+
+    # the metrics are scalars: each one's derivatives come out as a (keys,) vector, as jacfwd's
+    jac, values = jax.lax.map(column, jnp.eye(len(keys), dtype=x.dtype))
+    return jac, jax.tree.map(lambda a: a[0], values)
 
 
 def _program(cfg, keys):
