@@ -9,11 +9,12 @@ up to a constant, so its Gauss-Newton curvature J^T J is the Fisher information 
 
 Experiments of the same shape (same model flags, solver settings, sample count, channels and
 parameter layout) are stacked and solved one after the other in one program (`jax.lax.map`,
-as `jaxacc.studies.batch` maps a Monte Carlo block: each solver loop stays one XLA:CPU kernel,
-and the trace is one member's), each member with its own `Parameters` (its own input table,
-initial position and, when they come from different configs, its own accumulator); the free
-values are shared by all members. Under `jax.vmap` instead, the reverse-mode gradient of a
-group of two was NaN (tests/test_fitting.py's group test) and the loops ran kernel by kernel.
+on every device, as `jaxacc.studies.batch` maps a Monte Carlo block on a CPU: each solver loop
+stays one XLA:CPU kernel, and the trace is one member's), each member with its own
+`Parameters` (its own input table, initial position and, when they come from different
+configs, its own accumulator); the free values are shared by all members. Under `jax.vmap`
+instead, the reverse-mode gradient of a group of two was NaN (tests/test_fitting.py's group
+test) and the loops ran kernel by kernel.
 
 Two compiled programs serve a fit: the simulated channels (`Problem.simulated`; the residuals,
 the loss and the design's candidates are computed from them in numpy, one candidate at a time)

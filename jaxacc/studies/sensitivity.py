@@ -1,7 +1,7 @@
 """Sensitivities of the design metrics to the sampled keys (`sensitivity.csv` of `montecarlo`).
 
 Per (metric, key): the nominal value of the key, the local derivative d metric / d key at the
-nominal point (forward-mode autodiff through the solver, `jax.jacfwd` with
+nominal point (forward-mode autodiff through the solver, one `jax.jvp` per key with
 `diffrax.ForwardMode`), the elasticity (derivative x key / metric, the % change of the metric
 per % change of the key) and Spearman's rank correlation between key and metric over the
 successful samples (global: includes nonlinearity and interactions). A cell that cannot be
@@ -74,7 +74,7 @@ def prepare_sensitivities(cfg, keys):
 def local_sensitivities(cfg, keys):
     """`(x0, metrics, jacobian, status)` at the nominal point `x0` of `keys`: `{metric: value}`,
     `{metric: [d metric / d key for key in keys]}` by forward-mode autodiff through the solver
-    (`jax.jacfwd`, `diffrax.ForwardMode`), and the nominal solve's status code."""
+    (one `jax.jvp` per key, `diffrax.ForwardMode`), and the nominal solve's status code."""
     program = _program(cfg, keys)
     jac, (val, status) = filter_cached(*program)
     return (
