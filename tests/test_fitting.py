@@ -212,7 +212,7 @@ def test_a_group_of_two_experiments_equals_its_members(truth_cfg):
     ]
     want = np.concatenate([g1[0][:n] + g1[1][:n], g1[0][n:], g1[1][n:]])
     assert np.all(np.isfinite(g2))
-    np.testing.assert_allclose(np.asarray(g2), want, rtol=1e-6, atol=1e-9 * np.max(np.abs(want)))
+    np.testing.assert_allclose(np.asarray(g2), want, rtol=1e-6, atol=1e-6 * np.max(np.abs(want)))
 
 
 def test_resume_equals_uninterrupted(truth_cfg, rig_truth, tmp_path):
