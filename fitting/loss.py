@@ -51,6 +51,19 @@ POSITION_SCALE = 1e-5  # [m] per unit of a nuisance initial-position offset
 SOLVER_ERRORS = (jax.errors.JaxRuntimeError, eqx.EquinoxRuntimeError)
 
 
+def _scaled(sims, weights, concatenate):
+    """The residual vector: each group's simulated channels `sims` (members, channels, n) minus
+    its data, times its 1 / sigma per channel (`weights`: per group `(data, inv_sigma)`),
+    flattened and joined by `concatenate` (`jnp`'s in the traced programs, `np`'s for the
+    host-side residuals of `Problem`): one order for the Jacobian's rows and the trials'."""
+    return concatenate(
+        [
+            ((y - data) * inv_sigma[:, :, None]).ravel()
+            for y, (data, inv_sigma) in zip(sims, weights, strict=True)
+        ]
+    )
+
+
 def _group_key(e):
     leaves, treedef = jax.tree.flatten(e.params)
     shapes = tuple(jnp.shape(leaf) for leaf in leaves)
@@ -107,11 +120,8 @@ class _Structure(eqx.Module):
 
     def residuals(self, u, batches, reverse=False):
         sims, status = self.simulated(u, batches, reverse)
-        r = [
-            ((y - b["data"]) * b["inv_sigma"][:, :, None]).ravel()
-            for y, b in zip(sims, batches, strict=True)
-        ]
-        return jnp.concatenate(r), status
+        weights = [(b["data"], b["inv_sigma"]) for b in batches]
+        return _scaled(sims, weights, jnp.concatenate), status
 
     def loss(self, u, batches, reverse=False):
         r, status = self.residuals(u, batches, reverse)
@@ -216,16 +226,6 @@ class Problem:
         points are solved."""
         prepare("fit", _jacobian if jacobian else _simulated, *self._args(u))
 
-    def _scaled(self, sims):
-        """The residual vector of the simulated channels `sims` (per group, as
-        `_Structure.residuals` orders it), in numpy."""
-        return np.concatenate(
-            [
-                ((np.asarray(y) - data) * inv_sigma[:, :, None]).ravel()
-                for y, (data, inv_sigma) in zip(sims, self._weights, strict=True)
-            ]
-        )
-
     # --- public -----------------------------------------------------------------------------
     @property
     def n_params(self):
@@ -252,7 +252,7 @@ class Problem:
     def residuals(self, u):
         """(r, status): the scaled residual vector at u and the worst solver status."""
         sims, status = self._call(_simulated, u)
-        return self._scaled(sims), status
+        return _scaled([np.asarray(y) for y in sims], self._weights, np.concatenate), status
 
     def loss(self, u):
         """(loss, status) at u (forward solve only)."""

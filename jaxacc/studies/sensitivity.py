@@ -76,9 +76,10 @@ def local_sensitivities(cfg, keys):
     `{metric: [d metric / d key for key in keys]}` by forward-mode autodiff through the solver
     (one `jax.jvp` per key, `diffrax.ForwardMode`), and the nominal solve's status code."""
     program = _program(cfg, keys)
+    *_, x0 = program
     jac, (val, status) = filter_cached(*program)
     return (
-        np.asarray(program[-1]),
+        np.asarray(x0),
         {k: np.asarray(v) for k, v in val.items()},
         {k: np.asarray(v) for k, v in jac.items()},
         int(status),
