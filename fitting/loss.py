@@ -220,10 +220,10 @@ class Problem:
         return self._structure, jnp.asarray(u, float), self._batches
 
     def prepare(self, u, jacobian=True):
-        """Start compiling, in the background, the Jacobian's program (`jacobian=False`: the
-        simulated channels', what a trial point needs) for u's shape, while the caller goes on
-        (`jaxacc.solve.compiled.prepare`): a fit's first Jacobian compiles while its design
-        points are solved."""
+        """Trace the Jacobian's program (`jacobian=False`: the simulated channels', what a
+        trial point needs) for u's shape now and compile it in the background while the caller
+        goes on (`jaxacc.solve.compiled.prepare`): a fit's first Jacobian compiles while its
+        design points are solved, and the design's program reuses its trace of the solves."""
         prepare("fit", _jacobian if jacobian else _simulated, *self._args(u))
 
     # --- public -----------------------------------------------------------------------------

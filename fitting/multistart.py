@@ -263,7 +263,11 @@ def fit_global(
     timing = {}
     t0 = time.perf_counter()
     u_user = problem.u0()
-    problem.prepare(u_user)  # the polish's Jacobian compiles while the design is solved
+    # traced here one after the other, compiled in the background in turn: the design's
+    # program compiles while the Jacobian traces (reusing its trace of the solves), and the
+    # Jacobian while the design is solved
+    problem.prepare(u_user, jacobian=False)
+    problem.prepare(u_user)
     ds = data_start(problem)
     u_data = problem.u0({**problem.free.initial, **ds})
     timing["data_start"] = time.perf_counter() - t0

@@ -1,7 +1,8 @@
 """Exported programs (`jaxacc.solve.compiled.filter_cached`): a later process loads the traced
 program instead of tracing, with the same results; static leaves and array shapes name the file;
 a program that cannot be exported runs as plain `eqx.filter_jit`; a prepared program
-(`compiled.prepare`) is traced and compiled in the background thread and then used."""
+(`compiled.prepare`) is traced in the caller's thread, compiled in the background thread and
+then used."""
 
 import subprocess
 import sys
@@ -101,16 +102,27 @@ def test_without_a_cache_folder_nothing_is_written(tmp_path, monkeypatch):
     assert seen == [compiled.compiling("it")] and not list(tmp_path.iterdir())
 
 
-def test_a_prepared_program_compiles_in_the_background_and_is_used(folder):
+def test_a_prepared_program_compiles_in_the_background_and_is_used(folder, monkeypatch):
+    compiles = []
+
+    def recorded(name, lowered, extra):
+        compiles.append(threading.current_thread().name)
+        return compiled_now(name, lowered, extra)
+
+    compiled_now = compiled._compile
+    monkeypatch.setattr(compiled, "_compile", recorded)
     x = jnp.linspace(0.0, 1.0, 5)
     scale = (jnp.asarray(2.0), 0.5)
-    compiled.prepare("t", _fn, scale, x, 3)
-    compiled.prepare("t", _fn, scale, x, 3)  # prepared already: nothing more
-    assert len(compiled._PENDING) == 1
+    said = []
+    compiled.prepare("t", _fn, scale, x, 3, announce=said.append, what="it")
+    assert traced == [3] and threads == [threading.current_thread().name], "traced here"
+    assert said == [compiled.compiling("it")], "a trace from scratch is announced"
+    compiled.prepare("t", _fn, scale, x, 3, announce=said.append)  # prepared: nothing more
+    assert len(compiled._PENDING) == 1 and len(said) == 1
     seen = []
     out = compiled.filter_cached("t", _fn, (jnp.asarray(4.0), 0.5), x, 3, announce=seen.append)
-    assert traced == [3], "traced once, by the background thread, not again by the call"
-    assert threads[0].startswith("jaxacc-compile")
+    assert traced == [3], "traced once, by prepare, not again by the call"
+    assert len(compiles) == 1 and compiles[0].startswith("jaxacc-compile"), compiles
     assert compiled._PENDING == {} and len(_files(folder, "t")) == 1
     assert seen in ([], [compiled.compiling("t")])  # announced only if still compiling
     np.testing.assert_array_equal(out.y, 4.0 * x**3 + 0.5)
@@ -143,14 +155,16 @@ from pathlib import Path
 import jax
 from jaxacc.solve import compiled
 jax.config.update("jax_compilation_cache_dir", sys.argv[1])
-def slow(x):  # the running compile: still tracing when the process exits
-    time.sleep(1.0)
-    return x + 1.0
-def queued(x):  # queued behind it: must not run once the process is exiting
-    Path(sys.argv[1], "queued-traced").touch()
-    return x + 2.0
-compiled.prepare("slow", slow, jax.numpy.ones(2))
-compiled.prepare("queued", queued, jax.numpy.ones(2))
+plain = compiled._compile
+def compile_(name, lowered, extra):
+    if name == "slow":  # the running compile: still compiling when the process exits
+        time.sleep(1.0)
+    else:  # queued behind it: must not run once the process is exiting
+        Path(sys.argv[1], "queued-compiled").touch()
+    return plain(name, lowered, extra)
+compiled._compile = compile_
+compiled.prepare("slow", lambda x: x + 1.0, jax.numpy.ones(2))
+compiled.prepare("queued", lambda x: x + 2.0, jax.numpy.ones(2))
 sys.exit(3)
 """
 
@@ -161,4 +175,4 @@ def test_an_exiting_process_drops_the_prepared_programs_not_started(tmp_path):
         [sys.executable, "-c", _EXIT_SCRIPT, str(tmp_path)], capture_output=True, text=True
     )
     assert run.returncode == 3, run.stderr
-    assert not (tmp_path / "queued-traced").exists()
+    assert not (tmp_path / "queued-compiled").exists()

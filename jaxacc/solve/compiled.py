@@ -24,7 +24,7 @@ import os
 import pickle
 import sys
 import threading
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from importlib import metadata
 from pathlib import Path
 
@@ -151,7 +151,7 @@ def _compiled_now(jitted, args):
 
 
 _LOADED = {}  # program key -> (callable, output skeleton) or None: each loaded once per process
-_PENDING = {}  # program key -> Future of `_load`, started by `prepare`
+_PENDING = {}  # program key -> Future of `_compile`, started by `prepare`
 
 
 @functools.cache
@@ -221,31 +221,48 @@ def filter_cached(name, fn, *args, announce=None, what=None):
     return jax.tree.map(lambda i: out[i], skeleton)
 
 
-def prepare(name, fn, *args):
-    """Start making the program of `filter_cached(name, fn, *args)` (loading or tracing it, and
-    its XLA compile) in a background thread, and return at once; that later call waits for it.
-    A command that will need several programs prepares its later ones first, so that they
-    compile while it traces, compiles and runs its first: XLA releases Python's lock while it
-    compiles (measured on 2 cores, two simulations: 5.5 s for both compiled in two threads
-    against 8.8-9.4 s one after the other; the cold fit 148 -> 141 s, docs/performance.md,
-    "Fit"). One thread compiles the prepared programs in turn, for the default device. Does
-    nothing without a cache folder, or when the program is loaded or prepared already. A
-    process that ends (an error, an interrupt) before it uses them drops the prepared programs
-    not yet started and waits for the one compiling."""
+def prepare(name, fn, *args, announce=None, what=None):
+    """Make the program of `filter_cached(name, fn, *args)` ready for that later call, which
+    waits for it: trace and lower it here (or load it from the cache folder), then compile it in
+    a background thread, and return. XLA releases Python's lock while it compiles, so the
+    compile overlaps the caller's own work (measured on 2 cores, two simulations: 5.5 s for both
+    compiled in two threads against 8.8-9.4 s one after the other); tracing cannot (it holds
+    the lock), and tracing here, first, gives the caller's later programs that solve the same
+    model its trace (`jaxacc.solve.shared_simulate`). A command that will need several
+    programs prepares its later ones first. One thread compiles the prepared programs in turn,
+    for the default device. Does nothing without a cache folder, or when the program is loaded
+    or prepared already. `announce(message)`, if given, is called before a trace from scratch
+    (`what` is being compiled). A process that ends (an error, an interrupt) before it uses
+    them drops the prepared compiles not yet started and waits for the one running."""
     key, path, leaves, treedef, is_array, arrays = _describe(name, fn, args)
     if key is None or key in _LOADED or key in _PENDING:
         return
-    _PENDING[key] = _pool().submit(
-        _load, name, path, fn, leaves, treedef, is_array, arrays, compile_now=True
-    )
+    if announce is not None and not path.exists():
+        announce(compiling(what or name))
+    lowered = _load(name, path, fn, leaves, treedef, is_array, arrays, lower_now=True)
+    if lowered is None:  # exporting or loading failed: `filter_cached` compiles from scratch
+        _PENDING[key] = Future()
+        _PENDING[key].set_result(None)
+    else:
+        _PENDING[key] = _pool().submit(_compile, name, *lowered)
 
 
-def _load(name, path, fn, leaves, treedef, is_array, arrays, compile_now=False):
+def _compile(name, lowered, extra):
+    """(`lowered` compiled, extra), or None when the compile fails (logged): the job `prepare`
+    gives the background thread."""
+    try:
+        return lowered.compile(), extra
+    except Exception as e:  # noqa: BLE001 - the caller's `filter_cached` compiles directly
+        _not_used(name, e)
+        return None
+
+
+def _load(name, path, fn, leaves, treedef, is_array, arrays, lower_now=False):
     """(jitted call of the program at `path`, its output skeleton), exported there first when it
     is not; None when exporting or loading fails (logged). The skeleton is the output with each
     array replaced by its index among the program's outputs: a plain object that pickles (a
-    tree definition holding equinox modules does not survive pickling). `compile_now`: the
-    call is the program compiled here for `arrays`' shapes (`prepare`)."""
+    tree definition holding equinox modules does not survive pickling). `lower_now`: the call
+    is the program lowered here for `arrays`' shapes, to be compiled (`prepare`)."""
 
     def export_fn():
         skeletons = []
@@ -259,7 +276,7 @@ def _load(name, path, fn, leaves, treedef, is_array, arrays, compile_now=False):
 
         return export.export(jax.jit(flat))(*arrays).serialize(), skeletons[0]
 
-    finish = (lambda call: call.lower(*arrays).compile()) if compile_now else None
+    finish = (lambda call: call.lower(*arrays)) if lower_now else None
     return _exported(name, path, export_fn, finish)
 
 
@@ -274,13 +291,17 @@ def _exported(name, path, export_fn, finish=None):
         call = jax.jit(export.deserialize(bytearray(blob)).call)
         return (call if finish is None else finish(call)), extra
     except Exception as e:  # noqa: BLE001 - any failure of the cache falls back to the plain path
-        logging.getLogger(__name__).info(
-            "exported-program cache not used for %s (%s: %s); compiling directly",
-            name,
-            type(e).__name__,
-            e,
-        )
+        _not_used(name, e)
         return None
+
+
+def _not_used(name, e):
+    logging.getLogger(__name__).info(
+        "exported-program cache not used for %s (%s: %s); compiling directly",
+        name,
+        type(e).__name__,
+        e,
+    )
 
 
 def _primal_simulate(model, params, settings):

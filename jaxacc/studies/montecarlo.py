@@ -161,10 +161,11 @@ def run(
         if not resume:
             clear_outputs(out)  # starting over: the old results go with the old checkpoint
         state = _State(n, M.names(cfg.model), tracked(cfg.model))
-        # compiled while the samples are solved (a run that ends early waits for that compile
-        # at exit: `compiled.prepare`); not for a run cut by `max_chunks` or without a valid draw
+        # traced first, compiled while the samples are solved (a run that ends early waits for
+        # that compile at exit: `compiled.prepare`); not for a run cut by `max_chunks` or
+        # without a valid draw
         if sensitivity and max_chunks is None and (bad == "").any():
-            prepare_sensitivities(cfg, keys)
+            prepare_sensitivities(cfg, keys, announce)
         for lo, hi, path in ck.finished():
             state.replay(lo, hi, ck.read(path))
         # invalid draws are simulated with the nominal values by the batch (kept in it so that
@@ -234,9 +235,6 @@ def _write(cfg, stage, keys, rows, bad, state, with_sensitivity, with_plots, uni
                 fmt="%.10g",
             )
         written.append(p)
-    if with_sensitivity and ok.any():
-        with stage.writing("sensitivity.csv") as p:
-            written.append(sensitivity.write(p, cfg, keys, rows[ok], state.metrics[ok]))
     if with_plots and ok.any():
         with stage.writing("the plots"):
             if q is not None:
@@ -245,6 +243,10 @@ def _write(cfg, stage, keys, rows, bad, state, with_sensitivity, with_plots, uni
             written.append(
                 plots.histograms(out / "metrics.png", state.metrics[ok], state.names, design)
             )
+    # last: the plots are drawn while the sensitivities' prepared program may still compile
+    if with_sensitivity and ok.any():
+        with stage.writing("sensitivity.csv") as p:
+            written.append(sensitivity.write(p, cfg, keys, rows[ok], state.metrics[ok]))
     return dict(
         written=written,
         n_ok=int(ok.sum()),

@@ -64,11 +64,12 @@ def _program(cfg, keys):
     )
 
 
-def prepare_sensitivities(cfg, keys):
-    """Start making `local_sensitivities(cfg, keys)`'s program in the background
+def prepare_sensitivities(cfg, keys, announce=None):
+    """Trace `local_sensitivities(cfg, keys)`'s program now and compile it in the background
     (`jaxacc.solve.compiled.prepare`): a Monte Carlo study's sensitivities then compile while
-    its samples are solved, instead of after them."""
-    prepare(*_program(cfg, keys))
+    its samples are solved, instead of after them, and its batch reuses their trace of the
+    solve. `announce(message)`: before a trace from scratch."""
+    prepare(*_program(cfg, keys), announce=announce, what="the sensitivities")
 
 
 def local_sensitivities(cfg, keys):
