@@ -223,7 +223,8 @@ class Problem:
         """Trace the Jacobian's program (`jacobian=False`: the simulated channels', what a
         trial point needs) for u's shape now and compile it in the background while the caller
         goes on (`jaxacc.solve.compiled.prepare`): a fit's first Jacobian compiles while its
-        design points are solved, and the design's program reuses its trace of the solves."""
+        design points are solved. The solves' trace is shared (`shared_simulate`): the program
+        prepared second reuses the first one's."""
         prepare("fit", _jacobian if jacobian else _simulated, *self._args(u))
 
     # --- public -----------------------------------------------------------------------------

@@ -264,10 +264,12 @@ def fit_global(
     t0 = time.perf_counter()
     u_user = problem.u0()
     # traced here one after the other, compiled in the background in turn: the design's
-    # program compiles while the Jacobian traces (reusing its trace of the solves), and the
-    # Jacobian while the design is solved
+    # program first, which compiles while the Jacobian traces (the Jacobian reusing the
+    # design's trace of the solves), then the Jacobian, which compiles while the design runs
     problem.prepare(u_user, jacobian=False)
     problem.prepare(u_user)
+    timing["trace"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     ds = data_start(problem)
     u_data = problem.u0({**problem.free.initial, **ds})
     timing["data_start"] = time.perf_counter() - t0

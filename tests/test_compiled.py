@@ -142,11 +142,29 @@ def test_prepare_without_a_cache_folder_does_nothing(monkeypatch):
 def test_a_failed_prepared_program_is_announced_and_still_runs(folder):
     x = jnp.arange(3.0)
     compiled.prepare("cb", _with_callback, x)
-    compiled._PENDING[next(iter(compiled._PENDING))].result()  # the background load is done
+    assert compiled._PENDING[next(iter(compiled._PENDING))].result() is None  # no export
     seen = []
     out = compiled.filter_cached("cb", _with_callback, x, announce=seen.append, what="it")
     np.testing.assert_array_equal(out, 2.0 * x)
     assert seen == [compiled.compiling("it")], "the compile from scratch was not announced"
+
+
+def test_a_failed_background_compile_falls_back_to_a_plain_compile(folder, monkeypatch):
+    class Failing:  # a lowered program whose XLA compile raises
+        def compile(self):
+            raise RuntimeError("no memory")
+
+    plain = compiled._compile
+    monkeypatch.setattr(
+        compiled, "_compile", lambda name, lowered, extra: plain(name, Failing(), extra)
+    )
+    x = jnp.linspace(0.0, 1.0, 4)
+    compiled.prepare("t", _fn, (jnp.asarray(2.0), 0.5), x, 2)
+    assert compiled._PENDING[next(iter(compiled._PENDING))].result() is None
+    seen = []
+    out = compiled.filter_cached("t", _fn, (jnp.asarray(2.0), 0.5), x, 2, announce=seen.append)
+    np.testing.assert_array_equal(out.y, 2.0 * x**2 + 0.5)
+    assert seen == [compiled.compiling("t")], "the compile from scratch was not announced"
 
 
 _EXIT_SCRIPT = """

@@ -232,8 +232,10 @@ def prepare(name, fn, *args, announce=None, what=None):
     programs prepares its later ones first. One thread compiles the prepared programs in turn,
     for the default device. Does nothing without a cache folder, or when the program is loaded
     or prepared already. `announce(message)`, if given, is called before a trace from scratch
-    (`what` is being compiled). A process that ends (an error, an interrupt) before it uses
-    them drops the prepared compiles not yet started and waits for the one running."""
+    (`what` is being compiled); the later `filter_cached` call then needs none (given one, it
+    also says so while the compile is still running). A process that ends (an error, an
+    interrupt) before it uses them drops the prepared compiles not yet started and waits for
+    the one running."""
     key, path, leaves, treedef, is_array, arrays = _describe(name, fn, args)
     if key is None or key in _LOADED or key in _PENDING:
         return

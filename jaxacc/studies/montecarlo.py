@@ -161,10 +161,13 @@ def run(
         if not resume:
             clear_outputs(out)  # starting over: the old results go with the old checkpoint
         state = _State(n, M.names(cfg.model), tracked(cfg.model))
-        # traced first, compiled while the samples are solved (a run that ends early waits for
-        # that compile at exit: `compiled.prepare`); not for a run cut by `max_chunks` or
-        # without a valid draw
-        if sensitivity and max_chunks is None and (bad == "").any():
+        # the sensitivities: traced first, compiled while the samples are solved (a run that
+        # ends early waits for that compile at exit: `compiled.prepare`); on Dask traced once
+        # the first chunk is back, while the workers solve (their trace is no use to the
+        # workers); not for a run cut by `max_chunks` or without a valid draw
+        sensitivities = sensitivity and max_chunks is None and (bad == "").any()
+        on_dask = workers is not None or scheduler is not None or client is not None
+        if sensitivities and not on_dask:
             prepare_sensitivities(cfg, keys, announce)
         for lo, hi, path in ck.finished():
             state.replay(lo, hi, ck.read(path))
@@ -186,6 +189,8 @@ def run(
             for ran, (lo, hi, res) in enumerate(results, 1):
                 ok = res["status"] == OK  # INVALID for invalid draws, non-finite: see batch
                 ck.write(lo, hi, state.absorb(lo, hi, res, ok))
+                if sensitivities and on_dask and ran == 1:
+                    prepare_sensitivities(cfg, keys)
                 if max_chunks is not None and ran >= max_chunks and hi < n:
                     return dict(written=[], n_ok=None, n_failed=None, complete=False)
         with Outputs(out) as stage:  # all files or none (an interrupted run leaves none)
