@@ -96,6 +96,11 @@ def run_chunk(blob, part):
     return res
 
 
+def uses_dask(workers=None, scheduler=None, client=None):
+    """Whether these options run the chunks on Dask (`chunk_results`), not in this process."""
+    return workers is not None or scheduler is not None or client is not None
+
+
 def chunk_results(
     job,
     rows,
@@ -129,7 +134,7 @@ def chunk_results(
     with tqdm(
         total=n, initial=start, unit=unit, desc=desc, disable=not progress, smoothing=0.1
     ) as bar:
-        if workers is None and scheduler is None and client is None:
+        if not uses_dask(workers, scheduler, client):
             for lo, hi, res in eng.chunks(rows, start=start):
                 bar.update(hi - lo)
                 yield lo, hi, res

@@ -40,7 +40,7 @@ from ..solve import Status
 from ..solve import metrics as M
 from . import sampling, sensitivity
 from .checkpoint import Checkpoint, OutLock
-from .cluster import Job, check_options, chunk_results
+from .cluster import Job, check_options, chunk_results, uses_dask
 from .sensitivity import local_sensitivities as local_sensitivities
 from .sensitivity import prepare_sensitivities
 from .sensitivity import spearman as spearman
@@ -166,8 +166,8 @@ def run(
         # the first chunk is back, while the workers solve (their trace is no use to the
         # workers); not for a run cut by `max_chunks` or without a valid draw
         sensitivities = sensitivity and max_chunks is None and (bad == "").any()
-        on_dask = workers is not None or scheduler is not None or client is not None
-        if sensitivities and not on_dask:
+        dask = uses_dask(workers, scheduler, client)
+        if sensitivities and not dask:
             prepare_sensitivities(cfg, keys, announce)
         for lo, hi, path in ck.finished():
             state.replay(lo, hi, ck.read(path))
@@ -189,7 +189,7 @@ def run(
             for ran, (lo, hi, res) in enumerate(results, 1):
                 ok = res["status"] == OK  # INVALID for invalid draws, non-finite: see batch
                 ck.write(lo, hi, state.absorb(lo, hi, res, ok))
-                if sensitivities and on_dask and ran == 1:
+                if sensitivities and dask and ran == 1:
                     prepare_sensitivities(cfg, keys)
                 if max_chunks is not None and ran >= max_chunks and hi < n:
                     return dict(written=[], n_ok=None, n_failed=None, complete=False)
