@@ -14,12 +14,16 @@ after the other (the first: a fresh process, warm disk cache; the next: the same
 Compares p_hyd with `jaxacc simulate` of the config at its sample times.
 
     python experiments/bench_fmu.py [--config C] [--step 1e-3] [--duration 2] [--repeat 2]
-        [--processes 2] [--async-dispatch] [--c-master] [--name NAME]
+        [--processes 2] [--async-dispatch] [--c-master] [--native] [--name NAME]
 
 `--c-master` interleaves two processes of a minimal C master (experiments/fmu_c_master.c, built
 here with `cc`; Linux), one instance each: the FMU as exported, and a copy whose slave does not
 keep the calling thread's Python thread state (`fmu_slave.keep_thread_state`; pythonfmu's
 wrapper then creates and deletes one at every FMI call of a thread Python did not start).
+
+`--native` adds the native FMU (`jaxacc export-fmu --native`: the step as generated C, no
+Python in the FMU) to the interleaved masters: in fmpy ("fmpy only, native") and, with
+`--c-master`, in the C master ("C master, native"; no Python in that process at all).
 
 `--async-dispatch` alternates the processes with ones whose master used JAX (with JAX's default
 async CPU dispatch, and the FMU's single-kernel loops) before instantiating the FMU, which then
@@ -75,10 +79,11 @@ def _reference_us(reps=200):
     return float(np.median(times)) / 1e3
 
 
-def child(fmu, signal_file, out_file, step, repeat, jax_first):
+def child(fmu, signal_file, out_file, step, repeat, jax_first, native):
     """One master process: `repeat` instances of the FMU at `fmu` driven by the signal in
     `signal_file`; per-step times and p_hyd to `out_file` (JSON). `jax_first`: the master uses
-    JAX (default settings) before instantiating the FMU."""
+    JAX (default settings) before instantiating the FMU. `native`: the FMU is a native one
+    (no JAX in this process, no dispatch to ask about)."""
     import fmpy
     import numpy as np
     from fmpy.fmi2 import FMU2Slave
@@ -127,7 +132,12 @@ def child(fmu, signal_file, out_file, step, repeat, jax_first):
             wall[k] = time.perf_counter_ns() - w
         reference_after = _reference_us()
         slave.terminate()
-        from jaxacc.apps.fmu import cpu_dispatch_is_synchronous  # the FMU imported it
+        if native:
+            synchronous = None
+        else:
+            from jaxacc.apps.fmu import cpu_dispatch_is_synchronous  # the FMU imported it
+
+            synchronous = cpu_dispatch_is_synchronous()
 
         runs.append(
             {
@@ -135,7 +145,7 @@ def child(fmu, signal_file, out_file, step, repeat, jax_first):
                 "load_before": load,
                 "load_after": os.getloadavg()[0],
                 "instantiate_s": t_inst,
-                "synchronous_dispatch": cpu_dispatch_is_synchronous(),
+                "synchronous_dispatch": synchronous,
                 "reference_us": [reference_before, reference_after],
                 "wall_ns": wall.tolist(),
                 "thread_ns": thread.tolist(),
@@ -256,11 +266,16 @@ def main():
         action="store_true",
         help="interleave a C master process (experiments/fmu_c_master.c, one instance each)",
     )
-    ap.add_argument("--child", nargs=6, help=argparse.SUPPRESS)
+    ap.add_argument(
+        "--native",
+        action="store_true",
+        help="interleave the native FMU (export-fmu --native) in fmpy and the C master",
+    )
+    ap.add_argument("--child", nargs=7, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
-        fmu, signal, out, step, repeat, jax_first = args.child
-        return child(fmu, signal, out, float(step), int(repeat), jax_first == "1")
+        fmu, signal, out, step, repeat, jax_first, native = args.child
+        return child(fmu, signal, out, float(step), int(repeat), jax_first == "1", native == "1")
     machine = begin()
     import numpy as np
 
@@ -277,25 +292,32 @@ def main():
         t0 = time.perf_counter()
         fmu = export_fmu(args.config, tmp / "acc.fmu")
         figures["export_s"] = time.perf_counter() - t0
+        if args.native:
+            t0 = time.perf_counter()
+            native = export_fmu(args.config, tmp / "native.fmu", native=True)
+            figures["export_native_s"] = time.perf_counter() - t0
         signal = cfg.params.input
         np.save(tmp / "signal.npy", np.array([signal(k * args.step) for k in range(n)], float))
         exe = build_c_master(tmp) if args.c_master else None
         masters = ["fmpy only"] + ["C master", C_BASELINE] * (exe is not None)
         baseline = without_kept_thread_state(fmu, tmp / "baseline.fmu") if exe else None
         masters += ["JAX first"] * args.async_dispatch
+        masters += ["fmpy only, native"] * args.native
+        masters += ["C master, native"] * (args.native and exe is not None)
         for proc in range(args.processes):
             for master in masters:
-                out = tmp / f"run{proc}{master[0]}.json"
+                out = tmp / f"run{proc}_{masters.index(master)}.json"
                 if master.startswith("C master"):
                     values = np.load(tmp / "signal.npy")
-                    which = fmu if master == "C master" else baseline
-                    txt = tmp / f"run{proc}{len(master)}.txt"
+                    which = {"C master": fmu, C_BASELINE: baseline}.get(master, native)
+                    txt = tmp / f"run{proc}_{masters.index(master)}.txt"
                     code, run = c_master(exe, which, values, txt, args.step)
                     runs = [] if run is None else [run]
                 else:
-                    cmd = [sys.executable, __file__, "--child", str(fmu), str(tmp / "signal.npy")]
-                    cmd += [str(out), str(args.step), str(args.repeat)]
-                    cmd += [str(int(master == "JAX first"))]
+                    which = native if master.endswith("native") else fmu
+                    cmd = [sys.executable, __file__, "--child", str(which)]
+                    cmd += [str(tmp / "signal.npy"), str(out), str(args.step), str(args.repeat)]
+                    cmd += [str(int(master == "JAX first")), str(int(which != fmu))]
                     code = subprocess.run(cmd).returncode
                     runs = json.loads(out.read_text()) if out.exists() else []
                 expected = 1 if master.startswith("C master") else args.repeat

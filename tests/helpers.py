@@ -24,6 +24,61 @@ def pythonfmu_linux_wrapper():
     return wrapper.read_bytes()
 
 
+def c_library(folder, source, name="lib"):
+    """The C `source` compiled by `jaxacc.apps.fmu_native.compile_shared` into a shared library
+    in `folder`, loaded (ctypes), or the test skipped where there is no C compiler."""
+    import ctypes
+    import os
+    import shutil
+
+    import pytest
+
+    from jaxacc.apps.fmu_native import compile_shared
+
+    if shutil.which(os.environ.get("CC", "cc").split()[0]) is None:
+        pytest.skip("no C compiler (cc, or $CC)")
+    c_file = Path(folder) / f"{name}.c"
+    c_file.write_text(source)
+    library = Path(folder) / f"{name}.so"
+    compile_shared(c_file, library)
+    return ctypes.CDLL(str(library))
+
+
+def c_call(function, values, n_out):
+    """Call a generated `int f(const double *in, double *out)` (`jaxacc.apps.codegen`) on the
+    float64 `values`; its `n_out` outputs."""
+    import ctypes
+
+    import numpy as np
+
+    x = np.ascontiguousarray(values, dtype=np.float64)
+    out = np.zeros(n_out)
+    function(x.ctypes.data_as(ctypes.c_void_p), out.ctypes.data_as(ctypes.c_void_p))
+    return out
+
+
+def fmpy_run(fmu, cfg, duration, step, outputs):
+    """fmpy's own master on the FMU at `fmu` for `duration` [s] at communication step `step`,
+    the config's line pressure sampled at each communication point (held over the step) and a
+    constant T_amb of 293.15 K; fmpy's result (named columns)."""
+    import fmpy
+    import numpy as np
+
+    t = np.arange(0.0, duration + step / 2, step)
+    signal = np.array(
+        [(ti, float(cfg.params.input(ti)), 293.15) for ti in t],
+        dtype=[("time", float), ("p_line", float), ("T_amb", float)],
+    )
+    return fmpy.simulate_fmu(
+        str(fmu),
+        stop_time=duration,
+        step_size=step,
+        output_interval=step,
+        input=signal,
+        output=list(outputs),
+    )
+
+
 def short(cfg, duration, sample_rate=None, **settings):
     """A copy of `cfg.settings` with a shorter horizon (and any other solver settings)."""
     s = cfg.settings

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 import pytest
-from helpers import CONFIGS, DATA, pythonfmu_linux_wrapper
+from helpers import CONFIGS, DATA, fmpy_run, pythonfmu_linux_wrapper
 
 import jaxacc
 from jaxacc.apps.cli import main
@@ -50,19 +50,8 @@ def test_fmu_in_fmpy_matches_simulate(fmu, simulate_jit):
     asserted: the machine may be loaded; experiments/bench_fmu.py measures it)."""
     cfg = jaxacc.load_config(CONFIG)
     t = np.arange(0.0, DURATION + STEP / 2, STEP)
-    signal = np.array(
-        [(ti, float(cfg.params.input(ti)), 293.15) for ti in t],
-        dtype=[("time", float), ("p_line", float), ("T_amb", float)],
-    )
     start = time.process_time()
-    res = fmpy.simulate_fmu(
-        str(fmu),
-        stop_time=DURATION,
-        step_size=STEP,
-        output_interval=STEP,
-        input=signal,
-        output=["p_hyd", "p_gas", "x", "q", "T_gas"],
-    )
+    res = fmpy_run(fmu, cfg, DURATION, STEP, ["p_hyd", "p_gas", "x", "q", "T_gas"])
     cpu = time.process_time() - start  # instantiation (a compile, or a cache load) included
     print(f"fmpy run: {1e3 * cpu / (len(t) - 1):.3f} ms of CPU per 1 ms step, all included")
     assert res["time"][0] == 0.0 and abs(res["time"][-1] - DURATION) < 1e-9
@@ -239,3 +228,18 @@ def test_stepper_reports_a_stop_impact_and_recovers(config_100mm):
                 assert stepper.outputs()["x"] >= -1e-6 * stroke, (len(taken), stepper.outputs())
     assert not all(taken[:300])  # the impact is reported
     assert all(taken[-100:])  # and the inflow moves the piston off the stop again
+
+
+def test_stepper_refuses_negative_and_overlong_steps(config_100mm):
+    """A negative step size, and one of more internal steps than the compiled program's int32
+    count holds, fail (False, state kept) rather than integrate backwards or overflow; the
+    native FMU returns fmi2Error for both (tests/test_fmu_native.py)."""
+    from jaxacc.apps.fmu import MAX_SUBSTEPS, Stepper
+
+    stepper = Stepper(config_100mm)
+    before = stepper.outputs()
+    assert not stepper.step(0.0, -STEP)
+    assert not stepper.step(0.0, (MAX_SUBSTEPS + 1) * stepper.internal_step)
+    assert not stepper.step(0.0, float("inf")) and not stepper.step(0.0, float("nan"))
+    assert stepper.outputs() == before and stepper.time == 0.0
+    assert stepper.step(0.0, STEP)

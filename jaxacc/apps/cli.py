@@ -274,7 +274,7 @@ def _monitor(args):
 def _export_fmu(args):
     from .fmu import export_fmu
 
-    print(f"wrote {export_fmu(args.config, args.out)}")
+    print(f"wrote {export_fmu(args.config, args.out, native=args.native)}")
     return 0
 
 
@@ -445,9 +445,15 @@ def parser():
     r.add_argument("--pressure", type=float, metavar="PA", help="default gas.precharge_pressure")
     r.add_argument("--at", type=float, metavar="K", help="default gas.precharge_temperature")
     r.set_defaults(func=_precharge)
-    e = sub.add_parser("export-fmu", help="FMI 2.0 co-simulation FMU of the config (pythonfmu)")
+    e = sub.add_parser("export-fmu", help="FMI 2.0 co-simulation FMU of the config")
     e.add_argument("config")
     e.add_argument("--out", help="FMU file (default <config name>.fmu)")
+    e.add_argument(
+        "--native",
+        action="store_true",
+        help="the step as C code compiled into the FMU (needs a C compiler; runs without "
+        "Python); default: pythonfmu's FMU, which embeds Python",
+    )
     e.set_defaults(func=_export_fmu)
     for p in sub.choices.values():
         p.formatter_class = _Defaults

@@ -43,7 +43,19 @@ from ..solve.implicit import FIXED_STEP_SOLVER, fixed_steps, implicit_solver
 
 CONFIG_RESOURCE = "jaxacc_config.json"  # the config inside the FMU's resources folder
 OUTPUTS = ("p_hyd", "q", "x", "v", "p_gas", "T_gas", "F_friction")
+DESCRIPTIONS = {  # of the FMU's variables, in its modelDescription.xml
+    "p_line": "line pressure before the orifice [Pa]",
+    "q": "flow into the accumulator [m3/s]",
+    "T_amb": "ambient temperature [K]",
+    "p_hyd": "fluid pressure in the accumulator [Pa]",
+    "x": "piston position, 0 at the fluid end [m]",
+    "v": "piston velocity [m/s]",
+    "p_gas": "gas pressure [Pa]",
+    "T_gas": "gas temperature [K]",
+    "F_friction": "seal friction force (LuGre) [N]",
+}
 INTERNAL_STEP = 1e-3  # [s] longest internal step of the FMU's fixed-step solver
+MAX_SUBSTEPS = 2**31 - 1  # internal steps of one communication step (an int32 in the program)
 # The FMU's fixed-step method: the monitor's Kvaerno3 (`solve.implicit.FIXED_STEP_SOLVER`).
 # The linearly implicit Rodas4 (`jaxacc.solve.rosenbrock`: one Jacobian and LU per step, no
 # Newton loop) costs ~13 us less per step (`Stepper.step` 76.5-78.6 against 89.4-92.9 us thread
@@ -106,6 +118,34 @@ def _port_outputs(acc: Component, y, u, t_amb):
     return jnp.stack([values[n] for n in OUTPUTS])
 
 
+def start_values(cfg):
+    """The FMU's inputs at t = 0: (port input, ambient temperature) of the config [SI]."""
+    p = cfg.params
+    return float(p.input(0.0)), float(p.input.ambient_temperature(0.0, p.ambient))
+
+
+def fmu_model(cfg):
+    """The config's model without the energy integrals (the FMU's outputs need none)."""
+    return replace(cfg.model, energy=False)
+
+
+def fmu_component(cfg):
+    """The accumulator of the FMU's step: the `Component` of `fmu_model`, its derived
+    parameters computed now, also while a program is being traced."""
+    with jax.ensure_compile_time_eval():
+        return Component(fmu_model(cfg), cfg.params, cfg.params.input.quantity)
+
+
+def fmu_solver():
+    """The FMU's fixed-step method with its Newton tolerance (`FMU_SOLVER`, `NEWTON_RTOL`)."""
+    return implicit_solver(FMU_SOLVER, NEWTON_RTOL)
+
+
+def _initial(acc: Component, u, t_amb):
+    """The scaled initial state for the inputs `u` and `t_amb` (piston at rest)."""
+    return acc.initial_state(u, t_amb) / acc.scales
+
+
 def _advance(acc: Component, solver, packed):
     """One communication step, all of it compiled: `packed` is (y, t, dt, u, T_amb, substeps),
     `y` the scaled state at t; returns (y at t + dt, `OUTPUTS` there, ok) as one array. The
@@ -151,16 +191,13 @@ class Stepper:
 
     def __init__(self, cfg, internal_step=None, key=None):
         self.quantity = cfg.params.input.quantity
-        model = replace(cfg.model, energy=False)  # the FMU's outputs need no energy integrals
-        self._component_args = (model, cfg.params, self.quantity)
+        self._cfg = cfg
         self.internal_step = INTERNAL_STEP if internal_step is None else float(internal_step)
-        solver = implicit_solver(FMU_SOLVER, NEWTON_RTOL)
-        p = cfg.params
-        self.u = float(p.input(0.0))
-        self.t_amb = float(p.input.ambient_temperature(0.0, p.ambient))
+        solver = fmu_solver()
+        self.u, self.t_amb = start_values(cfg)
         self.time = 0.0
         self.failed = None  # the time of a failed step, once one fails
-        self._n = n = len(model.state_names)
+        self._n = n = len(fmu_model(cfg).state_names)
         f = jnp.float64
         packed = np.zeros(n + 5)
         # the programs depend on the config (closed over) and the solver settings: with `key`
@@ -170,10 +207,7 @@ class Stepper:
         def compile_(name, fn, *args):
             return compile_cached(f"fmu-{name}", fn, args, key)
 
-        def initial(u, t_amb):
-            acc = self.component
-            return acc.initial_state(u, t_amb) / acc.scales
-
+        initial = lambda u, t_amb: _initial(self.component, u, t_amb)  # noqa: E731
         advance = lambda q: _advance(self.component, solver, q)  # noqa: E731
         self._advance = compile_("advance", advance, packed)
         self._initial = compile_("initial", initial, f(self.u), f(self.t_amb))
@@ -184,11 +218,10 @@ class Stepper:
 
     @functools.cached_property
     def component(self):
-        """The accumulator's `Component` (its derived parameters computed now, also while a
-        program is being traced): built only when a program is traced, so that an instance
-        whose programs come from the cache skips it (about 1 s, mostly the gas mass)."""
-        with jax.ensure_compile_time_eval():
-            return Component(*self._component_args)
+        """The accumulator's `Component` (`fmu_component`): built only when a program is
+        traced, so that an instance whose programs come from the cache skips it (about 1 s,
+        mostly the gas mass)."""
+        return fmu_component(self._cfg)
 
     def reset(self, time=0.0):
         """Initial state for the current inputs, at `time` [s]."""
@@ -207,9 +240,14 @@ class Stepper:
 
     def step(self, t, dt):
         """Advance from t to t + dt; False (and the state kept at t) when the solve fails
-        (Newton divergence, non-finite state or cavitation: p_hyd < 0)."""
+        (Newton divergence, non-finite state or cavitation: p_hyd < 0) or when `dt` is
+        negative or needs more internal steps than the program's int32 count holds."""
         if dt != self._dt:  # the internal steps of this step size, worked out once
-            self._dt, self._substeps = dt, max(1, math.ceil(dt / self.internal_step - 1e-9))
+            steps = dt / self.internal_step - 1e-9  # (NaN and inf fail the test below)
+            if not (dt >= 0.0 and steps <= MAX_SUBSTEPS):  # ceil(steps) > MAX_SUBSTEPS
+                self.failed = t
+                return False
+            self._dt, self._substeps = dt, max(1, math.ceil(steps))
         out = self._call(t, dt, self._substeps)
         n = self._n
         if not out[-1]:
@@ -240,38 +278,51 @@ def fmu_config(cfg):
     constant of the same quantity at the input's value at t = 0 (the FMU's inputs take the
     signal's place; a `csv` input's file is not needed), `[uncertainty]` dropped."""
     raw = {k: v for k, v in cfg.raw.items() if k not in ("input", "uncertainty")}
-    p = cfg.params
-    kind = "pressure_step" if p.input.quantity == "pressure" else "flow_step"
-    u0 = float(p.input(0.0))
+    kind = "pressure_step" if cfg.params.input.quantity == "pressure" else "flow_step"
+    u0, t_amb = start_values(cfg)
     raw["input"] = {"kind": kind, "initial": u0, "final": u0, "time": 0.0}
-    raw["ambient"] = {"temperature": float(p.input.ambient_temperature(0.0, p.ambient))}
+    raw["ambient"] = {"temperature": t_amb}
     return raw
 
 
-def export_fmu(config_path, out=None) -> Path:
-    """Write the FMU of the config at `config_path` to `out` (default `<config name>.fmu` in the
-    current folder) and return its path. Needs pythonfmu (`pip install jaxacc[fmi]`)."""
+def _checked(config_path, out):
+    """What both kinds of FMU start from: the FMU's config (`fmu_config`) as raw tables and
+    loaded, and the FMU's path (default `<config name>.fmu`), its folder made."""
     from ..io.config import from_dict, load
 
-    try:
-        from pythonfmu.builder import FmuBuilder
-
-        from .fmu_binary import patch_fmu
-    except ImportError:
-        raise JaxaccError(
-            "export-fmu needs pythonfmu and pyelftools: pip install 'jaxacc[fmi]'"
-        ) from None
     config_path = Path(config_path)
-    cfg = load(config_path)
-    raw = fmu_config(cfg)
+    raw = fmu_config(load(config_path))
     try:
-        from_dict(raw, config_path.parent)  # what the FMU will load must load
+        cfg = from_dict(raw, config_path.parent)  # what the FMU will load must load
     except ConfigError as e:
         raise ConfigError(f"{config_path}: {e}") from None
     out = Path(out) if out is not None else Path(f"{config_path.stem}.fmu")
     if out.suffix != ".fmu":
         raise JaxaccError(f"--out {out}: the FMU's file name must end in .fmu")
     out.parent.mkdir(parents=True, exist_ok=True)
+    return raw, cfg, out
+
+
+def export_fmu(config_path, out=None, native=False) -> Path:
+    """Write the FMU of the config at `config_path` to `out` (default `<config name>.fmu` in the
+    current folder) and return its path. `native`: the step as C code compiled into the FMU
+    (`fmu_native`, needs a C compiler; the FMU runs without Python); otherwise pythonfmu's FMU
+    that embeds Python (`pip install jaxacc[fmi]`)."""
+    if native:
+        from .fmu_native import build_native_fmu
+
+        _, cfg, out = _checked(config_path, out)
+        return build_native_fmu(cfg, out)
+    try:
+        from pythonfmu.builder import FmuBuilder
+
+        from .fmu_binary import patch_fmu
+    except ImportError:
+        raise JaxaccError(
+            "export-fmu needs pythonfmu and pyelftools: pip install 'jaxacc[fmi]' "
+            "(or --native, with a C compiler)"
+        ) from None
+    raw, _, out = _checked(config_path, out)
     with tempfile.TemporaryDirectory(prefix="jaxacc_fmu_") as tmp:
         tmp = Path(tmp)
         script = tmp / "jaxacc_accumulator.py"

@@ -29,6 +29,8 @@ import zipfile
 from elftools.elf.constants import P_FLAGS
 from elftools.elf.elffile import ELFFile
 
+from ..io.outputs import replacing
+
 EXIT_HOOK = "finalizePythonInterpreter"
 RET = b"\xc3"  # x86-64 `ret`
 ENDBR64 = b"\xf3\x0f\x1e\xfa"  # the landing pad of an indirect call (CET)
@@ -98,14 +100,8 @@ def patch_fmu(path) -> list[str]:
                 members[i] = (info, patched)
                 changed = True
     if changed:
-        tmp = f"{path}.{os.getpid()}.tmp"
-        try:
-            with zipfile.ZipFile(tmp, "w") as dst:
-                dst.comment = comment
-                for info, data in members:
-                    dst.writestr(info, data)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.remove(tmp)
+        with replacing(path) as tmp, zipfile.ZipFile(tmp, "w") as dst:
+            dst.comment = comment
+            for info, data in members:
+                dst.writestr(info, data)
     return unknown

@@ -13,18 +13,6 @@ from pathlib import Path
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 from pythonfmu.enums import Fmi2Status
 
-DESCRIPTIONS = {
-    "p_line": "line pressure before the orifice [Pa]",
-    "q": "flow into the accumulator [m3/s]",
-    "T_amb": "ambient temperature [K]",
-    "p_hyd": "fluid pressure in the accumulator [Pa]",
-    "x": "piston position, 0 at the fluid end [m]",
-    "v": "piston velocity [m/s]",
-    "p_gas": "gas pressure [Pa]",
-    "T_gas": "gas temperature [K]",
-    "F_friction": "seal friction force (LuGre) [N]",
-}
-
 ASYNC_WARNING = (
     "JAX's CPU client in this process was started with async dispatch (before the FMU was "
     "instantiated): each doStep costs about twice the CPU. Call "
@@ -90,12 +78,14 @@ class JaxaccAccumulator(Fmi2Slave):
         if real:
             keep_thread_state()
             configure_process()
-        from jaxacc.apps.fmu import (
+        from jaxacc.apps.fmu import (  # after configure_process, which precedes JAX's start
             CONFIG_RESOURCE,
+            DESCRIPTIONS,
             OUTPUTS,
             Stepper,
             cpu_dispatch_is_synchronous,
             port_name,
+            start_values,
         )
         from jaxacc.io.config import from_dict
 
@@ -103,11 +93,7 @@ class JaxaccAccumulator(Fmi2Slave):
         text = (resources / CONFIG_RESOURCE).read_text()
         cfg = from_dict(json.loads(text), resources)
         self._port = port_name(cfg.params.input.quantity)
-        p = cfg.params
-        self._start = {
-            self._port: float(p.input(0.0)),
-            "T_amb": float(p.input.ambient_temperature(0.0, p.ambient)),
-        }
+        self._start = dict(zip((self._port, "T_amb"), start_values(cfg), strict=True))
         self._stepper = Stepper(cfg, key=text) if real else None
         self.synchronous = cpu_dispatch_is_synchronous() if real else None
         if self.synchronous is False:

@@ -27,6 +27,21 @@ from pathlib import Path
 MANIFEST = ".outputs"
 
 
+@contextlib.contextmanager
+def replacing(path):
+    """A temporary path beside the file `path` (same file system) for the block to write; when
+    the block ends without an exception it replaces `path` (one rename, atomic), otherwise it
+    is removed and `path` stays as it was."""
+    path = os.fspath(path)
+    tmp = f"{path}.{os.getpid()}.tmp"
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
 def _listed(folder):
     try:
         return (Path(folder) / MANIFEST).read_text().splitlines()
