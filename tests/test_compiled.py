@@ -194,3 +194,47 @@ def test_an_exiting_process_drops_the_prepared_programs_not_started(tmp_path):
     )
     assert run.returncode == 3, run.stderr
     assert not (tmp_path / "queued-compiled").exists()
+
+
+def _compile_options(call, *arrays):
+    """The XLA compile options of the jitted `call` (JAX keeps them on its lowering)."""
+    return dict(call.lower(*arrays)._lowering._compiler_options_kvs)  # private: jax 0.10
+
+
+def test_compile_options_reach_the_program_and_name_it(folder):
+    x = jnp.linspace(0.0, 1.0, 5)
+    scale = (jnp.asarray(2.0), 0.5)
+    plain = compiled.filter_cached("t", _fn, scale, x, 3)
+    quick = compiled.filter_cached("t", _fn, scale, x, 3, options=compiled.QUICK)
+    assert len(_files(folder, "t")) == 2  # the same program, compiled two ways: two entries
+    np.testing.assert_array_equal(quick.y, plain.y)
+    options = [_compile_options(call, scale[0], x) for call, _ in compiled._LOADED.values()]
+    assert sorted(options, key=len) == [{}, compiled.QUICK]
+
+
+def test_a_short_simulation_compiles_quick_with_the_callers_work_meanwhile(
+    folder, monkeypatch, cycle_100mm
+):
+    """`jaxacc simulate`'s solve (`simulate_cached`): prepared, the caller's `meanwhile` run
+    while it compiles, compiled `QUICK` for a short horizon, and the same samples as the
+    optimised program of the session's shared solve to the solver's accuracy."""
+    cfg, settings, reference = cycle_100mm
+    asked = []
+    prepare = compiled.prepare
+    monkeypatch.setattr(
+        compiled, "prepare", lambda *a, **kw: asked.append(kw["options"]) or prepare(*a, **kw)
+    )
+    meanwhile = []
+    sol = compiled.simulate_cached(
+        cfg.model, cfg.params, settings, meanwhile=lambda: meanwhile.append(len(compiled._PENDING))
+    )
+    assert asked == [compiled.QUICK] and meanwhile == [1]  # run while the compile was pending
+    assert settings.duration <= compiled.QUICK_MAX_DURATION
+    assert int(sol.status) == 0 and int(sol.steps) > 100
+    # the samples of the two programs differ where the adaptive steps fall a little apart:
+    # at most 1.2e-5 of a series' range (E_fluid; v, z, F_friction 4e-6 to 7e-6), 1.2e-7
+    # for the pressures (measured); the config's rtol is 1e-6
+    for name in reference.names:
+        ref = np.asarray(reference.series(name))
+        tol = (1e-6 if name.startswith("p_") else 5e-5) * np.ptp(ref)
+        np.testing.assert_allclose(sol.series(name), ref, rtol=0, atol=tol, err_msg=name)

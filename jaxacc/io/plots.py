@@ -17,6 +17,14 @@ from .units import PLOT, QUANTITIES, key_name, label
 GAMMA_N2 = 1.4  # c_p / c_v of nitrogen as an ideal diatomic gas: the adiabat guide's exponent
 
 
+def load_library():
+    """Import the parts of matplotlib that `save` uses (0.7-0.8 s on a 2-core machine, measured):
+    a command calls it while its solve compiles (`jaxacc.solve.compiled.simulate_cached`'s
+    `meanwhile`), so that the import is not paid after the solve."""
+    import matplotlib.backends.backend_agg  # the renderer `Figure.savefig` picks
+    import matplotlib.figure  # noqa: F401
+
+
 def canvas(figsize=None):
     """An empty figure outside pyplot's registry (for layouts of its own: grid specs)."""
     from matplotlib.figure import Figure

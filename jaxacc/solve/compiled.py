@@ -164,10 +164,10 @@ def _pool():
     return pool
 
 
-def _describe(name, fn, args):
-    """(key, path, leaves, treedef, is_array, arrays) of the program `fn(*args)`: the arrays
-    among the leaves of `args` are its inputs, every other leaf is static; key and path are
-    None without a cache folder."""
+def _describe(name, fn, args, options=None):
+    """(key, path, leaves, treedef, is_array, arrays) of the program `fn(*args)` compiled with
+    the XLA options `options`: the arrays among the leaves of `args` are its inputs, every
+    other leaf is static; key and path are None without a cache folder."""
     folder = _folder()
     leaves, treedef = jax.tree.flatten(args)
     is_array = [isinstance(leaf, (jax.Array, np.ndarray)) for leaf in leaves]
@@ -179,12 +179,12 @@ def _describe(name, fn, args):
             for leaf, a in zip(leaves, is_array, strict=True)
         ]
         where = f"{getattr(fn, '__module__', '')}.{getattr(fn, '__qualname__', repr(fn))}"
-        key = _key([name, where, _caller_hash(fn), repr(treedef), *desc])
+        key = _key([name, where, _caller_hash(fn), repr(treedef), *desc, repr(options)])
         path = folder / f"{name}-{key}.pkl"
     return key, path, leaves, treedef, is_array, arrays
 
 
-def filter_cached(name, fn, *args, announce=None, what=None):
+def filter_cached(name, fn, *args, announce=None, what=None, options=None):
     """`eqx.filter_jit(fn)(*args)` with the traced program kept on disk: the arrays among the
     leaves of `args` are the program's inputs, every other leaf is static (as for
     `eqx.filter_jit`) and, with the tree structure, the arrays' shapes and dtypes, `name`, the
@@ -195,9 +195,10 @@ def filter_cached(name, fn, *args, announce=None, what=None):
     persistent compilation cache. A process loads each program once (`_LOADED`); one that
     `prepare` started is waited for.
     `announce(message)`, if given, is called before a compile from scratch (`what` is being
-    compiled). Without a cache folder, or when exporting fails (a host callback), it is plain
-    `eqx.filter_jit(fn)`."""
-    key, path, leaves, treedef, is_array, arrays = _describe(name, fn, args)
+    compiled). `options`: XLA's compile options for the program (`jax.jit`'s
+    `compiler_options`, e.g. `QUICK`). Without a cache folder, or when exporting fails (a host
+    callback), it is plain `eqx.filter_jit(fn)`."""
+    key, path, leaves, treedef, is_array, arrays = _describe(name, fn, args, options)
     if key not in _LOADED:  # nothing loaded in this process (no folder: never)
         say = announce or (lambda message: None)
         pending = _PENDING.pop(key, None)
@@ -211,17 +212,17 @@ def filter_cached(name, fn, *args, announce=None, what=None):
         elif key is not None:
             if not path.exists():
                 say(compiling(what or name))
-            _LOADED[key] = _load(name, path, fn, leaves, treedef, is_array, arrays)
+            _LOADED[key] = _load(name, path, fn, leaves, treedef, is_array, arrays, options)
         else:
             say(compiling(what or name))
     if _LOADED.get(key) is None:
-        return eqx.filter_jit(fn)(*args)
+        return eqx.filter_jit(fn, compiler_options=options)(*args)
     call, skeleton = _LOADED[key]
     out = call(*arrays)
     return jax.tree.map(lambda i: out[i], skeleton)
 
 
-def prepare(name, fn, *args, announce=None, what=None):
+def prepare(name, fn, *args, announce=None, what=None, options=None):
     """Make the program of `filter_cached(name, fn, *args)` ready for that later call, which
     waits for it: trace and lower it here (or load it from the cache folder), then compile it in
     a background thread, and return. XLA releases Python's lock while it compiles, so the
@@ -235,13 +236,13 @@ def prepare(name, fn, *args, announce=None, what=None):
     (`what` is being compiled); the later `filter_cached` call then needs none (given one, it
     also says so while the compile is still running). A process that ends (an error, an
     interrupt) before it uses them drops the prepared compiles not yet started and waits for
-    the one running."""
-    key, path, leaves, treedef, is_array, arrays = _describe(name, fn, args)
+    the one running. `options`: as `filter_cached`'s (the same for both calls)."""
+    key, path, leaves, treedef, is_array, arrays = _describe(name, fn, args, options)
     if key is None or key in _LOADED or key in _PENDING:
         return
     if announce is not None and not path.exists():
         announce(compiling(what or name))
-    lowered = _load(name, path, fn, leaves, treedef, is_array, arrays, lower_now=True)
+    lowered = _load(name, path, fn, leaves, treedef, is_array, arrays, options, lower_now=True)
     if lowered is None:  # exporting or loading failed: `filter_cached` compiles from scratch
         _PENDING[key] = Future()
         _PENDING[key].set_result(None)
@@ -259,11 +260,12 @@ def _compile(name, lowered, extra):
         return None
 
 
-def _load(name, path, fn, leaves, treedef, is_array, arrays, lower_now=False):
-    """(jitted call of the program at `path`, its output skeleton), exported there first when it
-    is not; None when exporting or loading fails (logged). The skeleton is the output with each
-    array replaced by its index among the program's outputs: a plain object that pickles (a
-    tree definition holding equinox modules does not survive pickling). `lower_now`: the call
+def _load(name, path, fn, leaves, treedef, is_array, arrays, options=None, lower_now=False):
+    """(jitted call of the program at `path`, compiled with the XLA options `options`, its
+    output skeleton), exported there first when it is not; None when exporting or loading
+    fails (logged). The skeleton is the output with each array replaced by its index among the
+    program's outputs: a plain object that pickles (a tree definition holding equinox modules
+    does not survive pickling). `lower_now`: the call
     is the program lowered here for `arrays`' shapes, to be compiled (`prepare`)."""
 
     def export_fn():
@@ -279,18 +281,19 @@ def _load(name, path, fn, leaves, treedef, is_array, arrays, lower_now=False):
         return export.export(jax.jit(flat))(*arrays).serialize(), skeletons[0]
 
     finish = (lambda call: call.lower(*arrays)) if lower_now else None
-    return _exported(name, path, export_fn, finish)
+    return _exported(name, path, export_fn, finish, options)
 
 
-def _exported(name, path, export_fn, finish=None):
-    """(`finish(call)`, extra), where call is the jitted call of the program serialised at
-    `path` (exported there by `export_fn() -> (serialised program, extra)` first when it is
-    not) and `finish` defaults to nothing; None when exporting, loading or `finish` fails
-    (logged: the caller compiles the function directly). The one place that turns a cached
+def _exported(name, path, export_fn, finish=None, options=None):
+    """(`finish(call)`, extra), where call is the jitted call (with XLA's compile options
+    `options`) of the program serialised at `path` (exported there by `export_fn() ->
+    (serialised program, extra)` first when it is not) and `finish` defaults to nothing; None
+    when exporting, loading or `finish` fails (logged: the caller compiles the function
+    directly). The one place that turns a cached
     program into a callable, for `compile_cached` and `filter_cached`."""
     try:
         blob, extra = _load_or_export(path, export_fn)
-        call = jax.jit(export.deserialize(bytearray(blob)).call)
+        call = jax.jit(export.deserialize(bytearray(blob)).call, compiler_options=options)
         return (call if finish is None else finish(call)), extra
     except Exception as e:  # noqa: BLE001 - any failure of the cache falls back to the plain path
         _not_used(name, e)
@@ -310,17 +313,35 @@ def _primal_simulate(model, params, settings):
     return simulate(model, params, settings, PRIMAL)
 
 
-def simulate_cached(model, params, settings, announce=None) -> Solution:
+# XLA compile options of a program that runs once and briefly: LLVM without its optimisation
+# passes. Measured on configs/piston_100mm.toml (one simulation, 2-core AMD EPYC, scratch, one
+# process each): XLA's compile 1.9-2.7 s against 3.2-4.9 s, the solve median 72-121 ms
+# against 15-27 ms; the samples differ where the adaptive steps fall a little apart, by at
+# most 1.2e-5 of a series' range and 1.2e-7 for the pressures at rtol 1e-6
+# (tests/test_compiled.py).
+QUICK = {"xla_backend_optimization_level": 0}
+# `simulate_cached` compiles QUICK up to this horizon. On that config's input (8 steps per
+# second) 120 s run ~0.1 s longer than optimised, against 1.3-2.2 s of compile saved; an input
+# with ten times the steps would lose ~1 s per run from a warm cache.
+QUICK_MAX_DURATION = 120.0  # [s]
+
+
+def simulate_cached(model, params, settings, announce=None, meanwhile=None) -> Solution:
     """`simulate(model, params, settings)`, compiled, not differentiated (`solver.PRIMAL`), with
-    the traced program cached on disk (`filter_cached`). `announce(message)`, if given, is
-    called before a compile from scratch, so that a command can say why the next minute is
-    silent."""
-    return filter_cached(
-        "simulate",
-        _primal_simulate,
-        model,
-        params,
-        settings,
-        announce=announce,
+    the traced program cached on disk (`filter_cached`), compiled `QUICK` up to a horizon of
+    `QUICK_MAX_DURATION` (a command's one solve). `announce(message)`, if given, is called
+    before a compile from scratch, so that a command can say why the next minute is silent.
+    `meanwhile()`, if given, is the caller's own work that needs no solution (importing its
+    plotting library): it runs in this thread while XLA compiles in the background
+    (`prepare`), instead of after the solve."""
+    program = ("simulate", _primal_simulate, model, params, settings)
+    how = dict(
         what="the solve for this model and settings",
+        options=QUICK if settings.duration <= QUICK_MAX_DURATION else None,
     )
+    if meanwhile is not None:
+        prepare(*program, announce=announce, **how)
+        meanwhile()
+        if _folder() is not None:  # `prepare` has announced a compile from scratch
+            announce = None
+    return filter_cached(*program, announce=announce, **how)
