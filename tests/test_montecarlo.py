@@ -206,6 +206,37 @@ def test_sensitivities_against_finite_differences(reference, mc_config):
     assert float(row["spearman"][0]) == pytest.approx(1.0)
 
 
+def test_the_sensitivities_are_computed_in_the_background(reference, mc_config, monkeypatch):
+    """With a cache folder `start_sensitivities` hands back a Future that the compile thread
+    computes (the program prepared, compiled, then run there), with the values of a direct
+    call; without one it prepares nothing and returns None (computed when written)."""
+    import threading
+
+    from jaxacc.solve import compiled
+    from jaxacc.studies import sensitivity
+
+    keys = tuple(mc_config.uncertainty)
+    direct = sensitivity.local_sensitivities(mc_config, keys)
+    ran_in = []
+
+    def recorded(cfg, k):
+        ran_in.append(threading.current_thread().name)
+        return direct_call(cfg, k)
+
+    direct_call = sensitivity.local_sensitivities
+    monkeypatch.setattr(sensitivity, "local_sensitivities", recorded)
+    started = sensitivity.start_sensitivities(mc_config, keys)
+    assert started is not None
+    x0, val, jac, status = started.result(timeout=600)
+    assert ran_in and ran_in[0].startswith("jaxacc-compile") and status == direct[3] == 0
+    np.testing.assert_array_equal(x0, direct[0])
+    for name in jac:
+        np.testing.assert_array_equal(jac[name], direct[2][name])
+        np.testing.assert_array_equal(val[name], direct[1][name])
+    monkeypatch.setattr(compiled, "_folder", lambda: None)
+    assert sensitivity.start_sensitivities(mc_config, keys) is None
+
+
 def test_draws_breaking_a_config_rule_are_invalid_and_not_in_the_bands(mc_config, tmp_path):
     """A bad-input case: a uniform dead volume 1e-4..3e-3 m^3 (gas volume 2e-3) reported 16 of
     16 samples ok. Every draw at or above the gas volume is now invalid with the config's

@@ -222,7 +222,7 @@ def filter_cached(name, fn, *args, announce=None, what=None, options=None):
     return jax.tree.map(lambda i: out[i], skeleton)
 
 
-def prepare(name, fn, *args, announce=None, what=None, options=None):
+def prepare(name, fn, *args, announce=None, what=None, options=None) -> bool:
     """Make the program of `filter_cached(name, fn, *args)` ready for that later call, which
     waits for it: trace and lower it here (or load it from the cache folder), then compile it in
     a background thread, and return. XLA releases Python's lock while it compiles, so the
@@ -236,10 +236,13 @@ def prepare(name, fn, *args, announce=None, what=None, options=None):
     (`what` is being compiled); the later `filter_cached` call then needs none (given one, it
     also says so while the compile is still running). A process that ends (an error, an
     interrupt) before it uses them drops the prepared compiles not yet started and waits for
-    the one running. `options`: as `filter_cached`'s (the same for both calls)."""
+    the one running. `options`: as `filter_cached`'s (the same for both calls). Returns
+    False without a cache folder (nothing prepared), else True."""
     key, path, leaves, treedef, is_array, arrays = _describe(name, fn, args, options)
-    if key is None or key in _LOADED or key in _PENDING:
-        return
+    if key is None:
+        return False
+    if key in _LOADED or key in _PENDING:
+        return True
     if announce is not None and not path.exists():
         announce(compiling(what or name))
     lowered = _load(name, path, fn, leaves, treedef, is_array, arrays, options, lower_now=True)
@@ -248,6 +251,16 @@ def prepare(name, fn, *args, announce=None, what=None, options=None):
         _PENDING[key].set_result(None)
     else:
         _PENDING[key] = _pool().submit(_compile, name, *lowered)
+    return True
+
+
+def in_background(fn, *args):
+    """A Future of `fn(*args)`, run by the thread that compiles the prepared programs, after
+    the compiles queued before it: the first call of a prepared program whose result the
+    caller needs only later (its XLA run, like its compile, releases Python's lock, so it
+    overlaps the caller's own work). Dropped, like a queued compile, by a process that ends
+    before it starts."""
+    return _pool().submit(fn, *args)
 
 
 def _compile(name, lowered, extra):

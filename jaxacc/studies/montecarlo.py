@@ -42,8 +42,8 @@ from . import sampling, sensitivity
 from .checkpoint import Checkpoint, OutLock
 from .cluster import Job, check_options, chunk_results, uses_dask
 from .sensitivity import local_sensitivities as local_sensitivities
-from .sensitivity import prepare_sensitivities
 from .sensitivity import spearman as spearman
+from .sensitivity import start_sensitivities
 from .sketch import BINS as BINS
 from .sketch import PILOT, QUANTILES, tracked
 from .sketch import QuantileSketch as QuantileSketch
@@ -161,14 +161,16 @@ def run(
         if not resume:
             clear_outputs(out)  # starting over: the old results go with the old checkpoint
         state = _State(n, M.names(cfg.model), tracked(cfg.model))
-        # the sensitivities: traced first, compiled while the samples are solved (a run that
-        # ends early waits for that compile at exit: `compiled.prepare`); on Dask traced once
-        # the first chunk is back, while the workers solve (their trace is no use to the
-        # workers); not for a run cut by `max_chunks` or without a valid draw
+        # the sensitivities: traced first, compiled and computed while the samples are solved
+        # (a run that ends early waits for a compile or run begun at exit:
+        # `compiled.prepare`); on Dask traced once the first chunk is back, while the workers
+        # solve (their trace is no use to the workers); not for a run cut by `max_chunks` or
+        # without a valid draw
         sensitivities = sensitivity and max_chunks is None and (bad == "").any()
         dask = uses_dask(workers, scheduler, client)
+        started = None
         if sensitivities and not dask:
-            prepare_sensitivities(cfg, keys, announce)
+            started = start_sensitivities(cfg, keys, announce)
         for lo, hi, path in ck.finished():
             state.replay(lo, hi, ck.read(path))
         # invalid draws are simulated with the nominal values by the batch (kept in it so that
@@ -190,16 +192,19 @@ def run(
                 ok = res["status"] == OK  # INVALID for invalid draws, non-finite: see batch
                 ck.write(lo, hi, state.absorb(lo, hi, res, ok))
                 if sensitivities and dask and ran == 1:
-                    prepare_sensitivities(cfg, keys)
+                    started = start_sensitivities(cfg, keys)
                 if max_chunks is not None and ran >= max_chunks and hi < n:
                     return dict(written=[], n_ok=None, n_failed=None, complete=False)
         with Outputs(out) as stage:  # all files or none (an interrupted run leaves none)
-            res = _write(cfg, stage, keys, rows, bad, state, sensitivity, plots, units)
+            res = _write(cfg, stage, keys, rows, bad, state, sensitivity, plots, units, started)
         return res | dict(written=stage.final(res["written"]))
 
 
-def _write(cfg, stage, keys, rows, bad, state, with_sensitivity, with_plots, units=None):
-    """The files of the run, staged in `stage` (`io.outputs.Outputs`)."""
+def _write(
+    cfg, stage, keys, rows, bad, state, with_sensitivity, with_plots, units=None, started=None
+):
+    """The files of the run, staged in `stage` (`io.outputs.Outputs`); `started`: the
+    sensitivities begun in the background (`start_sensitivities`), if any."""
     ok = state.status == OK
     out = stage.dir
     with stage.writing("samples.csv") as p:
@@ -248,10 +253,10 @@ def _write(cfg, stage, keys, rows, bad, state, with_sensitivity, with_plots, uni
             written.append(
                 plots.histograms(out / "metrics.png", state.metrics[ok], state.names, design)
             )
-    # last: the plots are drawn while the sensitivities' prepared program may still compile
+    # last: the plots are drawn while the sensitivities may still compile or run
     if with_sensitivity and ok.any():
         with stage.writing("sensitivity.csv") as p:
-            written.append(sensitivity.write(p, cfg, keys, rows[ok], state.metrics[ok]))
+            written.append(sensitivity.write(p, cfg, keys, rows[ok], state.metrics[ok], started))
     return dict(
         written=written,
         n_ok=int(ok.sum()),

@@ -19,7 +19,7 @@ from scipy import stats
 from ..physics import parameters
 from ..solve import Status, shared_simulate
 from ..solve import metrics as M
-from ..solve.compiled import filter_cached, prepare
+from ..solve.compiled import QUICK, filter_cached, in_background, prepare
 
 
 def fmt(v):
@@ -64,12 +64,24 @@ def _program(cfg, keys):
     )
 
 
-def prepare_sensitivities(cfg, keys, announce=None):
-    """Trace `local_sensitivities(cfg, keys)`'s program now and compile it in the background
-    (`jaxacc.solve.compiled.prepare`): a Monte Carlo study's sensitivities then compile while
-    its samples are solved, instead of after them, and its batch reuses their trace of the
-    solve. `announce(message)`: before a trace from scratch."""
-    prepare(*_program(cfg, keys), announce=announce, what="the sensitivities")
+# The program runs once per study, so it is compiled without LLVM's optimisations (`QUICK`),
+# and computed in the background: measured on configs/piston_100mm.toml (4 keys, scratch, one
+# process each, no cache), XLA's compile 6.1-7.7 s wall (6.6-8.3 s CPU) against 8.1-10.0 s
+# (10.6-13.1 s CPU), the run 0.85-1.03 s against 0.47-0.51 s; the derivatives the same to
+# 1.3e-7 relative, but for the energy-balance residual's (a round-off quantity itself, 1.4e-2)
+HOW = dict(what="the sensitivities", options=QUICK)
+
+
+def start_sensitivities(cfg, keys, announce=None):
+    """Start `local_sensitivities(cfg, keys)`: its program traced now, compiled and then run
+    in the background (`jaxacc.solve.compiled.prepare`, `in_background`), while a Monte Carlo
+    study solves its samples and draws its plots; its batch reuses their trace of the solve.
+    Returns a Future of the result; None without a cache folder (nothing is prepared then:
+    `local_sensitivities` traces and compiles in the caller's thread when called).
+    `announce(message)`: before a trace from scratch."""
+    if not prepare(*_program(cfg, keys), announce=announce, **HOW):
+        return None
+    return in_background(local_sensitivities, cfg, keys)
 
 
 def local_sensitivities(cfg, keys):
@@ -78,7 +90,7 @@ def local_sensitivities(cfg, keys):
     (one `jax.jvp` per key, `diffrax.ForwardMode`), and the nominal solve's status code."""
     program = _program(cfg, keys)
     *_, x0 = program
-    jac, (val, status) = filter_cached(*program)
+    jac, (val, status) = filter_cached(*program, **HOW)
     return (
         np.asarray(x0),
         {k: np.asarray(v) for k, v in val.items()},
@@ -103,10 +115,11 @@ def spearman(a, b):
     return float(stats.spearmanr(a, b).statistic)
 
 
-def write(path, cfg, keys, rows_ok, metrics_ok):
+def write(path, cfg, keys, rows_ok, metrics_ok, started=None):
     """sensitivity.csv (see the module docstring) for the successful samples' rows and
-    metrics; returns the path."""
-    x0, val, jac, status = local_sensitivities(cfg, keys)
+    metrics; returns the path. `started`: the Future of `start_sensitivities(cfg, keys)`, if
+    any (else they are computed here)."""
+    x0, val, jac, status = local_sensitivities(cfg, keys) if started is None else started.result()
     # Cells that cannot be computed stay empty, with the cause in the last column (never NaN,
     # never a made-up 0).
     nominal_cause = "" if status == Status.OK else f"nominal run failed: {Status(status).message}"
