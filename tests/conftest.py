@@ -92,7 +92,7 @@ def solved(monkeypatch, cycle_100mm):
     _, _, sol = cycle_100mm
     before = []
 
-    def fake(model, params, settings, **kwargs):  # kwargs: the CLI's `announce`
+    def fake(model, params, settings, **kwargs):  # the CLI's `announce`, `meanwhile`: unused
         for f in before:
             f()
         return sol

@@ -201,12 +201,13 @@ def _compile_options(call, *arrays):
     return dict(call.lower(*arrays)._lowering._compiler_options_kvs)  # private: jax 0.10
 
 
-def test_compile_options_reach_the_program_and_name_it(folder):
+def test_compile_options_reach_the_compiled_program(folder):
     x = jnp.linspace(0.0, 1.0, 5)
     scale = (jnp.asarray(2.0), 0.5)
     plain = compiled.filter_cached("t", _fn, scale, x, 3)
     quick = compiled.filter_cached("t", _fn, scale, x, 3, options=compiled.QUICK)
-    assert len(_files(folder, "t")) == 2  # the same program, compiled two ways: two entries
+    # the same program, compiled two ways: one exported program, two compiled ones
+    assert len(_files(folder, "t")) == 1 and len(compiled._LOADED) == 2
     np.testing.assert_array_equal(quick.y, plain.y)
     options = [_compile_options(call, scale[0], x) for call, _ in compiled._LOADED.values()]
     assert sorted(options, key=len) == [{}, compiled.QUICK]
@@ -229,6 +230,7 @@ def test_a_short_simulation_compiles_quick_with_the_callers_work_meanwhile(
         cfg.model, cfg.params, settings, meanwhile=lambda: meanwhile.append(len(compiled._PENDING))
     )
     assert asked == [compiled.QUICK] and meanwhile == [1]  # run while the compile was pending
+    assert not compiled._PENDING and len(compiled._LOADED) == 1  # the prepared program used
     assert settings.duration <= compiled.QUICK_MAX_DURATION
     assert int(sol.status) == 0 and int(sol.steps) > 100
     # the samples of the two programs differ where the adaptive steps fall a little apart:

@@ -206,33 +206,42 @@ def test_sensitivities_against_finite_differences(reference, mc_config):
     assert float(row["spearman"][0]) == pytest.approx(1.0)
 
 
-def test_the_sensitivities_are_computed_in_the_background(reference, mc_config, monkeypatch):
-    """With a cache folder `start_sensitivities` hands back a Future that the compile thread
-    computes (the program prepared, compiled, then run there), with the values of a direct
-    call; without one it prepares nothing and returns None (computed when written)."""
+def test_the_sensitivities_are_computed_in_the_background(
+    reference, mc_config, monkeypatch, tmp_path
+):
+    """With a cache folder `start_sensitivities` prepares the program (traced here) and hands
+    back a Future that the compile thread computes after compiling it, with the derivatives the
+    study wrote (`reference`, the session's cache); without one it prepares nothing and
+    returns None (they are computed when written)."""
     import threading
 
     from jaxacc.solve import compiled
     from jaxacc.studies import sensitivity
 
-    keys = tuple(mc_config.uncertainty)
-    direct = sensitivity.local_sensitivities(mc_config, keys)
+    monkeypatch.setattr(compiled, "_folder", lambda: tmp_path)  # nothing compiled or loaded
+    monkeypatch.setattr(compiled, "_LOADED", {})
+    monkeypatch.setattr(compiled, "_PENDING", {})
     ran_in = []
+    direct = sensitivity.local_sensitivities
 
     def recorded(cfg, k):
         ran_in.append(threading.current_thread().name)
-        return direct_call(cfg, k)
+        return direct(cfg, k)
 
-    direct_call = sensitivity.local_sensitivities
     monkeypatch.setattr(sensitivity, "local_sensitivities", recorded)
+    keys = tuple(mc_config.uncertainty)
     started = sensitivity.start_sensitivities(mc_config, keys)
-    assert started is not None
-    x0, val, jac, status = started.result(timeout=600)
-    assert ran_in and ran_in[0].startswith("jaxacc-compile") and status == direct[3] == 0
-    np.testing.assert_array_equal(x0, direct[0])
-    for name in jac:
-        np.testing.assert_array_equal(jac[name], direct[2][name])
-        np.testing.assert_array_equal(val[name], direct[1][name])
+    assert started is not None and len(compiled._PENDING) == 1  # prepared: compiling
+    x0, val, jac, status = started.result(timeout=900)
+    assert ran_in == ["jaxacc-compile_0"] and status == 0 and len(compiled._LOADED) == 1
+    out, _ = reference
+    written = np.genfromtxt(
+        out / "sensitivity.csv", delimiter=",", names=True, dtype=None, encoding="utf-8"
+    )
+    for row in written:
+        got = jac[str(row["metric"])][keys.index(str(row["key"]))]
+        if np.isfinite(row["derivative"]):  # %.10g in the file
+            assert got == pytest.approx(float(row["derivative"]), rel=1e-9, abs=1e-300)
     monkeypatch.setattr(compiled, "_folder", lambda: None)
     assert sensitivity.start_sensitivities(mc_config, keys) is None
 

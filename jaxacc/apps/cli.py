@@ -58,19 +58,17 @@ def _simulate_into(args, cfg, out):
     from ..solve.compiled import simulate_cached
 
     csv_units, shown = _units(args)
-    importing = []  # the plots' import runs while the solve compiles: not the solve's time
-
-    def load_plots():
-        begin = time.perf_counter()
-        plots.load_library()
-        importing.append(time.perf_counter() - begin)
-
+    # matplotlib is imported in a thread while XLA compiles the solve (the main thread waits
+    # for the compile, without Python's lock), so the solve's time below is the solve's
+    importing = threading.Thread(target=plots.load_library, name="jaxacc-import-plots")
     start = time.perf_counter()
     sol = simulate_cached(
-        cfg.model, cfg.params, cfg.settings, announce=_announce, meanwhile=load_plots
+        cfg.model, cfg.params, cfg.settings, announce=_announce, meanwhile=importing.start
     )
     sol.ts.block_until_ready()
-    wall = time.perf_counter() - start - sum(importing)
+    wall = time.perf_counter() - start
+    if importing.ident is not None:
+        importing.join()
     summary = report.summary(cfg.model, cfg.params, sol, wall_time=wall)
     summary["warnings"] = range_warnings(cfg.model, cfg.params, summary)
     summary["warnings"] += input_warnings(cfg.params, cfg.settings)

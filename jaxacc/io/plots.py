@@ -18,11 +18,15 @@ GAMMA_N2 = 1.4  # c_p / c_v of nitrogen as an ideal diatomic gas: the adiabat gu
 
 
 def load_library():
-    """Import the parts of matplotlib that `save` uses (0.7-0.8 s on a 2-core machine, measured):
-    a command calls it while its solve compiles (`jaxacc.solve.compiled.simulate_cached`'s
-    `meanwhile`), so that the import is not paid after the solve."""
-    import matplotlib.backends.backend_agg  # the renderer `Figure.savefig` picks
-    import matplotlib.figure  # noqa: F401
+    """Import the parts of matplotlib that `save` uses (0.4-0.8 s on a 2-core machine,
+    measured): `jaxacc simulate` runs it in a thread while its solve compiles
+    (`jaxacc.solve.compiled.simulate_cached`'s `meanwhile`), so that the import is not paid
+    after the solve. A failure is left to the plots' own import, which reports it."""
+    try:
+        import matplotlib.backends.backend_agg  # the renderer `Figure.savefig` picks
+        import matplotlib.figure  # noqa: F401
+    except Exception:  # noqa: BLE001 - raised again, in the command's thread, by the plots
+        pass
 
 
 def canvas(figsize=None):

@@ -167,7 +167,8 @@ def _pool():
 def _describe(name, fn, args, options=None):
     """(key, path, leaves, treedef, is_array, arrays) of the program `fn(*args)` compiled with
     the XLA options `options`: the arrays among the leaves of `args` are its inputs, every
-    other leaf is static; key and path are None without a cache folder."""
+    other leaf is static; key (of `_LOADED`, `_PENDING`) and path (of the exported program,
+    which the options do not change) are None without a cache folder."""
     folder = _folder()
     leaves, treedef = jax.tree.flatten(args)
     is_array = [isinstance(leaf, (jax.Array, np.ndarray)) for leaf in leaves]
@@ -179,8 +180,9 @@ def _describe(name, fn, args, options=None):
             for leaf, a in zip(leaves, is_array, strict=True)
         ]
         where = f"{getattr(fn, '__module__', '')}.{getattr(fn, '__qualname__', repr(fn))}"
-        key = _key([name, where, _caller_hash(fn), repr(treedef), *desc, repr(options)])
-        path = folder / f"{name}-{key}.pkl"
+        program = _key([name, where, _caller_hash(fn), repr(treedef), *desc])
+        path = folder / f"{name}-{program}.pkl"
+        key = f"{program} {options!r}"
     return key, path, leaves, treedef, is_array, arrays
 
 
@@ -259,7 +261,8 @@ def in_background(fn, *args):
     the compiles queued before it: the first call of a prepared program whose result the
     caller needs only later (its XLA run, like its compile, releases Python's lock, so it
     overlaps the caller's own work). Dropped, like a queued compile, by a process that ends
-    before it starts."""
+    before it starts. `fn` must not wait for anything queued after it on that one thread (a
+    program prepared later): it would wait for ever."""
     return _pool().submit(fn, *args)
 
 
@@ -278,8 +281,8 @@ def _load(name, path, fn, leaves, treedef, is_array, arrays, options=None, lower
     output skeleton), exported there first when it is not; None when exporting or loading
     fails (logged). The skeleton is the output with each array replaced by its index among the
     program's outputs: a plain object that pickles (a tree definition holding equinox modules
-    does not survive pickling). `lower_now`: the call
-    is the program lowered here for `arrays`' shapes, to be compiled (`prepare`)."""
+    does not survive pickling). `lower_now`: the call is the program lowered here for
+    `arrays`' shapes, to be compiled (`prepare`)."""
 
     def export_fn():
         skeletons = []
@@ -302,8 +305,8 @@ def _exported(name, path, export_fn, finish=None, options=None):
     `options`) of the program serialised at `path` (exported there by `export_fn() ->
     (serialised program, extra)` first when it is not) and `finish` defaults to nothing; None
     when exporting, loading or `finish` fails (logged: the caller compiles the function
-    directly). The one place that turns a cached
-    program into a callable, for `compile_cached` and `filter_cached`."""
+    directly). The one place that turns a cached program into a callable, for
+    `compile_cached` and `filter_cached`."""
     try:
         blob, extra = _load_or_export(path, export_fn)
         call = jax.jit(export.deserialize(bytearray(blob)).call, compiler_options=options)
@@ -344,17 +347,19 @@ def simulate_cached(model, params, settings, announce=None, meanwhile=None) -> S
     the traced program cached on disk (`filter_cached`), compiled `QUICK` up to a horizon of
     `QUICK_MAX_DURATION` (a command's one solve). `announce(message)`, if given, is called
     before a compile from scratch, so that a command can say why the next minute is silent.
-    `meanwhile()`, if given, is the caller's own work that needs no solution (importing its
-    plotting library): it runs in this thread while XLA compiles in the background
-    (`prepare`), instead of after the solve."""
+    `meanwhile()`, if given, is called once the program is traced, while XLA compiles it in the
+    background (`prepare`), before this waits for it: the caller starts its own work that needs
+    no solution there (the command, a thread importing its plotting library)."""
     program = ("simulate", _primal_simulate, model, params, settings)
     how = dict(
         what="the solve for this model and settings",
         options=QUICK if settings.duration <= QUICK_MAX_DURATION else None,
     )
     if meanwhile is not None:
-        prepare(*program, announce=announce, **how)
+        said = []
+        say = None if announce is None else (lambda message: said.append(announce(message)))
+        prepare(*program, announce=say, **how)
         meanwhile()
-        if _folder() is not None:  # `prepare` has announced a compile from scratch
+        if said:  # a compile from scratch is announced once
             announce = None
     return filter_cached(*program, announce=announce, **how)
