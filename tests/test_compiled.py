@@ -225,12 +225,22 @@ def test_a_short_simulation_compiles_quick_with_the_callers_work_meanwhile(
     monkeypatch.setattr(
         compiled, "prepare", lambda *a, **kw: asked.append(kw["options"]) or prepare(*a, **kw)
     )
-    meanwhile = []
+    meanwhile, said = [], []
     sol = compiled.simulate_cached(
-        cfg.model, cfg.params, settings, meanwhile=lambda: meanwhile.append(len(compiled._PENDING))
+        cfg.model,
+        cfg.params,
+        settings,
+        announce=said.append,
+        meanwhile=lambda: meanwhile.append(len(compiled._PENDING)),
     )
     assert asked == [compiled.QUICK] and meanwhile == [1]  # run while the compile was pending
     assert not compiled._PENDING and len(compiled._LOADED) == 1  # the prepared program used
+    assert len(said) == 1  # the compile from scratch, announced once
+    monkeypatch.setattr(compiled, "_LOADED", {})  # a later process: loads, announces nothing
+    again = compiled.simulate_cached(
+        cfg.model, cfg.params, settings, announce=said.append, meanwhile=lambda: None
+    )
+    assert len(said) == 1 and int(again.steps) == int(sol.steps)
     assert settings.duration <= compiled.QUICK_MAX_DURATION
     assert int(sol.status) == 0 and int(sol.steps) > 100
     # the samples of the two programs differ where the adaptive steps fall a little apart:

@@ -356,10 +356,10 @@ def simulate_cached(model, params, settings, announce=None, meanwhile=None) -> S
         options=QUICK if settings.duration <= QUICK_MAX_DURATION else None,
     )
     if meanwhile is not None:
-        said = []
-        say = None if announce is None else (lambda message: said.append(announce(message)))
-        prepare(*program, announce=say, **how)
-        meanwhile()
-        if said:  # a compile from scratch is announced once
+        # `prepare` announces a compile from scratch; `filter_cached` would also announce the
+        # wait for a compile that hits the persistent cache. Not announced: a program whose
+        # load or background compile fails and is compiled from scratch (logged, INFO)
+        if prepare(*program, announce=announce, **how):
             announce = None
+        meanwhile()
     return filter_cached(*program, announce=announce, **how)
