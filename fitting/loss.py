@@ -27,7 +27,13 @@ Gradients: `loss_and_grad(..., mode="reverse")` differentiates through diffrax w
 `jaxacc.solve.default_adjoint`, which says why); `mode="forward"` uses
 `diffrax.ForwardMode()` and `jax.jacfwd`, one tangent per free parameter, which is cheaper for a
 handful of parameters (see `experiments/bench_fit.py`). The residual Jacobian used by the
-Levenberg-Marquardt step and the covariance is always forward mode.
+Levenberg-Marquardt step and the covariance is always forward mode, group by group, with one
+tangent per entry of u that moves the group (`_Structure.jacobian`: the free parameters and the
+group's own initial-position offsets; another experiment's offset column is zero there).
+Measured on the 125 mm rig case (three experiments, 9 unknowns; scratch, one process each, no
+cache, two runs per version): 323 and 334 ms per Jacobian against 370 and 348 ms for
+`jax.jacfwd` of all 9 (median of 5), the same Jacobian to 3e-11 of a column's largest entry,
+the same compile time (31-36 s with the trace).
 """
 
 import dataclasses
@@ -89,34 +95,58 @@ class _Structure(eqx.Module):
     def simulated(self, u, batches, reverse=False):
         """Per group: simulated channels at the measured times, shape (members, channels, n),
         and the worst status code."""
+        out, status = [], jnp.zeros((), int)
+        for g, b in enumerate(batches):
+            ys, st = self.group(g, u, b, reverse)
+            out.append(ys)
+            status = jnp.maximum(status, st)
+        return out, status
+
+    def group(self, g, u, b, reverse=False):
+        """Group `g`'s simulated channels (members, channels, n) and worst status code, for
+        its stacked experiments `b`."""
+        model, settings, channels, uniform = self.groups[g]
         values = natural(self.keys, self.transforms, u)
         u_ext = jnp.concatenate([u, jnp.zeros(1)])  # index -1: no nuisance offset
-        out, status = [], jnp.zeros((), int)
-        for (model, settings, channels, uniform), b in zip(self.groups, batches, strict=True):
 
-            def one(
-                params, t, k, model=model, settings=settings, channels=channels, uniform=uniform
-            ):
-                params = P.set_many(params, values)
-                if model.position_given:
-                    x0 = params.initial.position + POSITION_SCALE * u_ext[k]
-                    params = P.set(params, "initial.position", x0)
-                sol = shared_simulate(model, settings, reverse)(params)
-                ys = [sol.series(c) for c in channels]
-                if not uniform:
-                    ys = [jnp.interp(t, sol.ts, y) for y in ys]
-                return jnp.stack(ys), sol.status
+        def one(params, t, k):
+            params = P.set_many(params, values)
+            if model.position_given:
+                x0 = params.initial.position + POSITION_SCALE * u_ext[k]
+                params = P.set(params, "initial.position", x0)
+            sol = shared_simulate(model, settings, reverse)(params)
+            ys = [sol.series(c) for c in channels]
+            if not uniform:
+                ys = [jnp.interp(t, sol.ts, y) for y in ys]
+            return jnp.stack(ys), sol.status
 
-            members = (b["params"], b["t"], b["nuisance"])
-            if len(b["t"]) == 1:  # one experiment: solved as it is, without a loop around it
-                ys, st = jax.tree.map(
-                    lambda a: a[None], one(*jax.tree.map(lambda a: a[0], members))
-                )
-            else:
-                ys, st = jax.lax.map(lambda m, one=one: one(*m), members)
-            out.append(ys)
-            status = jnp.maximum(status, jnp.max(st))
-        return out, status
+        members = (b["params"], b["t"], b["nuisance"])
+        if len(b["t"]) == 1:  # one experiment: solved as it is, without a loop around it
+            ys, st = jax.tree.map(lambda a: a[None], one(*jax.tree.map(lambda a: a[0], members)))
+        else:
+            ys, st = jax.lax.map(lambda m: one(*m), members)
+        return ys, jnp.max(st)
+
+    def jacobian(self, u, batches):
+        """((r, status), dr/du) in forward mode, group by group: one tangent per entry of u
+        that moves the group (`b["columns"]`: the free parameters and its own members'
+        initial-position offsets). Another group's offset moves nothing here: its columns
+        are zero and not computed (125 mm rig case: 7 tangents per experiment instead of 9)."""
+        rows, jacs, status = [], [], jnp.zeros((), int)
+        for g, b in enumerate(batches):
+
+            def f(u, g=g, b=b):
+                ys, st = self.group(g, u, b)
+                return _scaled([ys], [(b["data"], b["inv_sigma"])], jnp.concatenate), st
+
+            basis = jax.nn.one_hot(b["columns"], u.shape[0], dtype=u.dtype)
+            r, dr, st = jax.vmap(
+                lambda e, f=f: jax.jvp(f, (u,), (e,), has_aux=True), out_axes=(None, 0, None)
+            )(basis)
+            rows.append(r)
+            jacs.append(jnp.zeros((r.shape[0], u.shape[0]), u.dtype).at[:, b["columns"]].set(dr.T))
+            status = jnp.maximum(status, st)
+        return (jnp.concatenate(rows), status), jnp.concatenate(jacs)
 
     def residuals(self, u, batches, reverse=False):
         sims, status = self.simulated(u, batches, reverse)
@@ -149,7 +179,7 @@ def _grad_forward(s, u, b):
 
 @eqx.filter_jit
 def _jacobian(s, u, b):
-    return _value_and_jacfwd(lambda u: s.residuals(u, b), u)
+    return s.jacobian(u, b)
 
 
 class Problem:
@@ -182,6 +212,9 @@ class Problem:
         for idx in self.groups:
             es = [self.experiments[i] for i in idx]
             e0 = es[0]
+            offsets = [  # each member's entry of u for its initial-position offset, or -1
+                len(self.free) + self.nuisance.index(i) if i in self.nuisance else -1 for i in idx
+            ]
             # no channel (CHANNELS: p_gas, p_hyd, x, T_gas) needs the energy bookkeeping: solving
             # without its 8 integrals cuts the traced program and the forward-mode tangents
             # (13 -> 5 states) at the same physics (they are quadratures, `Accumulator.energy`)
@@ -197,12 +230,9 @@ class Problem:
                     ),
                     inv_sigma=jnp.asarray([[1.0 / e.sigma[c] for c in e0.channels] for e in es]),
                     t=jnp.stack([jnp.asarray(e.t) for e in es]),
-                    nuisance=jnp.asarray(
-                        [
-                            len(self.free) + self.nuisance.index(i) if i in self.nuisance else -1
-                            for i in idx
-                        ]
-                    ),
+                    nuisance=jnp.asarray(offsets),
+                    # the entries of u that move this group: its Jacobian's columns
+                    columns=jnp.asarray([*range(len(self.free)), *(k for k in offsets if k >= 0)]),
                 )
             )
         self._structure = _Structure(
