@@ -131,7 +131,8 @@ class _Structure(eqx.Module):
         """((r, status), dr/du) in forward mode, group by group: one tangent per entry of u
         that moves the group (`b["columns"]`: the free parameters and its own members'
         initial-position offsets). Another group's offset moves nothing here: its columns
-        are zero and not computed (125 mm rig case: 7 tangents per experiment instead of 9)."""
+        are zero and not computed (125 mm rig case, three groups of one: 7 tangents each
+        instead of 9; a group of m stacked members carries the free ones and all m offsets)."""
         rows, jacs, status = [], [], jnp.zeros((), int)
         for g, b in enumerate(batches):
 

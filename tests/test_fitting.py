@@ -174,6 +174,29 @@ def test_gradients_against_finite_differences(truth_cfg):
         assert float(g_rev[i]) == pytest.approx(g_fwd[i], rel=1e-6, abs=1e-9 * scale), i
 
 
+def test_the_jacobian_by_group_equals_jacfwd_of_all_residuals(truth_cfg, rig_truth):
+    """`Problem.jacobian` computes each group's columns only (the free parameters and the
+    group's own initial-position offsets) and leaves the others zero: the same as `jax.jacfwd`
+    of all the residuals, on the rig's two runs (two groups, one offset each)."""
+    import equinox as eqx
+
+    pr = _problem(truth_cfg, rig_truth, 0)
+    assert len(pr.groups) == 2 and len(pr.nuisance) == 2
+    u = pr.u0() + 0.01
+    (r, _), J = pr.jacobian(u)
+    full = eqx.filter_jit(lambda s, u, b: loss._value_and_jacfwd(lambda u: s.residuals(u, b), u))
+    (r_all, _), J_all = full(*pr._args(u))
+    J, J_all = np.asarray(J), np.asarray(J_all)
+    np.testing.assert_allclose(r, r_all, rtol=0, atol=1e-12 * np.max(np.abs(r_all)))
+    for j in range(pr.n_params):  # two programs: they may round differently
+        tol = 1e-9 * np.max(np.abs(J_all[:, j]))
+        np.testing.assert_allclose(J[:, j], J_all[:, j], rtol=0, atol=tol, err_msg=str(j))
+    rows = len(pr.experiments[pr.groups[0][0]].t) * len(pr.experiments[pr.groups[0][0]].channels)
+    n = len(pr.free)
+    assert np.all(J[:rows, n + 1] == 0) and np.all(J[rows:, n] == 0)  # the other run's offset
+    assert np.any(J[:rows, n] != 0) and np.any(J[rows:, n + 1] != 0)
+
+
 def test_a_group_of_two_experiments_equals_its_members(truth_cfg):
     """Experiments of one shape are stacked and solved one after the other in one program
     (`lax.map`); a group of one is solved as it is (`fitting.loss`). Two noisy draws of the same

@@ -346,10 +346,13 @@ def simulate_cached(model, params, settings, announce=None, meanwhile=None) -> S
     """`simulate(model, params, settings)`, compiled, not differentiated (`solver.PRIMAL`), with
     the traced program cached on disk (`filter_cached`), compiled `QUICK` up to a horizon of
     `QUICK_MAX_DURATION` (a command's one solve). `announce(message)`, if given, is called
-    before a compile from scratch, so that a command can say why the next minute is silent.
-    `meanwhile()`, if given, is called once the program is traced, while XLA compiles it in the
-    background (`prepare`), before this waits for it: the caller starts its own work that needs
-    no solution there (the command, a thread importing its plotting library)."""
+    before a compile from scratch, so that a command can say why the next minute is silent;
+    with `meanwhile`, only before a trace from scratch (not before an XLA compile of a program
+    loaded from the cache folder that misses the persistent cache, nor before the fallback
+    compile of one whose load or background compile fails). `meanwhile()`, if given, is
+    called once the program is traced, while XLA compiles it in the background (`prepare`),
+    before this waits for it: the caller starts its own work that needs no solution there
+    (the command, a thread importing its plotting library)."""
     program = ("simulate", _primal_simulate, model, params, settings)
     how = dict(
         what="the solve for this model and settings",
