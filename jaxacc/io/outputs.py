@@ -112,10 +112,8 @@ class Outputs:
         shutil.rmtree(self.dir)
         for rel in set(_listed(self.folder)) - set(names):
             _remove(self.folder, rel)
-        tmp = self.folder / (MANIFEST + ".tmp")
-        with self.writing(MANIFEST):
-            tmp.write_text("".join(f"{n}\n" for n in names))
-            os.replace(tmp, self.folder / MANIFEST)
+        with self.writing(MANIFEST), replacing(self.folder / MANIFEST) as tmp:
+            Path(tmp).write_text("".join(f"{n}\n" for n in names))
         return out
 
     def __exit__(self, exc_type, *exc):

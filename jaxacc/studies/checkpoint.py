@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ConfigError, LockError
+from ..io.outputs import replacing
 
 
 class OutLock:
@@ -98,9 +99,8 @@ class Checkpoint:
         else:
             for p in self._files():
                 p.unlink()
-            tmp = meta.with_suffix(".tmp")
-            tmp.write_text(text)
-            os.replace(tmp, meta)
+            with replacing(meta) as tmp:
+                Path(tmp).write_text(text)
 
     def _files(self):
         return sorted(self.folder.glob("chunk_*.npz"))
