@@ -109,6 +109,14 @@ def port_name(quantity):
     return "p_line" if quantity == "pressure" else "q"
 
 
+def fmu_variables(quantity):
+    """The FMU's variables in value-reference order, (name, causality), for both kinds of FMU:
+    the port input and T_amb, then the `OUTPUTS` but the port."""
+    port = port_name(quantity)
+    outputs = [n for n in OUTPUTS if n != port]
+    return [(port, "input"), ("T_amb", "input")] + [(n, "output") for n in outputs]
+
+
 def _port_outputs(acc: Component, y, u, t_amb):
     """The FMU's outputs (`OUTPUTS`) at the scaled state `y` and the inputs held."""
     phys = y * acc.scales
@@ -122,6 +130,13 @@ def start_values(cfg):
     """The FMU's inputs at t = 0: (port input, ambient temperature) of the config [SI]."""
     p = cfg.params
     return float(p.input(0.0)), float(p.input.ambient_temperature(0.0, p.ambient))
+
+
+def start_inputs(cfg):
+    """`start_values` by the inputs' names: {port input: value, "T_amb": value}."""
+    return dict(
+        zip((port_name(cfg.params.input.quantity), "T_amb"), start_values(cfg), strict=True)
+    )
 
 
 def fmu_model(cfg):

@@ -32,20 +32,13 @@ from .fmu import (
     _initial,
     fmu_component,
     fmu_solver,
-    port_name,
+    fmu_variables,
+    start_inputs,
     start_values,
 )
 
 MODEL_IDENTIFIER = "JaxaccAccumulator"
 CFLAGS = ("-O2", "-std=c99", "-shared", "-fPIC")
-
-
-def fmu_variables(quantity):
-    """The FMU's variables in value-reference order: (name, causality); the port input and T_amb
-    first, then the `OUTPUTS` but the port (as the pythonfmu FMU)."""
-    port = port_name(quantity)
-    outputs = [n for n in OUTPUTS if n != port]
-    return [(port, "input"), ("T_amb", "input")] + [(n, "output") for n in outputs]
 
 
 def native_source(cfg, internal_step=INTERNAL_STEP):
@@ -85,10 +78,9 @@ def native_source(cfg, internal_step=INTERNAL_STEP):
 
 def model_description(cfg, guid):
     """modelDescription.xml of the native FMU (FMI 2.0 co-simulation)."""
-    quantity = cfg.params.input.quantity
-    start = dict(zip((port_name(quantity), "T_amb"), start_values(cfg), strict=True))
+    start = start_inputs(cfg)
     variables, outputs = [], []
-    for vr, (name, causality) in enumerate(fmu_variables(quantity)):
+    for vr, (name, causality) in enumerate(fmu_variables(cfg.params.input.quantity)):
         real = f'<Real start="{start[name]!r}"/>' if causality == "input" else "<Real/>"
         variables.append(
             f'    <ScalarVariable name="{name}" valueReference="{vr}" '

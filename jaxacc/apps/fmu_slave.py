@@ -84,8 +84,9 @@ class JaxaccAccumulator(Fmi2Slave):
             OUTPUTS,
             Stepper,
             cpu_dispatch_is_synchronous,
+            fmu_variables,
             port_name,
-            start_values,
+            start_inputs,
         )
         from jaxacc.io.config import from_dict
 
@@ -93,14 +94,14 @@ class JaxaccAccumulator(Fmi2Slave):
         text = (resources / CONFIG_RESOURCE).read_text()
         cfg = from_dict(json.loads(text), resources)
         self._port = port_name(cfg.params.input.quantity)
-        self._start = dict(zip((self._port, "T_amb"), start_values(cfg), strict=True))
+        self._start = start_inputs(cfg)
         self._stepper = Stepper(cfg, key=text) if real else None
         self.synchronous = cpu_dispatch_is_synchronous() if real else None
         if self.synchronous is False:
             self.log(ASYNC_WARNING, Fmi2Status.warning)
-        for name in (self._port, "T_amb"):
-            self.register_variable(
-                Real(
+        for name, causality in fmu_variables(cfg.params.input.quantity):
+            if causality == "input":
+                variable = Real(
                     name,
                     causality=Fmi2Causality.input,
                     variability=Fmi2Variability.continuous,
@@ -108,19 +109,16 @@ class JaxaccAccumulator(Fmi2Slave):
                     getter=lambda n=name: self._get_input(n),
                     setter=lambda value, n=name: self._set_input(n, value),
                 )
-            )
-        for i, name in enumerate(OUTPUTS):
-            if name == self._port:
-                continue  # a flow-input FMU takes q as its input
-            self.register_variable(
-                Real(
+            else:
+                i = OUTPUTS.index(name)
+                variable = Real(
                     name,
                     causality=Fmi2Causality.output,
                     variability=Fmi2Variability.continuous,
                     description=DESCRIPTIONS[name],
                     getter=lambda i=i: self._get_output(i),
                 )
-            )
+            self.register_variable(variable)
         # value reference -> index into `Stepper.output_values()`, for get_real
         self._slot = {
             vr: OUTPUTS.index(v.name)
