@@ -55,17 +55,17 @@ MSG_CHI2 = "the model does not explain the data: wrong model, wrong noise level,
 
 def split_residuals(problem, r):
     """`[{channel: scaled residuals}]`, one dict per experiment, from the residual vector r of
-    `problem` (laid out group by group as members x channels x samples, `fitting.loss`)."""
+    `problem` (laid out group by group, member by member, as channels x samples,
+    `fitting.loss`)."""
     r = np.asarray(r, float)
     out = [None] * len(problem.experiments)
     pos = 0
-    for idx in problem.groups:
-        e0 = problem.experiments[idx[0]]
-        size = len(idx) * len(e0.channels) * len(e0.t)
-        block = r[pos : pos + size].reshape(len(idx), len(e0.channels), len(e0.t))
+    for i in (i for idx in problem.groups for i in idx):
+        e = problem.experiments[i]
+        size = len(e.channels) * len(e.t)
+        block = r[pos : pos + size].reshape(len(e.channels), len(e.t))
         pos += size
-        for m, i in enumerate(idx):
-            out[i] = {c: block[m, j] for j, c in enumerate(e0.channels)}
+        out[i] = {c: block[j] for j, c in enumerate(e.channels)}
     if pos != r.size:
         raise ValueError(f"residual vector of length {r.size}, the problem has {pos}")
     return out

@@ -7,12 +7,24 @@ With Gaussian white sensor noise of standard deviation sigma_c, the loss is -2 l
 up to a constant, so its Gauss-Newton curvature J^T J is the Fisher information and
 (J^T J)^-1 the covariance of the estimate (`fitting.uncertainty`).
 
-Experiments of the same shape (same model flags, solver settings, sample count, channels and
-parameter layout) are stacked and solved one after the other in one program (`jax.lax.map`,
-on every device, as `jaxacc.studies.batch` maps a Monte Carlo block on a CPU: each solver loop
-stays one XLA:CPU kernel, and the trace is one member's), each member with its own
-`Parameters` (its own input table, initial position and, when they come from different
-configs, its own accumulator); the free values are shared by all members. Under `jax.vmap`
+Experiments of the same model (same model flags, solver options, channels and parameter
+layout) are stacked and solved one after the other in one program (`jax.lax.map`, on every
+device, as `jaxacc.studies.batch` maps a Monte Carlo block on a CPU: each solver loop stays one
+XLA:CPU kernel, and the trace is one member's), each member with its own `Parameters` (its own
+input table, initial position and, when they come from different configs, its own
+accumulator) and its own length: on the sample grid of the longest member (same sample rate,
+each run a whole number of sample intervals long), a shorter one runs to its own end
+(`simulate`'s `horizon`) and stands still after it, its measured times and input table padded
+to the longest's length (`AbstractInput.padded`), its padded samples left out of the
+residuals. The free values are shared by all members. One program per model instead of one
+per run length: measured on the 125 mm rig case (two flow sines of 50 and 12 s and a valve
+opening: two groups instead of three; scratch, one process, no cache, 2-core machine) the
+Jacobian's trace and lowering 6.5 -> 5.1 s and its XLA compile 9.6 -> 7.3 s, the
+simulations' 3.0 -> 2.6 s and 4.8 -> 4.3 s, the Jacobian's run 298 -> 285 ms. The padded
+member costs a few steps after its end, and its steps before it may differ from its own run's
+by round-off (measured at rtol 1e-10: residuals equal to 1e-6 of the largest,
+tests/test_fitting.py). Runs on different sample grids, or one that does not end on its grid
+(`_on_grid`), stay groups of their own. Under `jax.vmap`
 instead, the reverse-mode gradient of a group of two was NaN (tests/test_fitting.py's group
 test) and the loops ran kernel by kernel.
 
@@ -76,13 +88,16 @@ SOLVER_ERRORS = (jax.errors.JaxRuntimeError, eqx.EquinoxRuntimeError)
 
 def _scaled(sims, weights, concatenate):
     """The residual vector: each group's simulated channels `sims` (members, channels, n) minus
-    its data, times its 1 / sigma per channel (`weights`: per group `(data, inv_sigma)`),
-    flattened and joined by `concatenate` (`jnp`'s in the traced programs, `np`'s for the
-    host-side residuals of `Problem`): one order for the Jacobian's rows and the trials'."""
+    its data, times its 1 / sigma per channel (`weights`: per group `(data, inv_sigma,
+    lengths)`), each member's first `lengths[m]` samples (the rest pads it to the group's
+    length), flattened member by member and joined by `concatenate` (`jnp`'s in the traced
+    programs, `np`'s for the host-side residuals of `Problem`): one order for the Jacobian's
+    rows and the trials' (`fitting.diagnostics.split_residuals` reads it)."""
     return concatenate(
         [
-            ((y - data) * inv_sigma[:, :, None]).ravel()
-            for y, (data, inv_sigma) in zip(sims, weights, strict=True)
+            ((y[m, :, :n] - data[m, :, :n]) * inv_sigma[m, :, None]).ravel()
+            for y, (data, inv_sigma, lengths) in zip(sims, weights, strict=True)
+            for m, n in enumerate(lengths)
         ]
     )
 
@@ -99,22 +114,59 @@ def fit_settings(settings, dense_output=None):
 
 
 def _group_key(e):
-    leaves, treedef = jax.tree.flatten(e.params)
-    shapes = tuple(jnp.shape(leaf) for leaf in leaves)
-    return (e.model, e.settings, e.channels, e.uniform, len(e.t), treedef, shapes)
+    """What experiments must share to be stacked: all but their duration (when a whole number
+    of sample intervals: the shorter one's samples begin the longer one's) and the length of a
+    tabulated input (the last axis of each of its arrays)."""
+    _, treedef = jax.tree.flatten(e.params)
+    others = jax.tree.leaves(eqx.tree_at(lambda p: p.input, e.params, 0.0))
+    cut = 1 if e.params.input.length is not None else 0
+    shapes = (
+        tuple(jnp.shape(x) for x in others),
+        tuple(jnp.shape(x)[: jnp.ndim(x) - cut] for x in jax.tree.leaves(e.params.input)),
+    )
+    settings = e.settings
+    if _on_grid(settings):  # sample rates equal to 12 digits (1 / mean interval of a log)
+        rate = float(f"{settings.sample_rate:.12g}")
+        settings = dataclasses.replace(settings, duration=0.0, sample_rate=rate)
+    return (e.model, settings, e.channels, e.uniform, treedef, shapes)
+
+
+def _on_grid(settings):
+    """Whether the run ends on its sample grid (its last sample at a whole number of sample
+    intervals, `Settings.sample_times`)."""
+    times = settings.sample_times
+    return len(times) < 2 or np.isclose(times[-1] - times[-2], 1.0 / settings.sample_rate)
 
 
 def _stack(trees):
     return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
 
 
+def _padded(rows, n):
+    """`rows` (arrays, or lists of equal-length arrays, whose last axis is time) stacked, each
+    padded to `n` samples by repeating its last one."""
+    rows = [np.asarray(r, float) for r in rows]
+    return jnp.stack(
+        [np.concatenate([r, np.repeat(r[..., -1:], n - r.shape[-1], -1)], -1) for r in rows]
+    )
+
+
+def _with_table(params, length):
+    """`params` with its tabulated input padded to `length` samples (`AbstractInput.padded`;
+    a formula input as it is)."""
+    if params.input.length is None:
+        return params
+    return eqx.tree_at(lambda p: p.input, params, params.input.padded(length))
+
+
 class _Structure(eqx.Module):
-    """What a compiled residual function depends on besides its arguments: per group of
-    stacked experiments `(model, settings, channels, uniform)`, and the free keys with their
-    transforms. Every field is static, so `eqx.filter_jit` keys its compile cache on them: every
-    `Problem` of the same structure shares one compiled function (data, noise and the
-    experiments' parameters are arguments, so a new noise draw or data set reuses it), and the
-    cache holds no data of any problem."""
+    """What a compiled residual function depends on besides its arguments: per group of stacked
+    experiments `(model, settings, channels, uniform, durations, lengths)` (`settings`: the longest
+    member's; `durations` [s] and `lengths`: each member's duration and number of samples), and the
+    free keys with their transforms. Every field is static, so `eqx.filter_jit` keys its compile
+    cache on them: every `Problem` of the same structure shares one compiled function (data, noise
+    and the experiments' parameters are arguments, so a new noise draw or data set reuses it), and
+    the cache holds no data of any problem."""
 
     groups: tuple = eqx.field(static=True)
     keys: tuple = eqx.field(static=True)
@@ -132,23 +184,26 @@ class _Structure(eqx.Module):
 
     def group(self, g, u, b, reverse=False):
         """Group `g`'s simulated channels (members, channels, n) and worst status code, for
-        its stacked experiments `b`."""
-        model, settings, channels, uniform = self.groups[g]
+        its stacked experiments `b` (n: the longest member's samples; a shorter member's
+        last ones repeat its last sample)."""
+        model, settings, channels, uniform, durations, _ = self.groups[g]
         values = natural(self.keys, self.transforms, u)
         u_ext = jnp.concatenate([u, jnp.zeros(1)])  # index -1: no nuisance offset
 
-        def one(params, t, k):
+        mixed = len(set(durations)) > 1  # members of different lengths: each to its own end
+
+        def one(params, horizon, t, k):
             params = P.set_many(params, values)
             if model.position_given:
                 x0 = params.initial.position + POSITION_SCALE * u_ext[k]
                 params = P.set(params, "initial.position", x0)
-            sol = shared_simulate(model, settings, reverse)(params)
+            sol = shared_simulate(model, settings, reverse)(params, horizon if mixed else None)
             ys = [sol.series(c) for c in channels]
             if not uniform:
                 ys = [jnp.interp(t, sol.ts, y) for y in ys]
             return jnp.stack(ys), sol.status
 
-        members = (b["params"], b["t"], b["nuisance"])
+        members = (b["params"], b["horizon"], b["t"], b["nuisance"])
         if len(b["t"]) == 1:  # one experiment: solved as it is, without a loop around it
             ys, st = jax.tree.map(lambda a: a[None], one(*jax.tree.map(lambda a: a[0], members)))
         else:
@@ -166,7 +221,8 @@ class _Structure(eqx.Module):
 
             def f(u, g=g, b=b):
                 ys, st = self.group(g, u, b)
-                return _scaled([ys], [(b["data"], b["inv_sigma"])], jnp.concatenate), st
+                weights = [(b["data"], b["inv_sigma"], self.groups[g][-1])]
+                return _scaled([ys], weights, jnp.concatenate), st
 
             basis = jax.nn.one_hot(b["columns"], u.shape[0], dtype=u.dtype)
             r, dr, st = jax.vmap(
@@ -179,7 +235,9 @@ class _Structure(eqx.Module):
 
     def residuals(self, u, batches, reverse=False):
         sims, status = self.simulated(u, batches, reverse)
-        weights = [(b["data"], b["inv_sigma"]) for b in batches]
+        weights = [
+            (b["data"], b["inv_sigma"], g[-1]) for b, g in zip(batches, self.groups, strict=True)
+        ]
         return _scaled(sims, weights, jnp.concatenate), status
 
     def loss(self, u, batches, reverse=False):
@@ -252,16 +310,20 @@ class Problem:
             model = e0.model
             if model.energy:  # a `GasSpring` has no bookkeeping to drop
                 model = dataclasses.replace(model, energy=False)
-            settings = fit_settings(e0.settings, dense_output)
-            static.append((model, settings, e0.channels, e0.uniform))
+            longest = max(es, key=lambda e: e.settings.duration)
+            settings = fit_settings(longest.settings, dense_output)
+            lengths = tuple(len(e.t) for e in es)
+            durations = tuple(e.settings.duration for e in es)
+            static.append((model, settings, e0.channels, e0.uniform, durations, lengths))
+            # a shorter member padded to the longest's length (module docstring)
+            table = max(e.params.input.length or 0 for e in es)
             self._batches.append(
                 dict(
-                    params=_stack([e.params for e in es]),
-                    data=jnp.stack(
-                        [jnp.stack([jnp.asarray(e.data[c]) for c in e0.channels]) for e in es]
-                    ),
+                    params=_stack([_with_table(e.params, table) for e in es]),
+                    data=_padded([[e.data[c] for c in e0.channels] for e in es], max(lengths)),
                     inv_sigma=jnp.asarray([[1.0 / e.sigma[c] for c in e0.channels] for e in es]),
-                    t=jnp.stack([jnp.asarray(e.t) for e in es]),
+                    horizon=jnp.asarray([e.settings.duration for e in es]),
+                    t=_padded([e.t for e in es], max(lengths)),
                     nuisance=jnp.asarray(offsets),
                     # the entries of u that move this group: its Jacobian's columns
                     columns=jnp.asarray([*range(len(self.free)), *(k for k in offsets if k >= 0)]),
@@ -270,7 +332,10 @@ class Problem:
         self._structure = _Structure(
             tuple(static), tuple(self.free.keys), tuple(self.free.transforms)
         )
-        self._weights = [(np.asarray(b["data"]), np.asarray(b["inv_sigma"])) for b in self._batches]
+        self._weights = [
+            (np.asarray(b["data"]), np.asarray(b["inv_sigma"]), g[-1])
+            for b, g in zip(self._batches, static, strict=True)
+        ]
         self.n_residuals = sum(e.n_residuals for e in self.experiments)
 
     def _call(self, fn, u):
@@ -353,9 +418,9 @@ class Problem:
         sims, _ = self._call(_simulated, u)
         out = [None] * len(self.experiments)
         groups = self._structure.groups
-        for idx, ys, (_, _, channels, _) in zip(self.groups, sims, groups, strict=True):
+        for idx, ys, (_, _, channels, *_, lengths) in zip(self.groups, sims, groups, strict=True):
             for m, i in enumerate(idx):
-                out[i] = {c: np.asarray(ys[m, j]) for j, c in enumerate(channels)}
+                out[i] = {c: np.asarray(ys[m, j, : lengths[m]]) for j, c in enumerate(channels)}
         return out
 
 

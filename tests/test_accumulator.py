@@ -111,3 +111,35 @@ def test_energy_balance_with_orifice_losses(reference_case):
     eb = jaxacc.energy_balance(cfg.model, cfg.params, sol)
     _closes(eb)
     assert eb["orifice_work"] > 0.05 * eb["energy_in"]
+
+
+def test_a_padded_input_table_is_the_same_signal():
+    """`AbstractInput.padded` (how `fitting.loss` stacks runs of different lengths): a table
+    padded to more samples gives the same value, ambient temperature and, for a position
+    input, velocity at every time, inside the table and after it (to round-off: the two are
+    compiled apart); a formula is unchanged."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxacc.physics import inputs
+
+    t = jnp.linspace(0.0, 2.0, 9)
+    v = jnp.sin(3.0 * t)
+    amb = 290.0 + t
+    probe = jnp.concatenate([jnp.linspace(-0.5, 2.5, 301), t])
+    ambient = inputs.Ambient(jnp.asarray(293.0))
+    for signal in (inputs.Table(t, v, amb, "flow"), inputs.Position(t, 0.01 * v, None)):
+        longer = signal.padded(14)
+        assert longer.length == 14 and signal.length == 9
+        for f in ("__call__", "ambient_temperature", "velocity"):
+            if hasattr(signal, f):
+                args = (ambient,) if f == "ambient_temperature" else ()
+                a = jax.vmap(lambda s, sig=signal, f=f, args=args: getattr(sig, f)(s, *args))
+                b = jax.vmap(lambda s, sig=longer, f=f, args=args: getattr(sig, f)(s, *args))
+                a, b = np.asarray(a(probe)), np.asarray(b(probe))  # to round-off (1 ulp)
+                np.testing.assert_allclose(a, b, rtol=0, atol=1e-14 * np.max(np.abs(a)), err_msg=f)
+        assert signal.padded(9) is signal
+        with pytest.raises(ValueError, match="cannot pad"):
+            signal.padded(8)
+    sine = inputs.Sine(jnp.asarray(1.0), jnp.asarray(0.5), jnp.asarray(0.0), "flow")
+    assert sine.length is None and sine.padded(100) is sine

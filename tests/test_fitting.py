@@ -275,6 +275,46 @@ def test_a_group_of_two_experiments_equals_its_members(truth_cfg):
     np.testing.assert_allclose(np.asarray(g2), want, rtol=1e-6, atol=1e-6 * np.max(np.abs(want)))
 
 
+def test_runs_of_different_lengths_make_one_group_equal_to_its_members(truth_cfg):
+    """Runs of one model on one sample grid but of different lengths (the 1 s sine run and its
+    first 0.6 s, two noise draws) are one group (`fitting.loss`: the shorter one padded and
+    stopped at its own end, `simulate`'s `horizon`). Its residuals and Jacobian equal those of
+    the two one-run problems; the layout is each run's own samples (`Problem.simulated`,
+    `split_residuals`, `n_residuals`). The 1 s single shares its programs with
+    `test_gradients_against_finite_differences`."""
+    from fitting.diagnostics import split_residuals
+
+    cfg = dataclasses.replace(truth_cfg, settings=short(truth_cfg, 1.0, rtol=1e-10, atol=1e-13))
+    cols = rig.truth(cfg, "sine", 1.0, frequency=0.5)
+    n = int(np.searchsorted(cols["t"], 0.6 - 1e-9)) + 1  # the samples up to 0.6 s
+    part = {k: v[:n] if np.ndim(v) else v for k, v in cols.items()}
+    exps = [rig_experiment(started(cfg), "sine", c, seed) for c, seed in ((cols, 0), (part, 1))]
+    both = loss.Problem(exps, FREE)
+    singles = [loss.Problem([e], FREE) for e in exps]
+    assert both.groups == [[0, 1]] and len(both.nuisance) == 2
+    assert exps[1].settings.duration == pytest.approx(0.6) and len(exps[1].t) == n
+    k = len(both.free)
+    u = both.u0() + 0.01 * np.arange(both.n_params)
+    us = [np.concatenate([u[:k], u[k + i : k + i + 1]]) for i in range(2)]
+    (r2, _), J2 = both.jacobian(u)
+    parts = [s.jacobian(ui) for s, ui in zip(singles, us, strict=True)]
+    r1 = np.concatenate([np.asarray(r) for (r, _), _ in parts])
+    assert len(r2) == both.n_residuals == len(r1)
+    np.testing.assert_allclose(np.asarray(r2), r1, rtol=0, atol=1e-6 * np.max(np.abs(r1)))
+    rows = np.cumsum([0, *(len(r) for (r, _), _ in parts)])
+    for i, (_, Ji) in enumerate(parts):
+        Ji, block = np.asarray(Ji), np.asarray(J2)[rows[i] : rows[i + 1]]
+        cols_i = [*range(k), k + i]
+        np.testing.assert_allclose(block[:, cols_i], Ji, rtol=0, atol=1e-6 * np.max(np.abs(Ji)))
+        assert np.all(block[:, k + 1 - i] == 0)  # the other run's offset moves nothing here
+    sims = both.simulated(u)
+    split = split_residuals(both, r2)
+    for e, sim, res in zip(exps, sims, split, strict=True):
+        for c in e.channels:
+            assert sim[c].shape == res[c].shape == e.t.shape, c
+            np.testing.assert_allclose(res[c], (sim[c] - e.data[c]) / e.sigma[c], atol=1e-6)
+
+
 def test_resume_equals_uninterrupted(truth_cfg, rig_truth, tmp_path):
     pr = _problem(truth_cfg, rig_truth, 1)
     whole = optimize.fit(

@@ -187,3 +187,28 @@ def test_a_solve_traces_its_step_and_its_model_once(
     adjoint = solve.PRIMAL if primal else None
     eqx.filter_eval_shape(solve.simulate, cfg.model, cfg.params, settings, adjoint)
     assert sorted(traces) == sorted([f"{cls.__name__}.step", "Accumulator.__call__"])
+
+
+def test_a_run_stopped_at_a_horizon_is_the_run_of_that_length(simulate_jit, config_100mm):
+    """`simulate(..., horizon=h)` on a 2 s grid: up to h = 1.2 s the samples of a 1.2 s run of
+    the same config (the solver steps to h as to a jump; at rtol 1e-9 the two agree to 1e-7 of
+    each state's range), after it the state at h, held; the status and steps are a run's. What
+    lets a fit stack runs of different lengths into one program (`fitting.loss`)."""
+    import jax.numpy as jnp
+
+    cfg = config_100mm
+    whole = short(cfg, 2.0, sample_rate=50.0, rtol=1e-9, atol=1e-12)
+    part = short(cfg, 1.2, sample_rate=50.0, rtol=1e-9, atol=1e-12)
+    stopped = simulate_jit(cfg.model, cfg.params, whole, horizon=jnp.asarray(1.2))
+    ref = simulate_jit(cfg.model, cfg.params, part)
+    assert int(stopped.status) == 0 and int(ref.status) == 0
+    n = part.n_samples
+    assert np.array_equal(np.asarray(stopped.ts[:n]), np.asarray(ref.ts))
+    for name, y in ref.states.items():
+        a, b = np.asarray(stopped.states[name]), np.asarray(y)
+        scale = max(np.ptp(b), 1e-12 * np.max(np.abs(b)), 1e-300)
+        np.testing.assert_allclose(a[:n], b, rtol=0, atol=1e-7 * scale, err_msg=name)
+        np.testing.assert_allclose(a[n:], a[n - 1], rtol=1e-14, err_msg=name)  # held after it
+    # after the horizon a few growing steps, not a run to the end of the grid: measured 658
+    # against 621 steps (the controller that steps to the horizon takes a few more before it)
+    assert int(stopped.steps) <= 1.1 * int(ref.steps)

@@ -39,6 +39,17 @@ class AbstractInput(eqx.Module):
         """T_amb(t) [K]: the `[ambient]` value unless the input carries its own."""
         return ambient.temperature
 
+    @property
+    def length(self) -> int | None:
+        """Samples of a tabulated signal, None for a formula."""
+        return None
+
+    def padded(self, length: int) -> "AbstractInput":
+        """The same signal with its table `length` samples long (`length` >= `self.length`),
+        so that runs of different lengths stack into one array (`fitting.loss`); a formula
+        is returned as it is."""
+        return self
+
     def __check_init__(self):
         if self.quantity not in QUANTITIES:
             raise ValueError(f"quantity must be one of {QUANTITIES}")
@@ -83,6 +94,13 @@ class Table(AbstractInput):
     def __call__(self, t):
         return jnp.interp(t, self.t, self.value)
 
+    @property
+    def length(self):
+        return self.t.shape[-1]
+
+    def padded(self, length):
+        return _padded(self, ("t", "value", "ambient"), length)
+
     def ambient_temperature(self, t, ambient: Ambient):
         if self.ambient is None:
             return ambient.temperature
@@ -103,6 +121,13 @@ class Position(AbstractInput):
     def __call__(self, t):
         return jnp.interp(t, self.t, self.x)
 
+    @property
+    def length(self):
+        return self.t.shape[-1]
+
+    def padded(self, length):
+        return _padded(self, ("t", "x", "ambient"), length)
+
     def velocity(self, t):
         """dx/dt of the linear interpolant at t [m/s]."""
         i = jnp.clip(jnp.searchsorted(self.t, t, side="right") - 1, 0, self.t.shape[-1] - 2)
@@ -113,3 +138,26 @@ class Position(AbstractInput):
         if self.ambient is None:
             return ambient.temperature
         return jnp.interp(t, self.t, self.ambient)
+
+
+def _padded(signal, fields, length):
+    """`signal` (a table: times `fields[0]`, values the others, None allowed) with `length`
+    samples: the added ones 1 s apart after the last time, each value held at its last one.
+    Linear between samples and held outside them, the signal (and its slope) is the same at
+    every time; the added samples lie after the run, which ends at the last measured time."""
+    extra = length - signal.t.shape[-1]
+    if extra < 0:
+        raise ValueError(f"cannot pad a table of {signal.t.shape[-1]} samples to {length}")
+    if extra == 0:
+        return signal
+    t = jnp.asarray(signal.t)
+    later = t[-1] + jnp.arange(1, extra + 1, dtype=t.dtype)
+    values = {fields[0]: jnp.concatenate([t, later])}
+    for name in fields[1:]:
+        v = getattr(signal, name)
+        if v is not None:
+            v = jnp.asarray(v)
+            values[name] = jnp.concatenate([v, jnp.full(extra, v[-1], v.dtype)])
+    return eqx.tree_at(
+        lambda s: [getattr(s, k) for k in values], signal, [values[k] for k in values]
+    )

@@ -121,12 +121,19 @@ def simulate(
     params: Parameters,
     settings: Settings,
     adjoint: diffrax.AbstractAdjoint | None = None,
+    horizon: jax.Array | None = None,
 ) -> Solution:
     """Solve the accumulator ODE over `settings.duration` and save at `settings.ts`.
 
     `adjoint`: how diffrax differentiates the solve; None is `default_adjoint(settings)`
     (reverse mode possible), `PRIMAL` for a program that is not differentiated in reverse mode
     (cheaper to compile, same values).
+
+    `horizon`: a time [s] (an array: traced) up to which the model runs, at most
+    `settings.duration`; after it the states stand still, so the samples after it repeat the
+    state there. The solver steps to it exactly, as to an input's jump, so the samples up to it
+    are those of a run of that length on the same sample grid, to round-off. One traced program
+    then serves runs of different lengths (`fitting.loss` stacks a fit's experiments so).
 
     Needs float64 (`jaxacc.enable_float64()`); raises a RuntimeError naming the fix otherwise.
     """
@@ -140,6 +147,10 @@ def simulate(
     y0 = jnp.where(go, y0_phys / derived.scales, 1.0)
     ts = settings.ts
     jumps = params.input.jump_times()
+    if horizon is not None:  # a jump at the horizon (none at the end: the run ends there)
+        horizon = jnp.asarray(horizon, dtype=float)
+        stop = jnp.where(horizon < ts[-1], horizon, jnp.inf)[None]
+        jumps = stop if jumps is None else jnp.sort(jnp.concatenate([jumps, stop]))
     controller = diffrax.PIDController(rtol=settings.rtol, atol=settings.atol)
     if jumps is not None:
         controller = diffrax.ClipStepSizeController(controller, jump_ts=jumps)
@@ -153,7 +164,11 @@ def simulate(
     # projection's Newton steps, with JAX's JVP and batching of that trace cached too
     field = traced_once(model)
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(lambda t, y, args: jnp.where(go, field(t, y, args), 0.0)),
+        diffrax.ODETerm(
+            lambda t, y, args: jnp.where(
+                go if horizon is None else go & (t <= horizon), field(t, y, args), 0.0
+            )
+        ),
         dense.dense_solver(solver, settings.dense_output, reverse_safe),
         t0=0.0,
         t1=ts[-1],
@@ -170,9 +185,12 @@ def simulate(
     ys = sol.ys
     if projected:  # the stiff pair solved from the interpolant's slope (`jaxacc.solve.dense`)
         fast = [model.index(n) for n in model.fast_states]
+        interpolated = ys[0]
         ys = dense.project(
             field, fast, settings.sample_times, ys[0], ys[1], (params, derived), jumps
         )
+        if horizon is not None:  # the samples after it keep the state held there
+            ys = jnp.where((ts > horizon)[:, None], interpolated, ys)
     ys = jnp.where(go, ys * derived.scales, jnp.nan)
     # the sample at t = 0 is the initial state, also when no step was accepted (max_steps = 1)
     ys = ys.at[0].set(jnp.where(go & (ts[0] == 0.0), y0_phys, ys[0]))
@@ -199,18 +217,18 @@ def simulate(
 
 
 def shared_simulate(model, settings, reverse=False):
-    """`params -> simulate(model, params, settings, adjoint)` (adjoint `PRIMAL`, the default
-    `default_adjoint` when `reverse`) as one traced function, the same one for every caller with
-    an equal model and settings. The programs of one study that solve the same model (a fit's
-    simulations and its Jacobian, a Monte Carlo block and its sensitivities) then trace the
-    solver's Python once: JAX's trace cache serves the second program, and its forward-mode
-    derivative and batching transform that trace (as `implicit.traced_once` does within one
-    solve). XLA inlines the call: the compiled code is the same. The 16 most recent functions
-    are kept, each with its traces (one per parameter shape: ~6-10 MB each,
+    """`(params, horizon=None) -> simulate(model, params, settings, adjoint, horizon)` (adjoint
+    `PRIMAL`, the default `default_adjoint` when `reverse`) as one traced function, the same one
+    for every caller with an equal model and settings. The programs of one study that solve the
+    same model (a fit's simulations and its Jacobian, a Monte Carlo block and its sensitivities)
+    then trace the solver's Python once: JAX's trace cache serves the second program, and its
+    forward-mode derivative and batching transform that trace (as `implicit.traced_once` does
+    within one solve). XLA inlines the call: the compiled code is the same. The 16 most recent
+    functions are kept, each with its traces (one per parameter shape: ~6-10 MB each,
     `implicit.traced_once`), so a long-lived process that solves many shapes of one model holds
-    their traces, bounded by JAX's own caches (2048 entries). Measured on the fit of three
-    short rig runs (scratch, one process): the residuals' trace after the design's 3.27 ->
-    0.03 s, the Jacobian's 14.3 -> 11.0 s."""
+    their traces, bounded by JAX's own caches (2048 entries). Measured on the fit of three short
+    rig runs (scratch, one process): the residuals' trace after the design's 3.27 -> 0.03 s, the
+    Jacobian's 14.3 -> 11.0 s."""
     try:
         return _shared(model, settings, bool(reverse))
     except TypeError:  # an unhashable model (arrays among its static parts): not shared
@@ -220,4 +238,6 @@ def shared_simulate(model, settings, reverse=False):
 @functools.lru_cache(maxsize=16)  # bounded: each function keeps its traces alive
 def _shared(model, settings, reverse):
     adjoint = None if reverse else PRIMAL
-    return eqx.filter_jit(lambda params: simulate(model, params, settings, adjoint=adjoint))
+    return eqx.filter_jit(
+        lambda params, horizon=None: simulate(model, params, settings, adjoint, horizon)
+    )
