@@ -13,6 +13,15 @@ per free parameter, cheaper than reverse mode for a handful of parameters: see
   forward solve; the Jacobian is computed only at an accepted point. Near the optimum this
   is Gauss-Newton and converges in a few iterations on a least-squares problem, where L-BFGS
   needs many more loss-and-gradient evaluations. An iteration is one accepted step.
+  Whether the loss falls, and by how much (`ftol`), is decided on the trials' own program
+  (`Problem.residuals`) at both points: the Jacobian's program solves the same runs but is
+  compiled apart and rounds differently, and at the adaptive solver's rtol 1e-6 its loss
+  differs from the trials' by up to ~0.5 (chi-square units; measured 31251.96 against
+  31251.50 at one point of the 125 mm rig case), more than a step near the optimum gains.
+  Compared across the two programs, a polish stopped early (loss 31252.09 there, where the
+  trials' program found 31251.50 lower) or went on after a step that gained nothing. The
+  reported loss, r and J are the Jacobian program's (one consistent set for
+  `fitting.uncertainty`).
 
 Checkpoints: every `checkpoint_every` iterations (and at the end) the whole loop state (u,
 lambda, Adam state, iteration, loss history) goes to `DIR/checkpoint.json` (floats written
@@ -181,7 +190,7 @@ def fit(
                 state["done"] = True  # no step lowers the loss: converged
                 accepted = False
             else:
-                rel = (cur["loss"] - new["loss"]) / max(cur["loss"], 1e-300)
+                rel = (cur["trial"] - new["trial"]) / max(cur["trial"], 1e-300)
                 u, cur = u + step, new
                 if rel < ftol or np.max(np.abs(step)) < xtol:
                     state["done"] = True
@@ -222,6 +231,8 @@ def _lm_step(problem, u, cur, state):
     """One accepted Levenberg-Marquardt step from u: (evaluation at the new point, step), or
     (None, None) when no step lowers the loss (converged or stuck)."""
     J, r = cur["J"], cur["r"]
+    if "trial" not in cur:  # the current point's loss by the trials' program (module docstring)
+        cur["trial"] = _trial_loss(problem, u)
     H = J.T @ J
     g = J.T @ r
     diag = np.maximum(np.diag(H), 1e-12 * max(np.max(np.diag(H)), 1e-300))
@@ -230,10 +241,12 @@ def _lm_step(problem, u, cur, state):
         predicted = -(2.0 * g @ step + step @ H @ step)  # Gauss-Newton model of the decrease
         if predicted < max(PREDICTED_TOL * cur["loss"], 1e-300):
             return None, None  # converged: nothing left to gain at this noise level
-        if _trial_loss(problem, u + step) < cur["loss"]:
+        trial = _trial_loss(problem, u + step)
+        if trial < cur["trial"]:
             new = _evaluate(problem, u + step)  # the Jacobian only where the step is accepted
             _count_failure(state, new)
-            if new["loss"] < cur["loss"]:
+            if np.isfinite(new["loss"]):
+                new["trial"] = trial
                 state["lam"] = max(state["lam"] / 3.0, 1e-12)
                 return new, step
         state["lam"] *= 4.0
