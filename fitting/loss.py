@@ -7,26 +7,26 @@ With Gaussian white sensor noise of standard deviation sigma_c, the loss is -2 l
 up to a constant, so its Gauss-Newton curvature J^T J is the Fisher information and
 (J^T J)^-1 the covariance of the estimate (`fitting.uncertainty`).
 
-Experiments of the same model (same model flags, solver options, channels and parameter
-layout) are stacked and solved one after the other in one program (`jax.lax.map`, on every
-device, as `jaxacc.studies.batch` maps a Monte Carlo block on a CPU: each solver loop stays one
-XLA:CPU kernel, and the trace is one member's), each member with its own `Parameters` (its own
-input table, initial position and, when they come from different configs, its own
-accumulator) and its own length: on the sample grid of the longest member (same sample rate,
-each run a whole number of sample intervals long), a shorter one runs to its own end
-(`simulate`'s `horizon`) and stands still after it, its measured times and input table padded
-to the longest's length (`AbstractInput.padded`), its padded samples left out of the
-residuals. The free values are shared by all members. One program per model instead of one
-per run length: measured on the 125 mm rig case (two flow sines of 50 and 12 s and a valve
-opening: two groups instead of three; scratch, one process, no cache, 2-core machine) the
-Jacobian's trace and lowering 6.5 -> 5.1 s and its XLA compile 9.6 -> 7.3 s, the
-simulations' 3.0 -> 2.6 s and 4.8 -> 4.3 s, the Jacobian's run 298 -> 285 ms. The padded
-member costs a few steps after its end, and its steps before it may differ from its own run's
-by round-off (measured at rtol 1e-10: residuals equal to 1e-6 of the largest,
+Experiments of the same model (same model flags, solver options, channels and parameter layout)
+are stacked and solved one after the other in one program (`jax.lax.map`, on every device, as
+`jaxacc.studies.batch` maps a Monte Carlo block on a CPU: each solver loop stays one XLA:CPU
+kernel, and the trace is one member's), each member with its own `Parameters` (its own input
+table, initial position and, when they come from different configs, its own accumulator) and
+its own length: on the sample grid of the longest member (same sample rate, each run a whole
+number of sample intervals long), a shorter one runs to its own end (`simulate`'s `horizon`)
+and stands still after it, its measured times and input table padded to the longest's length
+(`AbstractInput.padded`), its padded samples left out of the residuals. The free values are
+shared by all members. One program per model instead of one per run length: measured on the 125
+mm rig case (two flow sines of 50 and 12 s and a valve opening: two groups instead of three;
+scratch, one process, no cache, 2-core machine) the Jacobian's trace and lowering 6.5 -> 5.1 s
+and its XLA compile 9.6 -> 7.3 s, the simulations' 3.0 -> 2.6 s and 4.8 -> 4.3 s, the
+Jacobian's run 298 -> 285 ms. The padded member costs steps after its end (growing, on a field
+that is zero; they count towards `max_steps`), and its steps before it may differ from its own
+run's by round-off (measured at rtol 1e-10: residuals equal to 1e-6 of the largest,
 tests/test_fitting.py). Runs on different sample grids, or one that does not end on its grid
-(`_on_grid`), stay groups of their own. Under `jax.vmap`
-instead, the reverse-mode gradient of a group of two was NaN (tests/test_fitting.py's group
-test) and the loops ran kernel by kernel.
+(`Settings.ends_on_grid`), stay groups of their own. Under `jax.vmap` instead, the reverse-mode
+gradient of a group of two was NaN (tests/test_fitting.py's group test) and the loops ran
+kernel by kernel.
 
 Each experiment is solved without the energy bookkeeping (no channel needs it) and, where it is
 measured to stay well inside the noise, with the solver's own dense output (`fit_settings`).
@@ -125,17 +125,10 @@ def _group_key(e):
         tuple(jnp.shape(x)[: jnp.ndim(x) - cut] for x in jax.tree.leaves(e.params.input)),
     )
     settings = e.settings
-    if _on_grid(settings):  # sample rates equal to 12 digits (1 / mean interval of a log)
+    if settings.ends_on_grid:  # sample rates equal to 12 digits (1 / mean interval of a log)
         rate = float(f"{settings.sample_rate:.12g}")
         settings = dataclasses.replace(settings, duration=0.0, sample_rate=rate)
     return (e.model, settings, e.channels, e.uniform, treedef, shapes)
-
-
-def _on_grid(settings):
-    """Whether the run ends on its sample grid (its last sample at a whole number of sample
-    intervals, `Settings.sample_times`)."""
-    times = settings.sample_times
-    return len(times) < 2 or np.isclose(times[-1] - times[-2], 1.0 / settings.sample_rate)
 
 
 def _stack(trees):
@@ -214,8 +207,9 @@ class _Structure(eqx.Module):
         """((r, status), dr/du) in forward mode, group by group: one tangent per entry of u
         that moves the group (`b["columns"]`: the free parameters and its own members'
         initial-position offsets). Another group's offset moves nothing here: its columns
-        are zero and not computed (125 mm rig case, three groups of one: 7 tangents each
-        instead of 9; a group of m stacked members carries the free ones and all m offsets)."""
+        are zero and not computed (125 mm rig case: a group of the two flow sines with 8
+        tangents and the valve opening's with 7, instead of 9 each; a group of m stacked
+        members carries the free ones and all m offsets)."""
         rows, jacs, status = [], [], jnp.zeros((), int)
         for g, b in enumerate(batches):
 

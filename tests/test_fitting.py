@@ -276,10 +276,10 @@ def test_a_group_of_two_experiments_equals_its_members(truth_cfg):
 
 
 def test_runs_of_different_lengths_make_one_group_equal_to_its_members(truth_cfg):
-    """Runs of one model on one sample grid but of different lengths (the 1 s sine run and its
-    first 0.6 s, two noise draws) are one group (`fitting.loss`: the shorter one padded and
-    stopped at its own end, `simulate`'s `horizon`). Its residuals and Jacobian equal those of
-    the two one-run problems; the layout is each run's own samples (`Problem.simulated`,
+    """Runs of one model on one sample grid but of different lengths (the 1 s sine run and its first
+    0.6 s, two noise draws) are one group (`fitting.loss`: the shorter one padded and stopped at
+    its own end, `simulate`'s `horizon`). Its residuals, Jacobian and reverse-mode gradient equal
+    those of the two one-run problems; the layout is each run's own samples (`Problem.simulated`,
     `split_residuals`, `n_residuals`). The 1 s single shares its programs with
     `test_gradients_against_finite_differences`."""
     from fitting.diagnostics import split_residuals
@@ -307,6 +307,16 @@ def test_runs_of_different_lengths_make_one_group_equal_to_its_members(truth_cfg
         cols_i = [*range(k), k + i]
         np.testing.assert_allclose(block[:, cols_i], Ji, rtol=0, atol=1e-6 * np.max(np.abs(Ji)))
         assert np.all(block[:, k + 1 - i] == 0)  # the other run's offset moves nothing here
+    # reverse mode through the stopped run (its field masked to zero after its end): the
+    # group's gradient is its members' (shared free values summed)
+    (_, _), g2 = both.loss_and_grad(u, mode="reverse")
+    g1 = [
+        np.asarray(s.loss_and_grad(ui, mode="reverse")[1])
+        for s, ui in zip(singles, us, strict=True)
+    ]
+    want = np.concatenate([g1[0][:k] + g1[1][:k], g1[0][k:], g1[1][k:]])
+    assert np.all(np.isfinite(g2))
+    np.testing.assert_allclose(np.asarray(g2), want, rtol=1e-6, atol=1e-6 * np.max(np.abs(want)))
     sims = both.simulated(u)
     split = split_residuals(both, r2)
     for e, sim, res in zip(exps, sims, split, strict=True):

@@ -8,7 +8,7 @@ and ~1e-6 K, see the printed numbers).
 
 import numpy as np
 import pytest
-from helpers import short
+from helpers import CONFIGS, REFERENCE_CASES, short
 
 CASES = ("flow_sine_100mm", "pressure_step_80mm")
 
@@ -189,17 +189,27 @@ def test_a_solve_traces_its_step_and_its_model_once(
     assert sorted(traces) == sorted([f"{cls.__name__}.step", "Accumulator.__call__"])
 
 
-def test_a_run_stopped_at_a_horizon_is_the_run_of_that_length(simulate_jit, config_100mm):
-    """`simulate(..., horizon=h)` on a 2 s grid: up to h = 1.2 s the samples of a 1.2 s run of
-    the same config (the solver steps to h as to a jump; at rtol 1e-9 the two agree to 1e-7 of
-    each state's range), after it the state at h, held; the status and steps are a run's. What
-    lets a fit stack runs of different lengths into one program (`fitting.loss`)."""
+@pytest.mark.parametrize(
+    "config, horizon, duration",
+    [("piston_100mm", 1.2, 2.0), ("pressure_step_80mm", 1.5, 3.0)],  # flow sine; step at 1 s
+)
+def test_a_run_stopped_at_a_horizon_is_the_run_of_that_length(
+    simulate_jit, config, horizon, duration
+):
+    """`simulate(..., horizon=h)` on a longer grid: up to h the samples of a run of length h
+    of the same config (the solver steps to h as to a jump, after the input's own step in
+    the second case; at rtol 1e-9 the two agree to 1e-7 of each state's range: their steps
+    differ by round-off), after it the state at h, held; the status is a run's. What lets a
+    fit stack runs of different lengths into one program (`fitting.loss`)."""
     import jax.numpy as jnp
 
-    cfg = config_100mm
-    whole = short(cfg, 2.0, sample_rate=50.0, rtol=1e-9, atol=1e-12)
-    part = short(cfg, 1.2, sample_rate=50.0, rtol=1e-9, atol=1e-12)
-    stopped = simulate_jit(cfg.model, cfg.params, whole, horizon=jnp.asarray(1.2))
+    import jaxacc
+
+    folder = CONFIGS if config.startswith("piston") else REFERENCE_CASES
+    cfg = jaxacc.load_config(folder / f"{config}.toml")
+    whole = short(cfg, duration, sample_rate=50.0, rtol=1e-9, atol=1e-12)
+    part = short(cfg, horizon, sample_rate=50.0, rtol=1e-9, atol=1e-12)
+    stopped = simulate_jit(cfg.model, cfg.params, whole, horizon=jnp.asarray(horizon))
     ref = simulate_jit(cfg.model, cfg.params, part)
     assert int(stopped.status) == 0 and int(ref.status) == 0
     n = part.n_samples
@@ -209,6 +219,7 @@ def test_a_run_stopped_at_a_horizon_is_the_run_of_that_length(simulate_jit, conf
         scale = max(np.ptp(b), 1e-12 * np.max(np.abs(b)), 1e-300)
         np.testing.assert_allclose(a[:n], b, rtol=0, atol=1e-7 * scale, err_msg=name)
         np.testing.assert_allclose(a[n:], a[n - 1], rtol=1e-14, err_msg=name)  # held after it
-    # after the horizon a few growing steps, not a run to the end of the grid: measured 658
-    # against 621 steps (the controller that steps to the horizon takes a few more before it)
+    # not a run to the end of the grid: measured 658 against 621 steps on the first case
+    # (growing steps after the horizon, where the field is zero, and a different sequence
+    # before it: 668 against 643 steps with the horizon at the end of the grid)
     assert int(stopped.steps) <= 1.1 * int(ref.steps)

@@ -70,6 +70,11 @@ class Settings(eqx.Module):
         return whole + 1 + extra
 
     @property
+    def ends_on_grid(self) -> bool:
+        """Whether `duration` is a whole number of sample intervals (no shorter last one)."""
+        return _intervals(self.duration, self.sample_rate)[1] == 0
+
+    @property
     def ts(self) -> jax.Array:
         """Save times [s]: k / sample_rate from 0, the last one at `duration`.
 

@@ -129,11 +129,14 @@ def simulate(
     (reverse mode possible), `PRIMAL` for a program that is not differentiated in reverse mode
     (cheaper to compile, same values).
 
-    `horizon`: a time [s] (an array: traced) up to which the model runs, at most
+    `horizon`: a time [s] (a scalar array: traced) up to which the model runs, at most
     `settings.duration`; after it the states stand still, so the samples after it repeat the
     state there. The solver steps to it exactly, as to an input's jump, so the samples up to it
-    are those of a run of that length on the same sample grid, to round-off. One traced program
-    then serves runs of different lengths (`fitting.loss` stacks a fit's experiments so).
+    are those of a run of that length on the same sample grid to the solver's tolerance (not to
+    the last bit: round-off changes the step sequence; with the projected dense output the
+    sample at the horizon is the step end, not projected). The steps after it (growing on a
+    field that is zero) count towards `max_steps`. One traced program then serves runs of
+    different lengths (`fitting.loss` stacks a fit's experiments so).
 
     Needs float64 (`jaxacc.enable_float64()`); raises a RuntimeError naming the fix otherwise.
     """
@@ -148,7 +151,7 @@ def simulate(
     ts = settings.ts
     jumps = params.input.jump_times()
     if horizon is not None:  # a jump at the horizon (none at the end: the run ends there)
-        horizon = jnp.asarray(horizon, dtype=float)
+        horizon = jnp.reshape(jnp.asarray(horizon, dtype=float), ())  # a scalar
         stop = jnp.where(horizon < ts[-1], horizon, jnp.inf)[None]
         jumps = stop if jumps is None else jnp.sort(jnp.concatenate([jumps, stop]))
     controller = diffrax.PIDController(rtol=settings.rtol, atol=settings.atol)
