@@ -147,8 +147,6 @@ def _padded(rows, n):
 def _with_table(params, length):
     """`params` with its tabulated input padded to `length` samples (`AbstractInput.padded`;
     a formula input as it is)."""
-    if params.input.length is None:
-        return params
     return eqx.tree_at(lambda p: p.input, params, params.input.padded(length))
 
 
@@ -316,7 +314,7 @@ class Problem:
                     params=_stack([_with_table(e.params, table) for e in es]),
                     data=_padded([[e.data[c] for c in e0.channels] for e in es], max(lengths)),
                     inv_sigma=jnp.asarray([[1.0 / e.sigma[c] for c in e0.channels] for e in es]),
-                    horizon=jnp.asarray([e.settings.duration for e in es]),
+                    horizon=jnp.asarray(durations),
                     t=_padded([e.t for e in es], max(lengths)),
                     nuisance=jnp.asarray(offsets),
                     # the entries of u that move this group: its Jacobian's columns

@@ -234,6 +234,40 @@ def test_the_jacobian_by_group_equals_jacfwd_of_all_residuals(truth_cfg, rig_tru
     assert np.any(J[:rows, n] != 0) and np.any(J[rows:, n + 1] != 0)
 
 
+def _assert_group_is_its_members(both, singles):
+    """`both` (one group of the experiments of `singles`, one-experiment problems) gives its
+    members' residuals, Jacobian (another member's offset columns zero) and reverse-mode
+    gradient (the shared free values' summed), to 1e-6 of the largest entry (~1e-9 of p_hyd):
+    the mapped and the single solves are compiled in different programs, which may round
+    differently. Returns the u it compared at and the group's residuals there."""
+    n = len(both.free)
+    u = both.u0() + 0.01 * np.arange(both.n_params)
+    # each single's u: the shared free values, then its own initial-position offsets
+    offsets = np.cumsum([n, *(len(s.nuisance) for s in singles)])
+    us = [np.concatenate([u[:n], u[a:b]]) for a, b in zip(offsets[:-1], offsets[1:], strict=True)]
+    (r2, _), J2 = both.jacobian(u)
+    parts = [s.jacobian(ui) for s, ui in zip(singles, us, strict=True)]
+    r1 = np.concatenate([np.asarray(r) for (r, _), _ in parts])
+    assert len(r2) == both.n_residuals == len(r1)
+    np.testing.assert_allclose(np.asarray(r2), r1, rtol=0, atol=1e-6 * np.max(np.abs(r1)))
+    rows = np.cumsum([0, *(len(r) for (r, _), _ in parts)])
+    for i, (_, Ji) in enumerate(parts):
+        Ji, block = np.asarray(Ji), np.asarray(J2)[rows[i] : rows[i + 1]]
+        cols_i = [*range(n), *range(offsets[i], offsets[i + 1])]
+        np.testing.assert_allclose(block[:, cols_i], Ji, rtol=0, atol=1e-6 * np.max(np.abs(Ji)))
+        others = np.setdiff1d(np.arange(both.n_params), cols_i)
+        assert np.all(block[:, others] == 0)  # another experiment's offset moves nothing here
+    (_, _), g2 = both.loss_and_grad(u, mode="reverse")
+    g1 = [
+        np.asarray(s.loss_and_grad(ui, mode="reverse")[1])
+        for s, ui in zip(singles, us, strict=True)
+    ]
+    want = np.concatenate([sum(g[:n] for g in g1), *(g[n:] for g in g1)])
+    assert np.all(np.isfinite(g2))
+    np.testing.assert_allclose(np.asarray(g2), want, rtol=1e-6, atol=1e-6 * np.max(np.abs(want)))
+    return u, r2
+
+
 def test_a_group_of_two_experiments_equals_its_members(truth_cfg):
     """Experiments of one shape are stacked and solved one after the other in one program
     (`lax.map`); a group of one is solved as it is (`fitting.loss`). Two noisy draws of the same
@@ -245,41 +279,16 @@ def test_a_group_of_two_experiments_equals_its_members(truth_cfg):
     cols = rig.truth(cfg, "sine", 1.0, frequency=0.5)
     exps = [rig_experiment(started(cfg), "sine", cols, seed) for seed in (0, 1)]
     both = loss.Problem(exps, FREE)
-    singles = [loss.Problem([e], FREE) for e in exps]
     assert len(both.groups) == 1 and len(both.groups[0]) == 2  # the mapped path
-    n, k = len(both.free), len(singles[0].nuisance)
-    u = both.u0() + 0.01 * np.arange(both.n_params)
-    # each single's u: the shared free values, then its own initial-position offsets
-    us = [np.concatenate([u[:n], u[n + i * k : n + (i + 1) * k]]) for i in range(2)]
-    # to 1e-6 of the largest residual (~1e-9 of p_hyd): the mapped and the single solves are
-    # compiled in two programs, which may round differently
-    (r2, _), J2 = both.jacobian(u)
-    parts = [s.jacobian(ui) for s, ui in zip(singles, us, strict=True)]
-    r1 = np.concatenate([np.asarray(r) for (r, _), _ in parts])
-    np.testing.assert_allclose(np.asarray(r2), r1, rtol=0, atol=1e-6 * np.max(np.abs(r1)))
-    rows = np.cumsum([0, *(len(r) for (r, _), _ in parts)])
-    for i, (_, Ji) in enumerate(parts):
-        Ji, block = np.asarray(Ji), np.asarray(J2)[rows[i] : rows[i + 1]]
-        cols_i = [*range(n), *range(n + i * k, n + (i + 1) * k)]
-        np.testing.assert_allclose(block[:, cols_i], Ji, rtol=0, atol=1e-6 * np.max(np.abs(Ji)))
-        others = np.setdiff1d(np.arange(both.n_params), cols_i)
-        assert np.all(block[:, others] == 0)  # another experiment's offset moves nothing here
-    # reverse mode: the group's gradient is its members' (shared free values summed)
-    (_, _), g2 = both.loss_and_grad(u, mode="reverse")
-    g1 = [
-        np.asarray(s.loss_and_grad(ui, mode="reverse")[1])
-        for s, ui in zip(singles, us, strict=True)
-    ]
-    want = np.concatenate([g1[0][:n] + g1[1][:n], g1[0][n:], g1[1][n:]])
-    assert np.all(np.isfinite(g2))
-    np.testing.assert_allclose(np.asarray(g2), want, rtol=1e-6, atol=1e-6 * np.max(np.abs(want)))
+    _assert_group_is_its_members(both, [loss.Problem([e], FREE) for e in exps])
 
 
 def test_runs_of_different_lengths_make_one_group_equal_to_its_members(truth_cfg):
-    """Runs of one model on one sample grid but of different lengths (the 1 s sine run and its first
-    0.6 s, two noise draws) are one group (`fitting.loss`: the shorter one padded and stopped at
-    its own end, `simulate`'s `horizon`). Its residuals, Jacobian and reverse-mode gradient equal
-    those of the two one-run problems; the layout is each run's own samples (`Problem.simulated`,
+    """Runs of one model on one sample grid but of different lengths (the 1 s sine run and its
+    first 0.6 s, two noise draws) are one group (`fitting.loss`: the shorter one padded and
+    stopped at its own end, `simulate`'s `horizon`). Its residuals, Jacobian and reverse-mode
+    gradient (through the stopped run, its field masked to zero after its end) equal those of
+    the two one-run problems; the layout is each run's own samples (`Problem.simulated`,
     `split_residuals`, `n_residuals`). The 1 s single shares its programs with
     `test_gradients_against_finite_differences`."""
     from fitting.diagnostics import split_residuals
@@ -290,33 +299,9 @@ def test_runs_of_different_lengths_make_one_group_equal_to_its_members(truth_cfg
     part = {k: v[:n] if np.ndim(v) else v for k, v in cols.items()}
     exps = [rig_experiment(started(cfg), "sine", c, seed) for c, seed in ((cols, 0), (part, 1))]
     both = loss.Problem(exps, FREE)
-    singles = [loss.Problem([e], FREE) for e in exps]
     assert both.groups == [[0, 1]] and len(both.nuisance) == 2
     assert exps[1].settings.duration == pytest.approx(0.6) and len(exps[1].t) == n
-    k = len(both.free)
-    u = both.u0() + 0.01 * np.arange(both.n_params)
-    us = [np.concatenate([u[:k], u[k + i : k + i + 1]]) for i in range(2)]
-    (r2, _), J2 = both.jacobian(u)
-    parts = [s.jacobian(ui) for s, ui in zip(singles, us, strict=True)]
-    r1 = np.concatenate([np.asarray(r) for (r, _), _ in parts])
-    assert len(r2) == both.n_residuals == len(r1)
-    np.testing.assert_allclose(np.asarray(r2), r1, rtol=0, atol=1e-6 * np.max(np.abs(r1)))
-    rows = np.cumsum([0, *(len(r) for (r, _), _ in parts)])
-    for i, (_, Ji) in enumerate(parts):
-        Ji, block = np.asarray(Ji), np.asarray(J2)[rows[i] : rows[i + 1]]
-        cols_i = [*range(k), k + i]
-        np.testing.assert_allclose(block[:, cols_i], Ji, rtol=0, atol=1e-6 * np.max(np.abs(Ji)))
-        assert np.all(block[:, k + 1 - i] == 0)  # the other run's offset moves nothing here
-    # reverse mode through the stopped run (its field masked to zero after its end): the
-    # group's gradient is its members' (shared free values summed)
-    (_, _), g2 = both.loss_and_grad(u, mode="reverse")
-    g1 = [
-        np.asarray(s.loss_and_grad(ui, mode="reverse")[1])
-        for s, ui in zip(singles, us, strict=True)
-    ]
-    want = np.concatenate([g1[0][:k] + g1[1][:k], g1[0][k:], g1[1][k:]])
-    assert np.all(np.isfinite(g2))
-    np.testing.assert_allclose(np.asarray(g2), want, rtol=1e-6, atol=1e-6 * np.max(np.abs(want)))
+    u, r2 = _assert_group_is_its_members(both, [loss.Problem([e], FREE) for e in exps])
     sims = both.simulated(u)
     split = split_residuals(both, r2)
     for e, sim, res in zip(exps, sims, split, strict=True):
