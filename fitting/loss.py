@@ -31,11 +31,18 @@ kernel by kernel.
 Each experiment is solved without the energy bookkeeping (no channel needs it) and, where it is
 measured to stay well inside the noise, with the solver's own dense output (`fit_settings`).
 
-Two compiled programs serve a fit: the simulated channels (`Problem.simulated`; the residuals,
-the loss and the design's candidates are computed from them in numpy, one candidate at a time)
-and the residual Jacobian (`Problem.jacobian`). Each experiment's solve is one traced function
-shared by both (`jaxacc.solve.shared_simulate`): its Python is traced once per process, and the
-Jacobian transforms that trace.
+Compiled programs serve a fit: the simulated channels of every group (`Problem.simulated`; the
+residuals, the loss and the design's candidates are computed from them in numpy, one candidate
+at a time) and the residual Jacobian, one program per group (`Problem.jacobian` joins them), so
+that a group's Jacobian compiles while the next is traced, and two compile at once on a machine
+of three or more cores (`jaxacc.solve.compiled.compile_threads`). Measured on the 125 mm rig
+case's two groups (scratch, one process, no cache, 2-core AMD EPYC, nothing else running): both
+compiled in two threads 12.8 and 13.7 s after the start, against 17.1 and 18.3 s for one
+program of both, and they run as fast (355-501 against 336-827 ms). In the cold fit on 2 cores,
+where the main thread traces and solves meanwhile, that gain is not there (`docs/performance.md`,
+session 15). Each experiment's solve is one traced function shared by all of them
+(`jaxacc.solve.shared_simulate`): its Python is traced once per process, and the Jacobians
+transform that trace.
 
 Gradients: `loss_and_grad(..., mode="reverse")` differentiates through diffrax with
 `RecursiveCheckpointAdjoint`, a checkpoint per step (the default of `jaxacc.simulate`,
@@ -43,8 +50,8 @@ Gradients: `loss_and_grad(..., mode="reverse")` differentiates through diffrax w
 `diffrax.ForwardMode()` and `jax.jacfwd`, one tangent per free parameter, which is cheaper for a
 handful of parameters (see `experiments/bench_fit.py`). The residual Jacobian used by the
 Levenberg-Marquardt step and the covariance is always forward mode, group by group, with one
-tangent per entry of u that moves the group (`_Structure.jacobian`: the free parameters and the
-group's own initial-position offsets; another experiment's offset column is zero there).
+tangent per entry of u that moves the group (`_Structure.group_jacobian`: the free parameters
+and the group's own initial-position offsets; another experiment's offset column is zero there).
 Measured on the 125 mm rig case (three experiments, 9 unknowns; scratch, one process each, no
 cache, two runs per version): 323 and 334 ms per Jacobian against 370 and 348 ms for
 `jax.jacfwd` of all 9 (median of 5), the same Jacobian to 3e-11 of a column's largest entry,
@@ -201,29 +208,23 @@ class _Structure(eqx.Module):
             ys, st = jax.lax.map(lambda m: one(*m), members)
         return ys, jnp.max(st)
 
-    def jacobian(self, u, batches):
-        """((r, status), dr/du) in forward mode, group by group: one tangent per entry of u
-        that moves the group (`b["columns"]`: the free parameters and its own members'
-        initial-position offsets). Another group's offset moves nothing here: its columns
-        are zero and not computed (125 mm rig case: a group of the two flow sines with 8
-        tangents and the valve opening's with 7, instead of 9 each; a group of m stacked
-        members carries the free ones and all m offsets)."""
-        rows, jacs, status = [], [], jnp.zeros((), int)
-        for g, b in enumerate(batches):
+    def group_jacobian(self, g, u, b):
+        """((r, status), dr/du[:, columns]) of group `g` alone (its stacked experiments `b`), in
+        forward mode: one tangent per entry of u that moves the group (`b["columns"]`: the free
+        parameters and its own members' initial-position offsets); another group's offset moves
+        nothing here and is not computed (125 mm rig case: a group of the two flow sines with 8
+        tangents and the valve opening's with 7, instead of 9 each). `dr` is (tangents, rows)."""
 
-            def f(u, g=g, b=b):
-                ys, st = self.group(g, u, b)
-                weights = [(b["data"], b["inv_sigma"], self.groups[g][-1])]
-                return _scaled([ys], weights, jnp.concatenate), st
+        def f(u):
+            ys, st = self.group(g, u, b)
+            weights = [(b["data"], b["inv_sigma"], self.groups[g][-1])]
+            return _scaled([ys], weights, jnp.concatenate), st
 
-            basis = jax.nn.one_hot(b["columns"], u.shape[0], dtype=u.dtype)
-            r, dr, st = jax.vmap(
-                lambda e, f=f: jax.jvp(f, (u,), (e,), has_aux=True), out_axes=(None, 0, None)
-            )(basis)
-            rows.append(r)
-            jacs.append(jnp.zeros((r.shape[0], u.shape[0]), u.dtype).at[:, b["columns"]].set(dr.T))
-            status = jnp.maximum(status, st)
-        return (jnp.concatenate(rows), status), jnp.concatenate(jacs)
+        basis = jax.nn.one_hot(b["columns"], u.shape[0], dtype=u.dtype)
+        r, dr, st = jax.vmap(
+            lambda e: jax.jvp(f, (u,), (e,), has_aux=True), out_axes=(None, 0, None)
+        )(basis)
+        return (r, st), dr
 
     def residuals(self, u, batches, reverse=False):
         sims, status = self.simulated(u, batches, reverse)
@@ -257,8 +258,8 @@ def _grad_forward(s, u, b):
 
 
 @eqx.filter_jit
-def _jacobian(s, u, b):
-    return s.jacobian(u, b)
+def _jacobian(s, g, u, b):
+    return s.group_jacobian(g, u, b)
 
 
 class Problem:
@@ -338,13 +339,23 @@ class Problem:
     def _args(self, u):
         return self._structure, jnp.asarray(u, float), self._batches
 
+    def _group_args(self, g, u):
+        """The arguments of group g's Jacobian program, `_jacobian(structure, g, u, batch)`:
+        one program per group (module docstring)."""
+        return self._structure, g, jnp.asarray(u, float), self._batches[g]
+
     def prepare(self, u, jacobian=True):
-        """Trace the Jacobian's program (`jacobian=False`: the simulated channels', what a
-        trial point needs) for u's shape now and compile it in the background while the caller
-        goes on (`jaxacc.solve.compiled.prepare`): a fit's first Jacobian compiles while its
-        design points are solved. The solves' trace is shared (`shared_simulate`): the program
-        prepared second reuses the first one's."""
-        prepare("fit", _jacobian if jacobian else _simulated, *self._args(u))
+        """Trace the Jacobian's programs (`jacobian=False`: the simulated channels', what a
+        trial point needs) for u's shape now and compile them in the background while the
+        caller goes on (`jaxacc.solve.compiled.prepare`): a fit's first Jacobian compiles while
+        its design points are solved, and one group's compiles while the next is traced. The
+        solves' trace is shared (`shared_simulate`): the program prepared second reuses the
+        first one's."""
+        if not jacobian:
+            prepare("fit", _simulated, *self._args(u))
+            return
+        for g in range(len(self._batches)):
+            prepare("fit", _jacobian, *self._group_args(g, u))
 
     # --- public -----------------------------------------------------------------------------
     @property
@@ -402,8 +413,17 @@ class Problem:
         return self._call(fn, u)
 
     def jacobian(self, u):
-        """((r, status), dr/du) by forward-mode differentiation through the solver."""
-        return self._call(_jacobian, u)
+        """((r, status), dr/du) by forward-mode differentiation through the solver, group by
+        group (`_Structure.group_jacobian`, one compiled program each), in numpy."""
+        rows, jacs, status = [], [], 0
+        for g, b in enumerate(self._batches):
+            (r, st), dr = filter_cached("fit", _jacobian, *self._group_args(g, u))
+            J = np.zeros((r.shape[0], self.n_params))
+            J[:, np.asarray(b["columns"])] = np.asarray(dr).T
+            rows.append(np.asarray(r))
+            jacs.append(J)
+            status = max(status, int(st))
+        return (np.concatenate(rows), status), np.concatenate(jacs)
 
     def simulated(self, u):
         """`[{channel: array at the measured times}]`, one dict per experiment (for plots)."""

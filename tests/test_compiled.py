@@ -175,14 +175,15 @@ from jaxacc.solve import compiled
 jax.config.update("jax_compilation_cache_dir", sys.argv[1])
 plain = compiled._compile
 def compile_(name, lowered, extra):
-    if name == "slow":  # the running compile: still compiling when the process exits
+    if name.startswith("slow"):  # a running compile: still compiling when the process exits
         time.sleep(1.0)
-    else:  # queued behind it: must not run once the process is exiting
+    else:  # queued behind them: must not run once the process is exiting
         Path(sys.argv[1], "queued-compiled").touch()
     return plain(name, lowered, extra)
 compiled._compile = compile_
-compiled.prepare("slow", lambda x: x + 1.0, jax.numpy.ones(2))
-compiled.prepare("queued", lambda x: x + 2.0, jax.numpy.ones(2))
+for i in range(compiled.compile_threads()):  # every compile thread busy
+    compiled.prepare(f"slow{i}", lambda x, i=i: x + i, jax.numpy.ones(2))
+compiled.prepare("queued", lambda x: x - 1.0, jax.numpy.ones(2))
 sys.exit(3)
 """
 

@@ -233,7 +233,8 @@ def test_the_sensitivities_are_computed_in_the_background(
     started = sensitivity.start_sensitivities(mc_config, keys)
     assert started is not None and len(compiled._PENDING) == 1  # prepared: compiling
     x0, val, jac, status = started.result(timeout=900)
-    assert ran_in == ["jaxacc-compile_0"] and status == 0 and len(compiled._LOADED) == 1
+    assert len(ran_in) == 1 and ran_in[0].startswith("jaxacc-compile"), ran_in
+    assert status == 0 and len(compiled._LOADED) == 1
     out, _ = reference
     written = np.genfromtxt(
         out / "sensitivity.csv", delimiter=",", names=True, dtype=None, encoding="utf-8"

@@ -154,10 +154,27 @@ _LOADED = {}  # program key -> (callable, output skeleton) or None: each loaded 
 _PENDING = {}  # program key -> Future of `_compile`, started by `prepare`
 
 
+# Background threads that compile prepared programs: one per core beyond the caller's own, at
+# most `COMPILE_THREADS`, so that two programs prepared one after the other (a fit's per-group
+# Jacobians, `fitting.loss`) compile at once where the cores are there; XLA releases Python's
+# lock while it compiles. Measured on the 125 mm rig case's two Jacobian programs (scratch, one
+# process, no cache, 2-core AMD EPYC, nothing else running): both compiled 12.8-13.7 s after
+# the start in two threads against 17.1-18.3 s for one program of both. In a cold fit on 2 cores
+# the main thread traces and solves meanwhile, and two compile threads beside it gained nothing
+# beyond the spread (docs/performance.md, session 15): there one thread compiles.
+COMPILE_THREADS = 2
+
+
+def compile_threads():
+    """How many background threads compile prepared programs on this machine."""
+    return max(1, min(COMPILE_THREADS, (os.cpu_count() or 1) - 1))
+
+
 @functools.cache
 def _pool():
-    """The one background thread that compiles prepared programs (made on first use)."""
-    pool = ThreadPoolExecutor(1, thread_name_prefix="jaxacc-compile")
+    """The background threads that compile prepared programs (made on first use)."""
+    threads = compile_threads()
+    pool = ThreadPoolExecutor(threads, thread_name_prefix="jaxacc-compile")
     # Python joins the pool's thread at exit after running its queue; drop the queue first
     # (the hook `concurrent.futures` itself uses, run before that join)
     threading._register_atexit(lambda: pool.shutdown(wait=False, cancel_futures=True))
@@ -232,13 +249,14 @@ def prepare(name, fn, *args, announce=None, what=None, options=None) -> bool:
     compiled in two threads against 8.8-9.4 s one after the other); tracing cannot (it holds
     the lock), and tracing here, first, gives the caller's later programs that solve the same
     model its trace (`jaxacc.solve.shared_simulate`). A command that will need several
-    programs prepares its later ones first. One thread compiles the prepared programs in turn,
-    for the default device. Does nothing without a cache folder, or when the program is loaded
-    or prepared already. `announce(message)`, if given, is called before a trace from scratch
-    (`what` is being compiled); the later `filter_cached` call then needs none (given one, it
-    also says so while the compile is still running). A process that ends (an error, an
+    programs prepares its later ones first. `compile_threads()` threads compile the prepared
+    programs in the order they were prepared, for the default device. Does nothing without a
+    cache folder, or when the program is loaded or prepared already. `announce(message)`, if
+    given, is called before a trace from scratch (`what` is being compiled); the later
+    `filter_cached` call then needs none (given one, it also says so while the compile is
+    still running). A process that ends (an error, an
     interrupt) before it uses them drops the prepared compiles not yet started and waits for
-    the one running. `options`: as `filter_cached`'s (the same for both calls). Returns
+    those running. `options`: as `filter_cached`'s (the same for both calls). Returns
     False without a cache folder (nothing prepared), else True."""
     key, path, leaves, treedef, is_array, arrays = _describe(name, fn, args, options)
     if key is None:
@@ -257,18 +275,19 @@ def prepare(name, fn, *args, announce=None, what=None, options=None) -> bool:
 
 
 def in_background(fn, *args):
-    """A Future of `fn(*args)`, run by the thread that compiles the prepared programs, after
-    the compiles queued before it: the first call of a prepared program whose result the
-    caller needs only later (its XLA run, like its compile, releases Python's lock, so it
-    overlaps the caller's own work). Dropped, like a queued compile, by a process that ends
-    before it starts. `fn` must not wait for anything queued after it on that one thread (a
-    program prepared later): it would wait for ever."""
+    """A Future of `fn(*args)`, run by a thread that compiles the prepared programs, once the
+    compiles queued before it have started: the first call of a prepared program whose result
+    the caller needs only later (it waits for that program's compile; its XLA run, like the
+    compile, releases Python's lock, so it overlaps the caller's own work). Dropped, like a
+    queued compile, by a process that ends before it starts. `fn` must not wait for anything
+    queued after it (a program prepared later): with every thread so waiting, it would wait
+    for ever."""
     return _pool().submit(fn, *args)
 
 
 def _compile(name, lowered, extra):
     """(`lowered` compiled, extra), or None when the compile fails (logged): the job `prepare`
-    gives the background thread."""
+    gives the background threads."""
     try:
         return lowered.compile(), extra
     except Exception as e:  # noqa: BLE001 - the caller's `filter_cached` compiles directly
