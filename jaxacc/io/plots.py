@@ -42,13 +42,19 @@ def figure(nrows=1, ncols=1, **kw):
     return fig, fig.subplots(nrows, ncols, **kw)
 
 
+# zlib level of the PNGs: 1 instead of Pillow's 6 halves the encoding (a 9 x 8 in figure of
+# three panels at 110 dpi, 3126 points per line: 0.28 -> 0.15 s, scratch) for files ~14 %
+# larger (192 -> 218 kB); `jaxacc simulate` writes three, after its solve.
+PNG_COMPRESS_LEVEL = 1
+
+
 def save(fig, path, dpi=100, tight=True):
     """Lay out (`tight_layout`, unless `tight` is False: a figure that placed its axes itself)
     and write `fig` as PNG; returns the path."""
     plain(fig)
     if tight:
         fig.tight_layout()
-    fig.savefig(path, dpi=dpi)
+    fig.savefig(path, dpi=dpi, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
     return Path(path)
 
 
