@@ -8,10 +8,13 @@ children: on a shared, loaded machine the wall time is mostly waiting for a core
 is what the command itself costs), the solve time `jaxacc simulate` reports itself, and whether
 XLA printed its "Very slow compile?" banner. Commands:
 
-- `simulate`: `jaxacc simulate configs/piston_100mm.toml` (the issue's target: cold <= 10 s on a
-  quiet 2-core machine; warm < 3 s);
+- `simulate`: `jaxacc simulate configs/piston_100mm.toml` (the issue's target: it compiles in
+  <= 10 s on a quiet 2-core machine);
 - `montecarlo` (with `--montecarlo`): `jaxacc montecarlo configs/piston_100mm.toml --samples N
-  --chunk N` (cold <= 20 s).
+  --chunk N` (<= 20 s).
+
+With warm runs it prints and records each command's compile share, the cold run's wall time
+minus the fastest warm run's (`compile_share`), beside the cold command's whole wall time.
 
 `--baseline PATH`: the same commands of another checkout (e.g. `git worktree add /tmp/base
 REV`), each with its own cache folder, interleaved with this one's (cold of both, then each warm
@@ -90,7 +93,28 @@ def measure(name, argv_of, warm_runs, trees):
                 w = run(caches[label], argv_of(Path(tmp) / label / f"warm{i}"), tree)
                 print(_line(name, f"warm {i + 1} ({label})", w), flush=True)
                 out[label]["warm"].append(w)
+    for label, rec in out.items():
+        if rec["warm"]:
+            rec["compile"] = compile_share(rec)
+            print(
+                f"{name} ({label}): compile {rec['compile']:.1f} s (cold - warm), target <= "
+                f"{TARGET[name]:g} s; the cold command {rec['cold']['wall']:.1f} s",
+                flush=True,
+            )
     return out
+
+
+# the issue's compile-time targets [s]: "the first `jaxacc simulate` of a config in a fresh
+# process compiles in <= 10 s on a quiet 2-core machine, a `fit` or `montecarlo` in <= 20 s"
+TARGET = {"simulate": 10.0, "montecarlo": 20.0}
+
+
+def compile_share(record):
+    """What a cold run spends beyond a warm one (its wall time minus the fastest warm run's):
+    the tracing and compiling the command does from an empty cache, the figure the targets are
+    read on (the imports, the solve and the outputs are in both runs; `bench_fit.py`'s cold
+    and warm fits are read the same way)."""
+    return record["cold"]["wall"] - min(w["wall"] for w in record["warm"])
 
 
 def main():
