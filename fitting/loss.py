@@ -34,8 +34,9 @@ measured to stay well inside the noise, with the solver's own dense output (`fit
 Compiled programs serve a fit: the simulated channels of every group (`Problem.simulated`; the
 residuals, the loss and the design's candidates are computed from them in numpy, one candidate
 at a time) and the residual Jacobian, one program per group (`Problem.jacobian` joins them), so
-that a group's Jacobian compiles while the next is traced, and two compile at once on a machine
-of three or more cores (`jaxacc.solve.compiled.compile_threads`). Measured on the 125 mm rig
+that in `fitting.multistart.fit_global` (which prepares them) a group's Jacobian compiles
+while the next is traced, and two compile at once on a machine of three or more cores
+(`jaxacc.solve.compiled.compile_threads`). Measured on the 125 mm rig
 case's two groups (scratch, one process, no cache, 2-core AMD EPYC, nothing else running): both
 compiled in two threads 12.8 and 13.7 s after the start, against 17.1 and 18.3 s for one
 program of both, and they run as fast (355-501 against 336-827 ms). In the cold fit on 2 cores,
@@ -209,11 +210,12 @@ class _Structure(eqx.Module):
         return ys, jnp.max(st)
 
     def group_jacobian(self, g, u, b):
-        """((r, status), dr/du[:, columns]) of group `g` alone (its stacked experiments `b`), in
-        forward mode: one tangent per entry of u that moves the group (`b["columns"]`: the free
-        parameters and its own members' initial-position offsets); another group's offset moves
-        nothing here and is not computed (125 mm rig case: a group of the two flow sines with 8
-        tangents and the valve opening's with 7, instead of 9 each). `dr` is (tangents, rows)."""
+        """((r, status), dr) of group `g` alone (its stacked experiments `b`), in forward mode:
+        `dr` = (dr/du[:, columns]).T, (tangents, rows), one tangent per entry of u that moves the
+        group (`b["columns"]`: the free parameters and its own members' initial-position
+        offsets); another group's offset moves nothing here and is not computed (125 mm rig
+        case: a group of the two flow sines with 8 tangents and the valve opening's with 7,
+        instead of 9 each)."""
 
         def f(u):
             ys, st = self.group(g, u, b)
@@ -415,9 +417,13 @@ class Problem:
     def jacobian(self, u):
         """((r, status), dr/du) by forward-mode differentiation through the solver, group by
         group (`_Structure.group_jacobian`, one compiled program each), in numpy."""
+        # every group's program started before any result is read (they run asynchronously)
+        parts = [
+            filter_cached("fit", _jacobian, *self._group_args(g, u))
+            for g in range(len(self._batches))
+        ]
         rows, jacs, status = [], [], 0
-        for g, b in enumerate(self._batches):
-            (r, st), dr = filter_cached("fit", _jacobian, *self._group_args(g, u))
+        for ((r, st), dr), b in zip(parts, self._batches, strict=True):
             J = np.zeros((r.shape[0], self.n_params))
             J[:, np.asarray(b["columns"])] = np.asarray(dr).T
             rows.append(np.asarray(r))

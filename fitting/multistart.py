@@ -263,9 +263,10 @@ def fit_global(
     timing = {}
     t0 = time.perf_counter()
     u_user = problem.u0()
-    # traced here one after the other, compiled in the background in turn: the design's
-    # program first, which compiles while the Jacobian traces (the Jacobian reusing the
-    # design's trace of the solves), then the Jacobian, which compiles while the design runs
+    # traced here one after the other, compiled in the background in that order: the design's
+    # program first, which compiles while the Jacobians trace (reusing the design's trace of
+    # the solves), then each group's Jacobian, which compiles while the next traces and the
+    # design runs
     problem.prepare(u_user, jacobian=False)
     problem.prepare(u_user)
     timing["trace"] = time.perf_counter() - t0

@@ -1,7 +1,7 @@
 """Exported programs (`jaxacc.solve.compiled.filter_cached`): a later process loads the traced
 program instead of tracing, with the same results; static leaves and array shapes name the file;
 a program that cannot be exported runs as plain `eqx.filter_jit`; a prepared program
-(`compiled.prepare`) is traced in the caller's thread, compiled in the background thread and
+(`compiled.prepare`) is traced in the caller's thread, compiled in a background thread and
 then used."""
 
 import subprocess

@@ -210,7 +210,7 @@ def test_the_sensitivities_are_computed_in_the_background(
     reference, mc_config, monkeypatch, tmp_path
 ):
     """With a cache folder `start_sensitivities` prepares the program (traced here) and hands
-    back a Future that the compile thread computes after compiling it, with the derivatives the
+    back a Future that a compile thread computes once it is compiled, with the derivatives the
     study wrote (`reference`, the session's cache); without one it prepares nothing and
     returns None (they are computed when written)."""
     import threading
@@ -229,9 +229,14 @@ def test_the_sensitivities_are_computed_in_the_background(
         return direct(cfg, k)
 
     monkeypatch.setattr(sensitivity, "local_sensitivities", recorded)
+    pending = []  # prepared programs when the run is queued (a second compile thread, where
+    queue = sensitivity.in_background  # there is one, may start it at once and take it)
+    monkeypatch.setattr(
+        sensitivity, "in_background", lambda *a: pending.append(len(compiled._PENDING)) or queue(*a)
+    )
     keys = tuple(mc_config.uncertainty)
     started = sensitivity.start_sensitivities(mc_config, keys)
-    assert started is not None and len(compiled._PENDING) == 1  # prepared: compiling
+    assert started is not None and pending == [1]  # prepared: compiling
     x0, val, jac, status = started.result(timeout=900)
     assert len(ran_in) == 1 and ran_in[0].startswith("jaxacc-compile"), ran_in
     assert status == 0 and len(compiled._LOADED) == 1

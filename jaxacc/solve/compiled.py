@@ -166,8 +166,10 @@ COMPILE_THREADS = 2
 
 
 def compile_threads():
-    """How many background threads compile prepared programs on this machine."""
-    return max(1, min(COMPILE_THREADS, (os.cpu_count() or 1) - 1))
+    """How many background threads compile prepared programs: the cores this process may run
+    on (its CPU affinity, e.g. a container's share of a larger host) less one."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, min(COMPILE_THREADS, (cores or 1) - 1))
 
 
 @functools.cache
@@ -175,7 +177,7 @@ def _pool():
     """The background threads that compile prepared programs (made on first use)."""
     threads = compile_threads()
     pool = ThreadPoolExecutor(threads, thread_name_prefix="jaxacc-compile")
-    # Python joins the pool's thread at exit after running its queue; drop the queue first
+    # Python joins the pool's threads at exit after running its queue; drop the queue first
     # (the hook `concurrent.futures` itself uses, run before that join)
     threading._register_atexit(lambda: pool.shutdown(wait=False, cancel_futures=True))
     return pool
