@@ -342,9 +342,12 @@ class Problem:
         return self._structure, jnp.asarray(u, float), self._batches
 
     def _group_args(self, g, u):
-        """The arguments of group g's Jacobian program, `_jacobian(structure, g, u, batch)`:
-        one program per group (module docstring)."""
-        return self._structure, g, jnp.asarray(u, float), self._batches[g]
+        """The arguments of group g's Jacobian program, `_jacobian(structure, 0, u, batch)`: one
+        program per group (module docstring), whose static part is that group's alone, so that
+        problems which share a group (and the length of u) share its program."""
+        s = self._structure
+        alone = _Structure((s.groups[g],), s.keys, s.transforms)
+        return alone, 0, jnp.asarray(u, float), self._batches[g]
 
     def prepare(self, u, jacobian=True):
         """Trace the Jacobian's programs (`jacobian=False`: the simulated channels', what a

@@ -234,6 +234,33 @@ def test_the_jacobian_by_group_equals_jacfwd_of_all_residuals(truth_cfg, rig_tru
     assert np.any(J[:rows, n] != 0) and np.any(J[rows:, n + 1] != 0)
 
 
+def test_prepared_group_jacobians_are_the_ones_used(truth_cfg, rig_truth, tmp_path, monkeypatch):
+    """`Problem.prepare` leaves one program per group compiling in the background, and
+    `Problem.jacobian` then uses them (none left pending, one loaded per group), with the
+    Jacobian of the programs the session compiled directly; each group's program is named by
+    that group alone (a problem of the same groups in another order names the same files)."""
+    from jaxacc.solve import compiled
+
+    pr = _problem(truth_cfg, rig_truth, 0)
+    u = pr.u0() + 0.01
+    (r0, _), J0 = pr.jacobian(u)  # the session's programs
+    monkeypatch.setattr(compiled, "_folder", lambda: tmp_path)  # nothing compiled or loaded
+    monkeypatch.setattr(compiled, "_LOADED", {})
+    monkeypatch.setattr(compiled, "_PENDING", {})
+    pr.prepare(u)
+    assert len(compiled._PENDING) == len(pr.groups) == 2
+    (r, _), J = pr.jacobian(u)
+    assert not compiled._PENDING and len(compiled._LOADED) == 2
+    np.testing.assert_array_equal(r, r0)
+    np.testing.assert_allclose(J, J0, rtol=0, atol=1e-12 * np.max(np.abs(J0)))
+    files = sorted(p.name for p in tmp_path.glob("fit-*.pkl"))
+    assert len(files) == 2
+    swapped = loss.Problem(pr.experiments[::-1], FREE)
+    assert [len(g) for g in swapped.groups] == [len(g) for g in pr.groups][::-1]
+    swapped.jacobian(swapped.u0() + 0.01)  # loads the two programs: no new file
+    assert sorted(p.name for p in tmp_path.glob("fit-*.pkl")) == files
+
+
 def _assert_group_is_its_members(both, singles):
     """`both` (one group of the experiments of `singles`, one-experiment problems) gives its
     members' residuals, Jacobian (another member's offset columns zero) and reverse-mode
