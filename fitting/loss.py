@@ -60,6 +60,7 @@ the same compile time (31-36 s with the trace).
 """
 
 import dataclasses
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -158,13 +159,29 @@ def _with_table(params, length):
     return eqx.tree_at(lambda p: p.input, params, params.input.padded(length))
 
 
+class _Group(NamedTuple):
+    """The static part of one group of stacked experiments (`_Structure.groups`)."""
+
+    model: object
+    settings: object  # the longest member's
+    channels: tuple
+    uniform: bool
+    durations: tuple  # [s] each member's
+    lengths: tuple  # each member's number of samples
+
+
+def _weights(b, group):
+    """`_scaled`'s weights of one group: its data, 1 / sigma and its members' lengths."""
+    return b["data"], b["inv_sigma"], group.lengths
+
+
 class _Structure(eqx.Module):
-    """What a compiled residual function depends on besides its arguments: per group of stacked
-    experiments `(model, settings, channels, uniform, durations, lengths)` (`settings`: the longest
-    member's; `durations` [s] and `lengths`: each member's duration and number of samples), and the
-    free keys with their transforms. Every field is static, so `eqx.filter_jit` keys its compile
-    cache on them: every `Problem` of the same structure shares one compiled function (data, noise
-    and the experiments' parameters are arguments, so a new noise draw or data set reuses it), and
+    """What a compiled residual function depends on besides its arguments: per group of
+    stacked experiments its `_Group` (model, the longest member's settings, channels,
+    uniform, each member's duration [s] and number of samples), and the free keys with their
+    transforms. Every field is static, so `eqx.filter_jit` keys its compile cache on them:
+    every `Problem` of the same structure shares one compiled function (data, noise and the
+    experiments' parameters are arguments, so a new noise draw or data set reuses it), and
     the cache holds no data of any problem."""
 
     groups: tuple = eqx.field(static=True)
@@ -219,8 +236,7 @@ class _Structure(eqx.Module):
 
         def f(u):
             ys, st = self.group(g, u, b)
-            weights = [(b["data"], b["inv_sigma"], self.groups[g][-1])]
-            return _scaled([ys], weights, jnp.concatenate), st
+            return _scaled([ys], [_weights(b, self.groups[g])], jnp.concatenate), st
 
         basis = jax.nn.one_hot(b["columns"], u.shape[0], dtype=u.dtype)
         r, dr, st = jax.vmap(
@@ -230,9 +246,7 @@ class _Structure(eqx.Module):
 
     def residuals(self, u, batches, reverse=False):
         sims, status = self.simulated(u, batches, reverse)
-        weights = [
-            (b["data"], b["inv_sigma"], g[-1]) for b, g in zip(batches, self.groups, strict=True)
-        ]
+        weights = [_weights(b, g) for b, g in zip(batches, self.groups, strict=True)]
         return _scaled(sims, weights, jnp.concatenate), status
 
     def loss(self, u, batches, reverse=False):
@@ -260,8 +274,8 @@ def _grad_forward(s, u, b):
 
 
 @eqx.filter_jit
-def _jacobian(s, g, u, b):
-    return s.group_jacobian(g, u, b)
+def _jacobian(s, u, b):  # s: one group's structure (`Problem._group_args`)
+    return s.group_jacobian(0, u, b)
 
 
 class Problem:
@@ -309,7 +323,7 @@ class Problem:
             settings = fit_settings(longest.settings, dense_output)
             lengths = tuple(len(e.t) for e in es)
             durations = tuple(e.settings.duration for e in es)
-            static.append((model, settings, e0.channels, e0.uniform, durations, lengths))
+            static.append(_Group(model, settings, e0.channels, e0.uniform, durations, lengths))
             # a shorter member padded to the longest's length (module docstring)
             table = max(e.params.input.length or 0 for e in es)
             self._batches.append(
@@ -327,9 +341,13 @@ class Problem:
         self._structure = _Structure(
             tuple(static), tuple(self.free.keys), tuple(self.free.transforms)
         )
-        self._weights = [
-            (np.asarray(b["data"]), np.asarray(b["inv_sigma"]), g[-1])
+        self._weights = [  # `_weights` on the host, for `residuals`' numpy arithmetic
+            (np.asarray(b["data"]), np.asarray(b["inv_sigma"]), g.lengths)
             for b, g in zip(self._batches, static, strict=True)
+        ]
+        # each group's Jacobian program is named by that group alone (`_group_args`)
+        self._alone = [
+            _Structure((g,), self._structure.keys, self._structure.transforms) for g in static
         ]
         self.n_residuals = sum(e.n_residuals for e in self.experiments)
 
@@ -342,12 +360,10 @@ class Problem:
         return self._structure, jnp.asarray(u, float), self._batches
 
     def _group_args(self, g, u):
-        """The arguments of group g's Jacobian program, `_jacobian(structure, 0, u, batch)`: one
+        """The arguments of group g's Jacobian program, `_jacobian(structure, u, batch)`: one
         program per group (module docstring), whose static part is that group's alone, so that
         problems which share a group (and the length of u) share its program."""
-        s = self._structure
-        alone = _Structure((s.groups[g],), s.keys, s.transforms)
-        return alone, 0, jnp.asarray(u, float), self._batches[g]
+        return self._alone[g], jnp.asarray(u, float), self._batches[g]
 
     def prepare(self, u, jacobian=True):
         """Trace the Jacobian's programs (`jacobian=False`: the simulated channels', what a
@@ -439,9 +455,10 @@ class Problem:
         sims, _ = self._call(_simulated, u)
         out = [None] * len(self.experiments)
         groups = self._structure.groups
-        for idx, ys, (_, _, channels, *_, lengths) in zip(self.groups, sims, groups, strict=True):
+        for idx, ys, group in zip(self.groups, sims, groups, strict=True):
             for m, i in enumerate(idx):
-                out[i] = {c: np.asarray(ys[m, j, : lengths[m]]) for j, c in enumerate(channels)}
+                n = group.lengths[m]
+                out[i] = {c: np.asarray(ys[m, j, :n]) for j, c in enumerate(group.channels)}
         return out
 
 

@@ -105,7 +105,7 @@ def test_the_fits_dense_output_is_well_inside_the_noise(fits):
     Gauss-Newton step that the difference would cause moves no fitted value by more than a small
     fraction of its std (measured: under 0.01 std). They do differ: two different programs."""
     pr, res, std = fits[0]
-    assert pr._structure.groups[0][1].dense_output == loss.FIT_DENSE_OUTPUT
+    assert pr._structure.groups[0].settings.dense_output == loss.FIT_DENSE_OUTPUT
     projected = loss.Problem(pr.experiments, FREE, dense_output="projected")
     sims = zip(pr.experiments, pr.simulated(res["u"]), projected.simulated(res["u"]), strict=True)
     for e, a, b in sims:
